@@ -1,0 +1,44 @@
+"""Hand-written on-device RL agents: PPO, SAC, TRPO.
+
+Contract shared by every algorithm module ``temporl_jax.agents.<algo>``
+(``ppo``, ``sac``, ``trpo``); the runner, the sweep and the notebooks rely
+on it and nothing else:
+
+- ``Config``: a ``flax.struct.dataclass``. Fields that fix shapes or loop
+  lengths (total_timesteps, num_envs, eval_every, eval_episodes, network
+  sizes, batch sizes, buffer size, ...) are ``struct.field(pytree_node=False)``;
+  numeric hyperparameters that may be vmapped (gamma, learning_rate, tau,
+  ...) are ordinary pytree leaves. ``Config.validate()`` raises ``ValueError``
+  naming the bad field and what was expected; ``make_train`` calls it.
+- ``make_train(config, env, env_params) -> Trainer`` (a NamedTuple):
+    * ``init(key, hparams=None) -> TrainState``: pure. ``hparams`` is the
+      pytree of traced hyperparameters (``config.hparams()``, i.e. the
+      non-static fields); it is stored in the TrainState and every update
+      reads it from there, so ``vmap`` over (key, hparams) trains a grid of
+      seeds x hyperparameters in one jit.
+    * ``train_chunk(state) -> (state, metrics)``: pure; advances
+      ``config.eval_every`` environment steps per seed (all parallel envs
+      together), then evaluates ``config.eval_episodes`` deterministic
+      episodes with ``agents.common.evaluate``. ``metrics`` is a flat dict of
+      scalars: the ``EVAL_KEYS`` of common.evaluate, ``ood_<key>`` for the
+      same from Sigma_test = 50 Sigma when ``config.eval_ood``, ``env_steps``
+      (cumulative per seed) and a few training diagnostics.
+    * ``num_chunks``: ``config.total_timesteps // config.eval_every``.
+    * ``train(key, hparams=None) -> (state, metrics)``: ``init`` then
+      ``lax.scan`` of ``train_chunk`` over ``num_chunks``; metrics carry a
+      leading chunk axis. ``jax.jit(jax.vmap(trainer.train))(keys)`` trains
+      several seeds at once.
+    * ``act(state, obs) -> action``: the deterministic policy (mean action,
+      squashed to [-1, 1]) of a TrainState, for evaluation and checkpoints.
+"""
+
+ALGORITHMS = ("ppo", "sac", "trpo")
+
+
+def get_algorithm(name: str):
+    """Return the module implementing ``name`` (one of ALGORITHMS)."""
+    import importlib
+
+    if name not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; expected one of {ALGORITHMS}")
+    return importlib.import_module(f"temporl_jax.agents.{name}")
