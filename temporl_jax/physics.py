@@ -213,10 +213,15 @@ def _cubic_crossing(y, h):
     return u
 
 
+def _natural_index(model):
+    """Natural sample index of every slot of the (R, L) layout."""
+    return jnp.arange(model.m, dtype=jnp.int32).reshape(-1, model.r).T
+
+
 def _fwhm_from_layout(model: PulseModel, lay, peak):
     m = model.m
     h = peak / 2
-    n = jnp.arange(m, dtype=jnp.int32).reshape(-1, model.r).T  # natural index per slot
+    n = _natural_index(model)
     above = lay >= h
     first = jnp.min(jnp.where(above, n, m))
     last = jnp.max(jnp.where(above, n, -1))
@@ -237,12 +242,11 @@ def _fwhm_from_layout(model: PulseModel, lay, peak):
 
 def _l1_from_layout(model: PulseModel, lay_norm, argmax_natural):
     # Peak-on-peak: roll the profile so its argmax lands on the target's.
-    # Rolling the (precomputed, doubled) target the other way is equivalent
-    # and keeps the controlled profile in its FFT layout.
+    # Rolling the (precomputed, doubled) target the other way is equivalent:
+    # a contiguous dynamic slice instead of a gather over the profile.
     shift = jnp.mod(model.target_argmax - argmax_natural, model.m)
     tgt = jax.lax.dynamic_slice_in_dim(model.target_twice, shift, model.m)
-    tgt = tgt.reshape(-1, model.r).T
-    return jnp.sum(jnp.abs(lay_norm - tgt))
+    return jnp.sum(jnp.abs(_layout_to_natural(lay_norm) - tgt))
 
 
 @struct.dataclass
@@ -255,10 +259,10 @@ class PulseMetrics:
 
 def _metrics_from_layout(model, lay, with_l1=True, with_fwhm=True):
     flat = lay.reshape(-1)
-    k = jnp.argmax(flat)
-    peak = flat[k]
-    r_idx, l_idx = k // lay.shape[-1], k % lay.shape[-1]
-    argmax_natural = l_idx * model.r + r_idx
+    peak = jnp.max(flat)
+    # argmax as max + masked min: XLA's variadic argmax reduce is ~50x slower
+    # than a max on CPU. Ties resolve to the first sample in natural order.
+    argmax_natural = jnp.min(jnp.where(lay == peak, _natural_index(model), model.m))
     # Trapezoid of the normalised profile (per dt): sum minus half the ends.
     ends = _gather(lay, jnp.array([0, model.m - 1]))
     trapz = (jnp.sum(flat) - 0.5 * (ends[0] + ends[1])) / peak

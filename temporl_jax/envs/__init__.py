@@ -1,0 +1,30 @@
+"""Environments: the two TempoRL MDPs and small probe environments."""
+
+from .laser import (
+    FWHM_LIMIT,
+    L1_LIMIT,
+    NOT_TERMINATED,
+    LaserEnvParams,
+    LaserEnvState,
+    PhysicsInformedEnv,
+    ShapeMatchingEnv,
+    make_params,
+    ood_params,
+    peak_intensity_bonus,
+)
+from .probe import PointProbe, TimeLimitProbe
+
+__all__ = [
+    "FWHM_LIMIT",
+    "L1_LIMIT",
+    "NOT_TERMINATED",
+    "LaserEnvParams",
+    "LaserEnvState",
+    "PhysicsInformedEnv",
+    "ShapeMatchingEnv",
+    "PointProbe",
+    "TimeLimitProbe",
+    "make_params",
+    "ood_params",
+    "peak_intensity_bonus",
+]
