@@ -1,0 +1,484 @@
+"""Trust Region Policy Optimisation (Schulman et al., 2015), hand-written in JAX.
+
+One iteration (``_iteration``) is the sb3-contrib TRPO ``collect_rollouts`` +
+``train`` pair, written for ``jit(vmap(train))`` over seeds:
+
+1. Rollout: ``n_steps`` steps of ``num_envs`` auto-resetting environments with
+   a diagonal Gaussian policy pi(a|s) = N(mu_theta(s), diag(exp(log_std))^2);
+   the *unclipped* action is stored (its log-probability is the one the ratio
+   needs), the env sees ``clip(a, -1, 1)``.
+2. GAE(lambda) (Schulman et al., 2016), truncation done right:
+       delta_t = r_t + gamma * (1 - terminated_t) * V(s'_t) - V(s_t)
+       A_t     = delta_t + gamma * lambda * (1 - done_t) * A_{t+1}
+   with s'_t = info["final_observation"] (the real next state, not the reset
+   one), so a time limit bootstraps V(s'_t) and a failure does not.
+   ``bootstrap_truncation=False`` uses done_t for both (the paper's setup:
+   its done flags did not tell the time limit from failure).
+3. Natural-gradient policy step on the whole rollout (N samples):
+       L(theta)  = mean_i[ pi_theta(a_i|s_i) / pi_old(a_i|s_i) * A_i ]
+       KL(theta) = mean_i[ KL(pi_old(.|s_i) || pi_theta(.|s_i)) ]
+       g = grad L(theta_old),   F = hessian KL(theta_old) + damping * I
+       s = F^{-1} g             (conjugate gradient, cg_max_steps iterations)
+       beta = sqrt(2 * target_kl / (s^T F s))
+       theta = theta_old + 0.8^k * beta * s,  smallest k in [0, 10) with
+               KL(theta) <= target_kl and L(theta) > L(theta_old);
+               theta_old if no k qualifies.
+4. Value regression: ``n_critic_updates`` epochs of Adam on
+   mean((V(s_i) - R_i)^2) over shuffled minibatches, R_i = A_i + V_old(s_i).
+
+Everything is a fixed-shape ``lax.scan`` / ``fori_loop``: the CG loop always
+runs ``cg_max_steps`` iterations (converged iterations become no-ops) and the
+line search evaluates all ``line_search_max_iter`` candidates and picks one
+with ``jnp.where``, so vmapped seeds run the same program and the same key
+gives bit-identical results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.flatten_util import ravel_pytree
+
+from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate
+
+# sb3-contrib's conjugate_gradient_solver stops once |r|^2 < 1e-10; here the
+# remaining iterations become no-ops instead (fixed trip count under vmap).
+CG_RESIDUAL_TOL = 1e-10
+# Scale of the initial-state covariance for the out-of-distribution test
+# (Sigma_test = 50 Sigma, PHYSICS.md section 7).
+OOD_SIGMA_SCALE = 50.0
+
+
+@struct.dataclass
+class Config:
+    """TRPO hyperparameters; defaults are sb3-contrib ``TRPO`` defaults.
+
+    SB3 name (default) -> field here:
+
+    - ``n_steps`` (2048): steps per environment per rollout; a rollout is
+      ``n_steps * num_envs`` = 12288 transitions with the study's 6 envs.
+    - ``batch_size`` (128): critic minibatch size.
+    - ``gamma`` (0.99): discount (the study uses 0.7, 0.8, 0.9).
+    - ``cg_max_steps`` (15): conjugate-gradient iterations (fixed here).
+    - ``cg_damping`` (0.1): damping added to the Fisher, F + damping * I.
+    - ``line_search_shrinking_factor`` (0.8), ``line_search_max_iter`` (10).
+    - ``n_critic_updates`` (10): epochs of critic regression per rollout.
+    - ``gae_lambda`` (0.95), ``target_kl`` (0.01),
+      ``normalize_advantage`` (True).
+    - ``learning_rate``: critic Adam learning rate (eps 1e-5 like SB3's
+      ActorCriticPolicy). sb3-contrib's default is 1e-3; the paper states
+      Adam with lr 3e-4 for all its runs, so the default here is 3e-4.
+    - ``policy_kwargs``: MlpPolicy, separate actor and critic [64, 64] tanh,
+      orthogonal init (gains sqrt(2), 0.01 for the mean, 1 for the value),
+      state-independent ``log_std`` initialised to 0. No gSDE, no
+      sub-sampling (``sub_sampling_factor=1``).
+    - ``num_envs`` (6): the study's parallel environments.
+
+    Extras: ``bootstrap_truncation`` (True: bootstrap V(final_observation) at
+    the time limit; False reproduces done = terminated or truncated).
+
+    Evaluation chunks: the policy only changes once per rollout, so a chunk is
+    ``ceil(eval_every / rollout)`` rollouts (one rollout of 12288 steps for the
+    study's eval_every = 10k), and ``num_chunks = ceil(total_timesteps /
+    steps_per_chunk)``: like SB3's ``learn``, training stops at the first
+    rollout boundary at or past ``total_timesteps`` (700k -> 57 rollouts,
+    700,416 steps). ``env_steps`` in the metrics is the true count.
+    """
+
+    # static: shapes and loop lengths
+    total_timesteps: int = struct.field(pytree_node=False, default=700_000)
+    num_envs: int = struct.field(pytree_node=False, default=6)
+    n_steps: int = struct.field(pytree_node=False, default=2048)
+    batch_size: int = struct.field(pytree_node=False, default=128)
+    n_critic_updates: int = struct.field(pytree_node=False, default=10)
+    cg_max_steps: int = struct.field(pytree_node=False, default=15)
+    line_search_max_iter: int = struct.field(pytree_node=False, default=10)
+    normalize_advantage: bool = struct.field(pytree_node=False, default=True)
+    bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
+    hidden: tuple = struct.field(pytree_node=False, default=(64, 64))
+    activation: str = struct.field(pytree_node=False, default="tanh")
+    eval_every: int = struct.field(pytree_node=False, default=10_000)
+    eval_episodes: int = struct.field(pytree_node=False, default=25)
+    eval_ood: bool = struct.field(pytree_node=False, default=False)
+    # traced: vmappable hyperparameters (read from TrainState.hparams)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    target_kl: float = 0.01
+    cg_damping: float = 0.1
+    line_search_shrinking_factor: float = 0.8
+    learning_rate: float = 3e-4
+
+    @property
+    def rollout_steps(self) -> int:
+        return self.n_steps * self.num_envs
+
+    @property
+    def iterations_per_chunk(self) -> int:
+        return max(1, math.ceil(self.eval_every / self.rollout_steps))
+
+    @property
+    def steps_per_chunk(self) -> int:
+        return self.iterations_per_chunk * self.rollout_steps
+
+    @property
+    def num_chunks(self) -> int:
+        return max(1, math.ceil(self.total_timesteps / self.steps_per_chunk))
+
+    def hparams(self) -> dict:
+        """The traced hyperparameters (every non-static field) as float32."""
+        return {
+            f.name: jnp.asarray(getattr(self, f.name), jnp.float32)
+            for f in dataclasses.fields(self)
+            if f.metadata.get("pytree_node", True)
+        }
+
+    def validate(self) -> None:
+        for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_critic_updates",
+                     "cg_max_steps", "line_search_max_iter", "eval_every", "eval_episodes"):
+            check_positive(name, getattr(self, name), integer=True)
+        for name in ("normalize_advantage", "bootstrap_truncation", "eval_ood"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if self.rollout_steps % self.batch_size:
+            raise ValueError(
+                f"batch_size={self.batch_size} must divide the rollout size n_steps * num_envs = "
+                f"{self.n_steps} * {self.num_envs} = {self.rollout_steps}"
+            )
+        hidden = tuple(self.hidden)
+        if not hidden or not all(isinstance(h, (int, np.integer)) and h > 0 for h in hidden):
+            raise ValueError(f"hidden must be a non-empty tuple of positive ints, got {self.hidden!r}")
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"activation must be 'tanh' or 'relu', got {self.activation!r}")
+        check_gamma(self.gamma)
+        check_positive("gae_lambda", self.gae_lambda, allow_zero=True)
+        if self.gae_lambda > 1.0:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        check_positive("target_kl", self.target_kl)
+        check_positive("cg_damping", self.cg_damping, allow_zero=True)
+        check_positive("line_search_shrinking_factor", self.line_search_shrinking_factor)
+        if not self.line_search_shrinking_factor < 1.0:
+            raise ValueError(
+                "line_search_shrinking_factor must be in (0, 1), got "
+                f"{self.line_search_shrinking_factor!r}"
+            )
+        check_positive("learning_rate", self.learning_rate)
+
+
+@struct.dataclass
+class TrainState:
+    actor_params: Any
+    critic_params: Any
+    critic_opt_state: Any
+    env_state: Any
+    obs: jax.Array  # (num_envs, obs_dim)
+    key: jax.Array  # typed key
+    env_steps: jax.Array  # int32, per seed, all envs together
+    hparams: dict
+
+
+class Trainer(NamedTuple):
+    init: Callable
+    train_chunk: Callable
+    num_chunks: int
+    train: Callable
+    act: Callable
+
+
+class GaussianActor(nn.Module):
+    """mu_theta(s) from an MLP, a state-independent log_std (SB3 DiagGaussian)."""
+
+    action_dim: int
+    hidden: Sequence[int] = (64, 64)
+    activation: str = "tanh"
+
+    @nn.compact
+    def __call__(self, obs):
+        mean = MLP(tuple(self.hidden), self.action_dim, self.activation, out_scale=0.01)(obs)
+        log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
+def gaussian_log_prob(action, mean, log_std):
+    z = (action - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
+
+
+def gaussian_kl(mean_p, log_std_p, mean_q, log_std_q):
+    """KL(p || q) of diagonal Gaussians, summed over action dimensions."""
+    var_ratio = jnp.exp(2.0 * (log_std_p - log_std_q))
+    mahal = ((mean_p - mean_q) * jnp.exp(-log_std_q)) ** 2
+    return jnp.sum(log_std_q - log_std_p + 0.5 * (var_ratio + mahal) - 0.5, axis=-1)
+
+
+# ---------------------------------------------------------------- natural gradient
+def fisher_vector_product(kl_fn: Callable, theta, v, damping):
+    """(F + damping I) v with F = hessian of kl_fn at theta (forward-over-reverse).
+
+    At theta_old the Hessian of KL(pi_old || pi_theta) is the Fisher
+    information; jvp-of-grad costs about one extra backward pass and never
+    materialises the matrix.
+    """
+    return jax.jvp(jax.grad(kl_fn), (theta,), (v,))[1] + damping * v
+
+
+def conjugate_gradient(matvec: Callable, b, num_iters: int, residual_tol: float = CG_RESIDUAL_TOL):
+    """Approximately solve A x = b (A symmetric positive definite), x0 = 0.
+
+    Exactly ``num_iters`` iterations of ``lax.fori_loop``; once |r|^2 drops
+    below ``residual_tol`` the remaining iterations leave the carry unchanged.
+    Returns (x, A x); A x = sum_i alpha_i A p_i is accumulated on the way, so
+    the TRPO step size needs no extra Fisher-vector product.
+    """
+
+    def body(_, carry):
+        x, ax, r, p, rr = carry
+        active = rr > residual_tol
+        ap = matvec(p)
+        alpha = jnp.where(active, rr / jnp.where(active, jnp.vdot(p, ap), 1.0), 0.0)
+        x = x + alpha * p
+        ax = ax + alpha * ap
+        r = r - alpha * ap
+        rr_new = jnp.vdot(r, r)
+        beta = rr_new / jnp.where(active, rr, 1.0)
+        p = jnp.where(active, r + beta * p, p)
+        return x, ax, r, p, jnp.where(active, rr_new, rr)
+
+    zeros = jnp.zeros_like(b)
+    x, ax, *_ = jax.lax.fori_loop(0, num_iters, body, (zeros, zeros, b, b, jnp.vdot(b, b)))
+    return x, ax
+
+
+def trpo_policy_step(actor_apply: Callable, actor_params, obs, actions, old_log_prob, advantages,
+                     target_kl, cg_damping, shrinking_factor, *, cg_iters: int, line_search_iters: int):
+    """One TRPO update of the actor on a batch; returns (new_params, diagnostics).
+
+    ``advantages`` are used as given (normalise them before calling).
+    """
+    theta_old, unravel = ravel_pytree(actor_params)
+    mean_old, log_std_old = jax.lax.stop_gradient(actor_apply(actor_params, obs))
+
+    def surrogate_and_kl(theta):
+        mean, log_std = actor_apply(unravel(theta), obs)
+        ratio = jnp.exp(gaussian_log_prob(actions, mean, log_std) - old_log_prob)
+        surrogate = jnp.mean(ratio * advantages)  # L(theta)
+        kl = jnp.mean(gaussian_kl(mean_old, log_std_old, mean, log_std))  # KL(pi_old || pi_theta)
+        return surrogate, kl
+
+    surrogate_fn = lambda th: surrogate_and_kl(th)[0]
+    kl_fn = lambda th: surrogate_and_kl(th)[1]
+
+    surrogate_old, g = jax.value_and_grad(surrogate_fn)(theta_old)
+    fvp = lambda v: fisher_vector_product(kl_fn, theta_old, v, cg_damping)
+    direction, f_direction = conjugate_gradient(fvp, g, cg_iters)  # s = F^-1 g, F s
+    sFs = jnp.vdot(direction, f_direction)
+    # beta = sqrt(2 delta / s^T F s): the largest step whose quadratic KL model is delta;
+    # a zero gradient gives s = 0, sFs = 0 and no candidate improves, so theta stays.
+    full_step = jnp.sqrt(2.0 * target_kl / jnp.maximum(sFs, 1e-30)) * direction
+
+    coeffs = shrinking_factor ** jnp.arange(line_search_iters, dtype=jnp.float32)
+    cand_surr, cand_kl = jax.vmap(lambda c: surrogate_and_kl(theta_old + c * full_step))(coeffs)
+    ok = (cand_kl <= target_kl) & (cand_surr > surrogate_old) & jnp.isfinite(cand_surr) & jnp.isfinite(cand_kl)
+    first = jnp.argmax(ok)  # the largest accepted step (backtracking order)
+    accepted = jnp.any(ok)
+    theta_new = jnp.where(accepted, theta_old + coeffs[first] * full_step, theta_old)
+    diagnostics = {
+        "kl": jnp.where(accepted, cand_kl[first], 0.0),
+        "surrogate_gain": jnp.where(accepted, cand_surr[first] - surrogate_old, 0.0),
+        "line_search_accepted": accepted.astype(jnp.float32),
+        "step_coef": jnp.where(accepted, coeffs[first], 0.0),
+    }
+    return unravel(theta_new), diagnostics
+
+
+# ---------------------------------------------------------------- advantages
+def gae(rewards, values, next_values, terminated, truncated, gamma, gae_lambda, bootstrap_truncation=True):
+    """GAE(lambda) over a (time, env) rollout; returns (advantages, returns).
+
+    ``next_values`` = V(info["final_observation"]): the true next state even
+    when the env auto-reset. The recursion is cut at every episode end; the
+    bootstrap term survives at a time limit only if ``bootstrap_truncation``.
+    """
+    done = jnp.logical_or(terminated, truncated)
+    no_value_after = terminated if bootstrap_truncation else done
+    deltas = rewards + gamma * jnp.where(no_value_after, 0.0, next_values) - values
+    decay = jnp.where(done, 0.0, gamma * gae_lambda)
+
+    def backward(next_adv, x):
+        delta, d = x
+        adv = delta + d * next_adv
+        return adv, adv
+
+    _, adv = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, decay), reverse=True)
+    return adv, adv + values
+
+
+# ---------------------------------------------------------------- training loop
+def _ensure_typed_key(key):
+    if not jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key):
+        key = jax.random.wrap_key_data(key)
+    return key
+
+
+def _ood_env_params(env_params):
+    """env_params with the initial covariance scaled by 50 (Sigma_test = 50 Sigma)."""
+    for name in ("init_var", "init_sigma", "sigma", "init_cov"):
+        if hasattr(env_params, name):
+            return env_params.replace(**{name: getattr(env_params, name) * OOD_SIGMA_SCALE})
+    raise ValueError(
+        "eval_ood=True needs env_params with an initial-covariance field "
+        f"(one of init_var, init_sigma, sigma, init_cov); {type(env_params).__name__} has none"
+    )
+
+
+def make_train(config: Config, env, env_params) -> Trainer:
+    config.validate()
+    obs_shape = env.observation_space(env_params).shape
+    action_dim = env.action_space(env_params).shape[0]
+    actor = GaussianActor(action_dim, tuple(config.hidden), config.activation)
+    critic = MLP(tuple(config.hidden), 1, config.activation, out_scale=1.0)
+    ood_params = _ood_env_params(env_params) if config.eval_ood else None
+    num_envs, n_steps = config.num_envs, config.n_steps
+    n_minibatches = config.rollout_steps // config.batch_size
+
+    def value(params, obs):
+        return critic.apply(params, obs)[..., 0]
+
+    def make_critic_tx(hp):  # built from the traced lr so vmapping over it needs no recompile
+        return optax.adam(hp["learning_rate"], eps=1e-5)
+
+    def init(key, hparams=None) -> TrainState:
+        hp = config.hparams()
+        if hparams is not None:
+            hp.update(hparams)
+        hp = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hp)
+        key = _ensure_typed_key(key)
+        key, k_actor, k_critic, k_env = jax.random.split(key, 4)
+        dummy = jnp.zeros(obs_shape, jnp.float32)
+        actor_params = actor.init(k_actor, dummy)
+        critic_params = critic.init(k_critic, dummy)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(k_env, num_envs), env_params
+        )
+        return TrainState(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            critic_opt_state=make_critic_tx(hp).init(critic_params),
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            env_steps=jnp.zeros((), jnp.int32),
+            hparams=hp,
+        )
+
+    def rollout(state: TrainState, key):
+        def step(carry, k):
+            env_state, obs = carry
+            k_act, k_env = jax.random.split(k)
+            mean, log_std = actor.apply(state.actor_params, obs)
+            action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
+            log_prob = gaussian_log_prob(action, mean, log_std)
+            next_obs, env_state, reward, terminated, truncated, info = jax.vmap(
+                env.step, in_axes=(0, 0, 0, None)
+            )(jax.random.split(k_env, num_envs), env_state, jnp.clip(action, -1.0, 1.0), env_params)
+            transition = dict(
+                obs=obs, action=action, log_prob=log_prob,
+                reward=reward.astype(jnp.float32),
+                terminated=terminated.astype(bool),
+                truncated=truncated.astype(bool),
+                final_obs=info["final_observation"],
+            )
+            return (env_state, next_obs), transition
+
+        (env_state, obs), batch = jax.lax.scan(
+            step, (state.env_state, state.obs), jax.random.split(key, n_steps)
+        )
+        return env_state, obs, batch  # batch leaves: (n_steps, num_envs, ...)
+
+    def critic_update(params, opt_state, obs, returns, hp, key):
+        tx = make_critic_tx(hp)
+
+        def loss_fn(p, o, ret):
+            return jnp.mean((value(p, o) - ret) ** 2)
+
+        def minibatch(carry, idx):
+            p, s = carry
+            loss, grads = jax.value_and_grad(loss_fn)(p, obs[idx], returns[idx])
+            updates, s = tx.update(grads, s, p)
+            return (optax.apply_updates(p, updates), s), loss
+
+        def epoch(carry, k):
+            # shuffle by argsort of random bits (a uniform permutation up to rare ties; far
+            # cheaper to compile than random.permutation's repeated sorts)
+            perm = jnp.argsort(jax.random.bits(k, (config.rollout_steps,)))
+            return jax.lax.scan(minibatch, carry, perm.reshape(n_minibatches, config.batch_size))
+
+        (params, opt_state), losses = jax.lax.scan(
+            epoch, (params, opt_state), jax.random.split(key, config.n_critic_updates)
+        )
+        return params, opt_state, losses.mean()
+
+    def iteration(state: TrainState, _):
+        hp = state.hparams
+        key, k_roll, k_critic = jax.random.split(state.key, 3)
+        env_state, obs, batch = rollout(state, k_roll)
+
+        values = value(state.critic_params, batch["obs"])
+        next_values = value(state.critic_params, batch["final_obs"])
+        advantages, returns = gae(
+            batch["reward"], values, next_values, batch["terminated"], batch["truncated"],
+            hp["gamma"], hp["gae_lambda"], config.bootstrap_truncation,
+        )
+
+        flat = lambda x: x.reshape((config.rollout_steps,) + x.shape[2:])
+        b_obs, b_act, b_logp = flat(batch["obs"]), flat(batch["action"]), flat(batch["log_prob"])
+        b_adv, b_ret = flat(advantages), flat(returns)
+        if config.normalize_advantage:
+            b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)
+
+        actor_params, diag = trpo_policy_step(
+            actor.apply, state.actor_params, b_obs, b_act, b_logp, b_adv,
+            hp["target_kl"], hp["cg_damping"], hp["line_search_shrinking_factor"],
+            cg_iters=config.cg_max_steps, line_search_iters=config.line_search_max_iter,
+        )
+        critic_params, opt_state, value_loss = critic_update(
+            state.critic_params, state.critic_opt_state, b_obs, b_ret, hp, k_critic
+        )
+        diag = dict(diag, value_loss=value_loss, train_reward=batch["reward"].mean(),
+                    policy_std=jnp.exp(actor_params["params"]["log_std"]).mean())
+        state = state.replace(
+            actor_params=actor_params, critic_params=critic_params, critic_opt_state=opt_state,
+            env_state=env_state, obs=obs, key=key,
+            env_steps=state.env_steps + config.rollout_steps,
+        )
+        return state, diag
+
+    def act(state: TrainState, obs):
+        mean, _ = actor.apply(state.actor_params, obs)
+        return jnp.clip(mean, -1.0, 1.0)
+
+    def train_chunk(state: TrainState):
+        state, diag = jax.lax.scan(iteration, state, None, length=config.iterations_per_chunk)
+        key, k_eval, k_ood = jax.random.split(state.key, 3)
+        state = state.replace(key=key)
+        policy = lambda o: act(state, o)
+        metrics = evaluate(env, env_params, policy, k_eval, config.eval_episodes)
+        if config.eval_ood:
+            ood = evaluate(env, ood_params, policy, k_ood, config.eval_episodes)
+            metrics.update({f"ood_{k}": v for k, v in ood.items()})
+        metrics["env_steps"] = state.env_steps
+        metrics.update({k: v.mean() for k, v in diag.items()})
+        return state, metrics
+
+    def train(key, hparams=None):
+        state = init(key, hparams)
+        return jax.lax.scan(lambda s, _: train_chunk(s), state, None, length=config.num_chunks)
+
+    return Trainer(init=init, train_chunk=train_chunk, num_chunks=config.num_chunks, train=train, act=act)
