@@ -1,0 +1,447 @@
+"""Proximal Policy Optimisation (Schulman et al., 2017), Stable-Baselines3 flavour.
+
+One file, PureJaxRL structure: a rollout of ``n_steps`` steps in ``num_envs``
+parallel environments is a ``lax.scan``; GAE is a reverse ``lax.scan``; the
+update is ``n_epochs`` scans over shuffled minibatches; ``train`` scans
+``train_chunk`` so ``jax.jit(jax.vmap(trainer.train))(keys)`` trains several
+seeds (or hyperparameters: every numeric hyperparameter is read from
+``state.hparams``) in one compiled program.
+
+The defaults reproduce SB3's ``PPO("MlpPolicy", env)`` (what the paper ran):
+
+    pi(a|s) = N(mu_theta(s), diag(exp(log_std))^2),   log_std state-independent
+    r_t(theta) = pi_theta(a_t|s_t) / pi_old(a_t|s_t)
+    L_clip = E[min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t)]
+    L = -L_clip + vf_coef * E[(V(s_t) - R_t)^2] - ent_coef * E[H(pi(.|s_t))]
+
+with GAE(lambda) advantages
+
+    delta_t = r_t + gamma (1 - d_t) V(s_{t+1}) - V(s_t)
+    A_t     = delta_t + gamma lambda (1 - d_t) A_{t+1},     R_t = A_t + V(s_t)
+
+Time limits (the laser MDPs only end by a time limit unless the pulse
+breaks) are handled as in modern SB3: at a step that is truncated but not
+terminated the episode boundary still cuts the GAE recursion (d_t = 1), but
+the reward is augmented by gamma V(s_final) (``info["final_observation"]``,
+the real next state that gymnax's auto-reset replaced), so the value target
+is the infinite-horizon one. ``bootstrap_truncation=False`` treats the time
+limit as a failure (d_t = terminated or truncated, no bootstrap), which is
+what the paper's SB3 setup did.
+
+Chunking: a rollout is ``n_steps * num_envs`` environment steps (12288 with
+the defaults) and cannot be split, so ``train_chunk`` runs
+``ceil(eval_every / rollout)`` whole rollouts (the fewest covering
+``eval_every``) and then evaluates; ``num_chunks = ceil(total_timesteps /
+steps_per_chunk)``, so training stops at the first rollout boundary at or
+beyond ``total_timesteps``, as SB3's ``learn`` does (700k -> 57 rollouts,
+700,416 steps). ``metrics["env_steps"]`` reports the true cumulative count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from temporl_jax.agents import normalize as rms_lib
+from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def _static(default):
+    return struct.field(pytree_node=False, default=default)
+
+
+@struct.dataclass
+class Config:
+    """PPO configuration; defaults are SB3 ``PPO`` defaults (SB3 names in brackets).
+
+    Static (shapes / loop lengths / switches):
+      total_timesteps   700_000   env steps per seed (paper budget) [learn(total_timesteps)]
+      num_envs          6         parallel envs; the published runs used 6 [n_envs]
+      n_steps           2048      steps per env per rollout [n_steps]
+      batch_size        64        minibatch size; must divide n_steps*num_envs [batch_size]
+      n_epochs          10        passes over each rollout [n_epochs]
+      eval_every        10_000    env steps between evaluations (rounded up to whole
+                                  rollouts, see the module docstring) [EvalCallback eval_freq]
+      eval_episodes     25        deterministic evaluation episodes [n_eval_episodes]
+      eval_ood          False     also evaluate from Sigma_test = 50 Sigma (``ood_*`` metrics)
+      hidden            (64, 64)  tanh MLP, separate actor and critic [net_arch=dict(pi=.., vf=..)]
+      bootstrap_truncation True   V(final obs) at time limits; False = paper's done flags
+      clip_value_loss   False     SB3 clip_range_vf=None (unclipped value loss)
+      normalize_advantage True    per minibatch [normalize_advantage]
+      normalize_obs     False     VecNormalize(norm_obs); the paper used none
+      normalize_reward  False     VecNormalize(norm_reward): reward / std(discounted return)
+
+    Traced (``hparams()``, vmappable):
+      learning_rate 3e-4 [learning_rate, constant]; gamma 0.99 [gamma] (the study
+      uses 0.7-0.9); gae_lambda 0.95 [gae_lambda]; clip_range 0.2 [clip_range];
+      clip_range_vf 0.2 (used only with clip_value_loss) [clip_range_vf];
+      ent_coef 0.0 [ent_coef]; vf_coef 0.5 [vf_coef]; max_grad_norm 0.5
+      [max_grad_norm]; log_std_init 0.0 [policy_kwargs log_std_init]; adam_eps 1e-5
+      (SB3 sets torch Adam eps=1e-5 for on-policy policies); clip_obs 10.0,
+      clip_reward 10.0 [VecNormalize clip_obs, clip_reward].
+    """
+
+    total_timesteps: int = _static(700_000)
+    num_envs: int = _static(6)
+    n_steps: int = _static(2048)
+    batch_size: int = _static(64)
+    n_epochs: int = _static(10)
+    eval_every: int = _static(10_000)
+    eval_episodes: int = _static(25)
+    eval_ood: bool = _static(False)
+    hidden: tuple = _static((64, 64))
+    bootstrap_truncation: bool = _static(True)
+    clip_value_loss: bool = _static(False)
+    normalize_advantage: bool = _static(True)
+    normalize_obs: bool = _static(False)
+    normalize_reward: bool = _static(False)
+
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    clip_range_vf: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    log_std_init: float = 0.0
+    adam_eps: float = 1e-5
+    clip_obs: float = 10.0
+    clip_reward: float = 10.0
+
+    # -- derived sizes -------------------------------------------------------
+    @property
+    def rollout_size(self) -> int:
+        return self.n_steps * self.num_envs
+
+    @property
+    def num_minibatches(self) -> int:
+        return self.rollout_size // self.batch_size
+
+    @property
+    def rollouts_per_chunk(self) -> int:
+        return -(-self.eval_every // self.rollout_size)
+
+    @property
+    def steps_per_chunk(self) -> int:
+        return self.rollouts_per_chunk * self.rollout_size
+
+    @property
+    def num_chunks(self) -> int:
+        return -(-self.total_timesteps // self.steps_per_chunk)
+
+    def hparams(self) -> dict:
+        """The traced hyperparameters (every non-static field) as float32 scalars."""
+        return {
+            f.name: jnp.asarray(getattr(self, f.name), jnp.float32)
+            for f in dataclasses.fields(self)
+            if f.metadata.get("pytree_node", True)
+        }
+
+    def validate(self) -> "Config":
+        for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs",
+                     "eval_every", "eval_episodes"):
+            check_positive(name, getattr(self, name), integer=True)
+        if self.rollout_size % self.batch_size:
+            raise ValueError(
+                f"batch_size={self.batch_size} must divide the rollout size "
+                f"n_steps * num_envs = {self.n_steps} * {self.num_envs} = {self.rollout_size}"
+            )
+        if self.normalize_advantage and self.batch_size < 2:
+            raise ValueError(
+                f"batch_size must be >= 2 with normalize_advantage=True, got {self.batch_size}"
+            )
+        if (not isinstance(self.hidden, (tuple, list)) or len(self.hidden) == 0
+                or not all(isinstance(h, (int, np.integer)) and h > 0 for h in self.hidden)):
+            raise ValueError(f"hidden must be a non-empty tuple of positive ints, got {self.hidden!r}")
+        for name in ("eval_ood", "bootstrap_truncation", "clip_value_loss",
+                     "normalize_advantage", "normalize_obs", "normalize_reward"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        for name in ("learning_rate", "clip_range", "clip_range_vf", "max_grad_norm",
+                     "adam_eps", "clip_obs", "clip_reward"):
+            check_positive(name, getattr(self, name))
+        for name in ("ent_coef", "vf_coef"):
+            check_positive(name, getattr(self, name), allow_zero=True)
+        check_gamma(self.gamma)
+        check_positive("gae_lambda", self.gae_lambda, allow_zero=True)
+        if self.gae_lambda > 1.0:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        if isinstance(self.log_std_init, bool) or not np.isfinite(self.log_std_init):
+            raise ValueError(f"log_std_init must be a finite number, got {self.log_std_init!r}")
+        return self
+
+
+class TrainState(struct.PyTreeNode):
+    params: Any  # {"actor": ..., "critic": ..., "log_std": (act_dim,)}
+    opt_state: Any
+    env_state: Any  # batched over num_envs
+    obs: jax.Array  # raw (unnormalised) current observations, (num_envs, obs_dim)
+    obs_rms: rms_lib.RunningMeanStd
+    ret_rms: rms_lib.RunningMeanStd  # std of the discounted return, for reward scaling
+    ret: jax.Array  # (num_envs,) running discounted return feeding ret_rms
+    key: jax.Array
+    env_steps: jax.Array  # int32, cumulative per seed
+    hparams: dict
+
+
+class Transition(NamedTuple):
+    obs: jax.Array  # network input (normalised if normalize_obs)
+    action: jax.Array  # unclipped Gaussian sample (what log_prob refers to)
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array  # scaled reward (+ gamma V(final obs) at time limits)
+    done: jax.Array  # episode boundary: cuts the GAE recursion
+    raw_reward: jax.Array
+
+
+class Trainer(NamedTuple):
+    init: Callable
+    train_chunk: Callable
+    num_chunks: int
+    train: Callable
+    act: Callable
+
+
+def gaussian_log_prob(action, mean, log_std):
+    """log N(action; mean, exp(log_std)^2), summed over action dimensions."""
+    z = (action - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
+
+
+def gaussian_entropy(log_std):
+    return jnp.sum(log_std + 0.5 * (1.0 + _LOG_2PI), axis=-1)
+
+
+def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
+    """GAE(lambda) over a (T, ...) trajectory by a reverse scan.
+
+    ``dones[t]`` marks that the episode ended at transition t, so neither
+    V(s_{t+1}) nor A_{t+1} (which belong to the next episode) leak into A_t.
+    ``last_value`` is V of the observation after the last step. Returns
+    (advantages, returns = advantages + values), like SB3's RolloutBuffer.
+    """
+
+    def body(carry, x):
+        adv_next, value_next = carry
+        reward, value, done = x
+        nonterminal = 1.0 - done.astype(jnp.float32)
+        delta = reward + gamma * value_next * nonterminal - value
+        adv = delta + gamma * gae_lambda * nonterminal * adv_next
+        return (adv, value), adv
+
+    init = (jnp.zeros_like(last_value), last_value)
+    _, advantages = jax.lax.scan(body, init, (rewards, values, dones), reverse=True)
+    return advantages, advantages + values
+
+
+def _ood_env_params(env_params):
+    """Initial-state covariance Sigma_test = 50 Sigma (PHYSICS.md section 7)."""
+    for field in ("init_variance", "init_var", "init_sigma", "sigma0", "sigma"):
+        if hasattr(env_params, field):
+            return env_params.replace(**{field: getattr(env_params, field) * 50.0})
+    raise ValueError(
+        f"eval_ood=True needs env params with an initial-variance field; "
+        f"{type(env_params).__name__} has none"
+    )
+
+
+def make_train(config: Config, env, env_params) -> Trainer:
+    config.validate()
+    obs_dim = int(np.prod(env.observation_space(env_params).shape))
+    act_dim = int(np.prod(env.action_space(env_params).shape))
+    num_envs, n_steps = config.num_envs, config.n_steps
+    actor = MLP(hidden=tuple(config.hidden), out=act_dim, activation="tanh", out_scale=0.01)
+    critic = MLP(hidden=tuple(config.hidden), out=1, activation="tanh", out_scale=1.0)
+    ood_params = _ood_env_params(env_params) if config.eval_ood else None
+
+    def make_optimizer(hp):
+        # Built from the traced hparams at every use: vmapping over learning
+        # rates needs no recompilation, and the state layout is the same.
+        return optax.chain(
+            optax.clip_by_global_norm(hp["max_grad_norm"]),
+            optax.adam(hp["learning_rate"], eps=hp["adam_eps"]),
+        )
+
+    def value_fn(params, x):
+        return critic.apply(params["critic"], x)[..., 0]
+
+    def obs_input(state_like_rms, obs, hp):
+        if not config.normalize_obs:
+            return obs
+        return rms_lib.normalize(state_like_rms, obs, hp["clip_obs"])
+
+    env_step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    env_reset = jax.vmap(env.reset, in_axes=(0, None))
+
+    # -- init ------------------------------------------------------------------
+    def init(key, hparams=None) -> TrainState:
+        hp = config.hparams() if hparams is None else hparams
+        key, k_actor, k_critic, k_reset = jax.random.split(key, 4)
+        dummy = jnp.zeros((1, obs_dim), jnp.float32)
+        params = {
+            "actor": actor.init(k_actor, dummy),
+            "critic": critic.init(k_critic, dummy),
+            "log_std": jnp.full((act_dim,), 1.0, jnp.float32) * hp["log_std_init"],
+        }
+        obs, env_state = env_reset(jax.random.split(k_reset, num_envs), env_params)
+        obs_rms = rms_lib.init((obs_dim,))
+        if config.normalize_obs:  # VecNormalize also counts the reset observations
+            obs_rms = rms_lib.update(obs_rms, obs)
+        return TrainState(
+            params=params,
+            opt_state=make_optimizer(hp).init(params),
+            env_state=env_state,
+            obs=obs,
+            obs_rms=obs_rms,
+            ret_rms=rms_lib.init(()),
+            ret=jnp.zeros((num_envs,), jnp.float32),
+            key=key,
+            env_steps=jnp.zeros((), jnp.int32),
+            hparams=hp,
+        )
+
+    # -- rollout -----------------------------------------------------------------
+    def rollout_step(state: TrainState, _):
+        hp = state.hparams
+        key, k_act, k_env = jax.random.split(state.key, 3)
+        x = obs_input(state.obs_rms, state.obs, hp)
+        mean = actor.apply(state.params["actor"], x)
+        log_std = state.params["log_std"]
+        value = value_fn(state.params, x)
+        action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
+        log_prob = gaussian_log_prob(action, mean, log_std)
+        # SB3 clips the sample for the env but keeps it unclipped in the buffer.
+        env_action = jnp.clip(action, -1.0, 1.0)
+        next_obs, env_state, reward, terminated, truncated, info = env_step(
+            jax.random.split(k_env, num_envs), state.env_state, env_action, env_params
+        )
+        done = terminated | truncated
+        obs_rms, ret_rms, ret = state.obs_rms, state.ret_rms, state.ret
+        if config.normalize_obs:
+            obs_rms = rms_lib.update(obs_rms, next_obs)
+        scaled = reward
+        if config.normalize_reward:
+            # VecNormalize: scale by the std of the running discounted return.
+            ret = ret * hp["gamma"] + reward
+            ret_rms = rms_lib.update(ret_rms, ret)
+            scaled = rms_lib.scale(ret_rms, reward, hp["clip_reward"])
+            ret = jnp.where(done, 0.0, ret)
+        if config.bootstrap_truncation:
+            # Time limit, not failure: the return continues past the cut, so
+            # fold gamma V(s_final) into the reward (d_t = 1 still stops GAE).
+            time_limit = truncated & ~terminated
+            v_final = value_fn(state.params, obs_input(obs_rms, info["final_observation"], hp))
+            scaled = scaled + hp["gamma"] * v_final * time_limit.astype(jnp.float32)
+        transition = Transition(x, action, log_prob, value, scaled, done, reward)
+        state = state.replace(
+            env_state=env_state, obs=next_obs, obs_rms=obs_rms, ret_rms=ret_rms, ret=ret,
+            key=key, env_steps=state.env_steps + num_envs,
+        )
+        return state, transition
+
+    # -- update ------------------------------------------------------------------
+    def loss_fn(params, mb, hp):
+        mean = actor.apply(params["actor"], mb["obs"])
+        log_std = params["log_std"]
+        log_prob = gaussian_log_prob(mb["action"], mean, log_std)
+        value = value_fn(params, mb["obs"])
+        adv = mb["advantage"]
+        if config.normalize_advantage:  # torch .std() is the unbiased one
+            adv = (adv - adv.mean()) / (jnp.std(adv, ddof=1) + 1e-8)
+        log_ratio = log_prob - mb["log_prob"]
+        ratio = jnp.exp(log_ratio)
+        eps = hp["clip_range"]
+        pg_loss = -jnp.mean(jnp.minimum(adv * ratio, adv * jnp.clip(ratio, 1.0 - eps, 1.0 + eps)))
+        if config.clip_value_loss:
+            # SB3 form: clip the prediction around the old value (no max with
+            # the unclipped loss, unlike OpenAI baselines).
+            value = mb["value"] + jnp.clip(value - mb["value"], -hp["clip_range_vf"], hp["clip_range_vf"])
+        v_loss = jnp.mean((mb["return"] - value) ** 2)
+        entropy = jnp.mean(gaussian_entropy(log_std))
+        loss = pg_loss + hp["vf_coef"] * v_loss - hp["ent_coef"] * entropy
+        diag = {
+            "pg_loss": pg_loss,
+            "v_loss": v_loss,
+            "entropy": entropy,
+            "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+            "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > eps).astype(jnp.float32)),
+        }
+        return loss, diag
+
+    def update_minibatch(carry, mb):
+        params, opt_state, hp = carry
+        grads, diag = jax.grad(loss_fn, has_aux=True)(params, mb, hp)
+        updates, opt_state = make_optimizer(hp).update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        return (params, opt_state, hp), diag
+
+    def update_epoch(carry, key, batch):
+        perm = jax.random.permutation(key, config.rollout_size)
+        mbs = jax.tree.map(
+            lambda x: x[perm].reshape((config.num_minibatches, config.batch_size) + x.shape[1:]), batch
+        )
+        return jax.lax.scan(update_minibatch, carry, mbs)
+
+    def rollout_and_update(state: TrainState, _):
+        hp = state.hparams
+        state, traj = jax.lax.scan(rollout_step, state, None, length=n_steps)
+        last_value = value_fn(state.params, obs_input(state.obs_rms, state.obs, hp))
+        advantages, returns = compute_gae(
+            traj.reward, traj.value, traj.done, last_value, hp["gamma"], hp["gae_lambda"]
+        )
+        flat = lambda x: x.reshape((config.rollout_size,) + x.shape[2:])
+        batch = {
+            "obs": flat(traj.obs), "action": flat(traj.action), "log_prob": flat(traj.log_prob),
+            "value": flat(traj.value), "advantage": flat(advantages), "return": flat(returns),
+        }
+        key, k_perm = jax.random.split(state.key)
+        (params, opt_state, _), diag = jax.lax.scan(
+            lambda c, k: update_epoch(c, k, batch),
+            (state.params, state.opt_state, hp),
+            jax.random.split(k_perm, config.n_epochs),
+        )
+        diag = jax.tree.map(jnp.mean, diag)
+        y, v = batch["return"], batch["value"]
+        diag["explained_variance"] = 1.0 - jnp.var(y - v) / (jnp.var(y) + 1e-8)
+        diag["std"] = jnp.mean(jnp.exp(params["log_std"]))
+        diag["train_reward"] = jnp.mean(traj.raw_reward)
+        diag["train_episodes"] = jnp.sum(traj.done.astype(jnp.float32))
+        return state.replace(params=params, opt_state=opt_state, key=key), diag
+
+    # -- public API ----------------------------------------------------------------
+    def act(state: TrainState, obs):
+        """Deterministic action: clip(mean, -1, 1), as SB3's predict(deterministic=True)."""
+        x = obs_input(state.obs_rms, obs, state.hparams)
+        return jnp.clip(actor.apply(state.params["actor"], x), -1.0, 1.0)
+
+    def train_chunk(state: TrainState):
+        state, diag = jax.lax.scan(rollout_and_update, state, None, length=config.rollouts_per_chunk)
+        diag = jax.tree.map(jnp.mean, diag)
+        diag["train_episodes"] = diag["train_episodes"] * config.rollouts_per_chunk
+        key, k_eval, k_ood = jax.random.split(state.key, 3)
+        state = state.replace(key=key)
+        policy = lambda obs: act(state, obs)
+        metrics = dict(evaluate(env, env_params, policy, k_eval, config.eval_episodes))
+        if config.eval_ood:
+            ood = evaluate(env, ood_params, policy, k_ood, config.eval_episodes)
+            metrics.update({f"ood_{k}": v for k, v in ood.items()})
+        metrics["env_steps"] = state.env_steps
+        metrics.update(diag)
+        return state, metrics
+
+    def train(key, hparams=None):
+        state = init(key, hparams)
+        return jax.lax.scan(lambda s, _: train_chunk(s), state, None, length=config.num_chunks)
+
+    return Trainer(init=init, train_chunk=train_chunk, num_chunks=config.num_chunks, train=train, act=act)

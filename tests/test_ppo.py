@@ -1,0 +1,214 @@
+"""PPO: learning on a probe, determinism, vmap, truncation, GAE, config checks.
+
+Compilation dominates the cost on CPU, so the tests share one small PointProbe
+configuration (compiled once un-vmapped and once vmapped) and the truncation
+probe needs one compile per ``bootstrap_truncation`` setting.
+"""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from temporl_jax.agents import normalize, ppo
+from temporl_jax.agents.common import MLP
+from temporl_jax.envs.probe import PointProbe, TimeLimitProbe
+
+# XLA's backend optimisations cost more compile time than these tiny programs
+# ever run for; turn them off per function (no global flag, other tests unaffected).
+jit = partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
+
+SMALL = dict(num_envs=4, n_steps=128, batch_size=128, n_epochs=4, eval_episodes=8,
+             hidden=(32, 32))
+POINT_CFG = ppo.Config(total_timesteps=16_384, eval_every=4096, gamma=0.9,
+                       learning_rate=1e-3, **SMALL)
+
+
+@pytest.fixture(scope="module")
+def point():
+    env = PointProbe()
+    params = env.default_params
+    trainer = ppo.make_train(POINT_CFG, env, params)
+    jitted = jit(trainer.train)
+    hp = POINT_CFG.hparams()
+    # always pass hparams explicitly so every call hits the same compilation
+    return env, params, trainer, lambda key, hparams=hp: jitted(key, hparams)
+
+
+def _random_policy_return(env, params, key, episodes=64):
+    """Mean return of uniform random actions in [-1, 1]^3 (same episode length)."""
+
+    def episode(k):
+        k0, k1 = jax.random.split(k)
+        obs, state = env.reset_env(k0, params)
+
+        def body(state, k):
+            a = jax.random.uniform(k, (3,), minval=-1.0, maxval=1.0)
+            _, state, r, _, _ = env.step_env(k, state, a, params)
+            return state, r
+
+        _, rewards = jax.lax.scan(body, state, jax.random.split(k1, params.max_steps_in_episode))
+        return rewards.sum()
+
+    return float(jnp.mean(jax.vmap(episode)(jax.random.split(key, episodes))))
+
+
+def test_beats_random_policy_on_point_probe(point):
+    env, params, trainer, train = point
+    state, metrics = train(jax.random.PRNGKey(0))
+    random_return = _random_policy_return(env, params, jax.random.PRNGKey(1))
+    final = float(metrics["return"][-1])
+    # optimum is ~19 (walk to the target within a few steps, then stay there)
+    assert final > random_return + 5.0, (final, random_return)
+    assert int(metrics["env_steps"][-1]) == trainer.num_chunks * 4096 == 16_384
+    assert metrics["return"].shape == (trainer.num_chunks,)
+    a = trainer.act(state, jnp.full((3,), 0.2))
+    assert a.shape == (3,) and bool(jnp.all(jnp.abs(a) <= 1.0))
+
+
+def test_same_key_identical(point):
+    _, _, _, train = point
+    s1, m1 = train(jax.random.PRNGKey(3))
+    s2, m2 = train(jax.random.PRNGKey(3))
+    for a, b in zip(jax.tree.leaves((s1, m1)), jax.tree.leaves((s2, m2))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _, m3 = train(jax.random.PRNGKey(4))
+    assert not np.array_equal(m1["return"], m3["return"])
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+
+def test_vmap_seeds_and_hparams_match_separate_runs(point):
+    _, _, trainer, train = point
+    vtrain = jit(jax.vmap(trainer.train))
+    keys = jnp.stack([jax.random.PRNGKey(5), jax.random.PRNGKey(6)])
+    base = POINT_CFG.hparams()
+    # 2 seeds, same hyperparameters
+    same = _stack([base, base])
+    # 2 seeds x different learning rates and gammas (same compiled program)
+    diff = _stack([base, {**base, "learning_rate": jnp.float32(3e-4), "gamma": jnp.float32(0.7)}])
+    for hps in (same, diff):
+        _, vm = vtrain(keys, hps)
+        for i in range(2):
+            _, m = train(keys[i], jax.tree.map(lambda x: x[i], hps))
+            np.testing.assert_array_equal(vm["env_steps"][i], m["env_steps"])
+            for name in ("return", "v_loss", "approx_kl"):
+                # batched matmuls round differently from unbatched ones (~1e-7
+                # relative), and training amplifies it: tight after the first
+                # chunk, looser at the end
+                np.testing.assert_allclose(vm[name][i, 0], m[name][0], rtol=1e-4, atol=1e-6, err_msg=name)
+                np.testing.assert_allclose(vm[name][i], m[name], rtol=3e-2, atol=1e-3, err_msg=name)
+    # the two hyperparameter settings really trained differently
+    assert not np.allclose(vm["v_loss"][0], vm["v_loss"][1])
+
+
+def test_truncation_bootstrap_on_time_limit_probe():
+    env = TimeLimitProbe()
+    params = env.default_params  # 10 steps, reward 1, constant observation
+    gamma = 0.9
+    values = {}
+    for boot in (True, False):
+        cfg = ppo.Config(total_timesteps=4000, num_envs=4, n_steps=50, batch_size=50, n_epochs=4,
+                         eval_every=4000, eval_episodes=1, gamma=gamma, learning_rate=3e-3,
+                         hidden=(16, 16), bootstrap_truncation=boot,
+                         # with bootstrapping also exercise observation normalisation
+                         # (the constant obs normalises to 0; V must still reach 10)
+                         normalize_obs=boot)
+        state, _ = jit(ppo.make_train(cfg, env, params).train)(jax.random.PRNGKey(0))
+        critic = MLP(hidden=(16, 16), out=1)
+        values[boot] = float(critic.apply(state.params["critic"], jnp.full((3,), 0.5))[0])
+    target = 1.0 / (1.0 - gamma)  # 10
+    assert abs(values[True] - target) < 0.5, values
+    # treating the limit as failure averages over the episode positions (~4.1)
+    assert values[False] < target - 3.0, values
+
+
+def test_reward_normalisation_and_value_clipping_run():
+    env = PointProbe()
+    cfg = ppo.Config(total_timesteps=1024, num_envs=4, n_steps=64, batch_size=64, n_epochs=2,
+                     eval_every=512, eval_episodes=2, hidden=(8, 8), normalize_obs=True,
+                     normalize_reward=True, clip_value_loss=True, gamma=0.9)
+    state, metrics = jit(ppo.make_train(cfg, env, env.default_params).train)(jax.random.PRNGKey(0))
+    assert all(bool(jnp.all(jnp.isfinite(v))) for v in metrics.values())
+    # 1024 reward updates of the return statistics (+ the 1e-4 pseudo-count)
+    np.testing.assert_allclose(state.ret_rms.count, 4 * 256 + 1e-4, rtol=1e-6)
+    np.testing.assert_allclose(state.obs_rms.count, 4 * 257 + 1e-4, rtol=1e-6)
+    assert float(state.ret_rms.var) != 1.0
+
+
+def test_gae_matches_numpy_loop():
+    rng = np.random.default_rng(0)
+    T, N, gamma, lam = 7, 3, 0.9, 0.8
+    rewards = rng.normal(size=(T, N)).astype(np.float32)
+    values = rng.normal(size=(T, N)).astype(np.float32)
+    dones = rng.random((T, N)) < 0.3
+    last = rng.normal(size=(N,)).astype(np.float32)
+    adv_ref = np.zeros((T, N))
+    gae = np.zeros(N)
+    for t in reversed(range(T)):
+        next_v = last if t == T - 1 else values[t + 1]
+        nonterm = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_v * nonterm - values[t]
+        gae = delta + gamma * lam * nonterm * gae
+        adv_ref[t] = gae
+    adv, ret = ppo.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(dones),
+                               jnp.asarray(last), gamma, lam)
+    np.testing.assert_allclose(adv, adv_ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, adv_ref + values, rtol=1e-5, atol=1e-5)
+    # tiny hand example: one env, done at t=1 -> A_1 = r_1 - V_1, no leak from t=2
+    adv, _ = ppo.compute_gae(jnp.array([[1.0], [2.0], [3.0]]), jnp.array([[0.5], [1.0], [0.0]]),
+                             jnp.array([[False], [True], [False]]), jnp.array([4.0]), 0.5, 1.0)
+    a2 = 3.0 + 0.5 * 4.0 - 0.0
+    a1 = 2.0 - 1.0
+    a0 = (1.0 + 0.5 * 1.0 - 0.5) + 0.5 * a1
+    np.testing.assert_allclose(np.asarray(adv)[:, 0], [a0, a1, a2], rtol=1e-6)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(learning_rate=-1e-3), "learning_rate"),
+    (dict(gamma=1.5), "gamma"),
+    (dict(gamma=0.0), "gamma"),
+    (dict(gae_lambda=1.2), "gae_lambda"),
+    (dict(batch_size=100), "batch_size"),  # 2048 * 6 = 12288 is not a multiple of 100
+    (dict(n_steps=0), "n_steps"),
+    (dict(num_envs=2.5), "num_envs"),
+    (dict(clip_range=0.0), "clip_range"),
+    (dict(max_grad_norm=-1.0), "max_grad_norm"),
+    (dict(ent_coef=-0.1), "ent_coef"),
+    (dict(eval_every=0), "eval_every"),
+    (dict(hidden=()), "hidden"),
+])
+def test_invalid_configs_raise(kwargs, field):
+    env = PointProbe()
+    with pytest.raises(ValueError, match=field):
+        ppo.make_train(ppo.Config(**kwargs), env, env.default_params)
+
+
+def test_chunk_semantics_and_defaults():
+    cfg = ppo.Config()
+    assert (cfg.learning_rate, cfg.n_steps, cfg.batch_size, cfg.n_epochs, cfg.gamma,
+            cfg.gae_lambda, cfg.clip_range, cfg.ent_coef, cfg.vf_coef, cfg.max_grad_norm,
+            cfg.num_envs) == (3e-4, 2048, 64, 10, 0.99, 0.95, 0.2, 0.0, 0.5, 0.5, 6)
+    # 10k-step evaluations with 12288-step rollouts: one rollout per chunk,
+    # 57 chunks = 700,416 steps (SB3 also stops at the first rollout boundary)
+    assert cfg.rollouts_per_chunk == 1 and cfg.steps_per_chunk == 12288
+    assert cfg.num_chunks == 57
+    assert ppo.Config(eval_every=24576).rollouts_per_chunk == 2
+    assert set(cfg.hparams()) >= {"learning_rate", "gamma", "gae_lambda", "clip_range"}
+    assert "n_steps" not in cfg.hparams()
+
+
+def test_running_mean_std_matches_numpy():
+    rng = np.random.default_rng(1)
+    data = rng.normal(2.0, 3.0, size=(50, 4)).astype(np.float32)
+    rms = normalize.init((4,))
+    for chunk in np.split(data, 5):
+        rms = normalize.update(rms, chunk)
+    np.testing.assert_allclose(rms.mean, data.mean(0), rtol=1e-4)
+    np.testing.assert_allclose(rms.var, data.var(0), rtol=1e-3)
+    x = normalize.normalize(rms, data)
+    assert float(jnp.max(jnp.abs(x.mean(0)))) < 1e-3
