@@ -1,0 +1,245 @@
+"""Host training driver: metrics, determinism, checkpoints, resume, policies.
+
+Every test trains the toy algorithm (tests/_toy_algo.py) with the same
+Config, env and seed count, so the runner's trainer cache compiles its chunk
+once for the whole file.
+"""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+import _toy_algo as toy
+from temporl_jax.agents import runner
+from temporl_jax.agents.common import EVAL_KEYS
+from temporl_jax.envs.probe import PointProbe
+
+SEEDS = [0, 1]
+CFG = toy.Config()  # 4 chunks of 64 env steps
+N_CHUNKS = CFG.total_timesteps // CFG.eval_every
+
+
+def leaves(tree):
+    """Plain numpy leaves (typed keys as their key data) for exact comparison."""
+    return [
+        np.asarray(jax.random.key_data(x) if runner._is_key(x) else x) for x in jax.tree.leaves(tree)
+    ]
+
+
+def assert_trees_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(leaves(a), leaves(b)):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        np.testing.assert_array_equal(x, y)
+
+
+def assert_metrics_equal(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype, k
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def full():
+    """An uninterrupted 4-chunk run, checkpointed, the reference for the rest."""
+    return runner.run(toy, CFG, "PointProbe", SEEDS, progress=False)
+
+
+def test_metrics_shapes_and_determinism(full):
+    assert full.chunks_done == full.num_chunks == N_CHUNKS
+    assert full.env_steps == CFG.total_timesteps
+    for k in EVAL_KEYS + ("env_steps", "loss"):
+        assert full.metrics[k].shape == (len(SEEDS), N_CHUNKS), k
+        assert isinstance(full.metrics[k], np.ndarray)
+    np.testing.assert_array_equal(
+        full.metrics["env_steps"], np.tile(CFG.eval_every * np.arange(1, N_CHUNKS + 1), (2, 1))
+    )
+    assert jax.tree.leaves(full.states)[0].shape[0] == len(SEEDS)
+    assert full.wall_time > 0 and full.algo == "_toy_algo"
+    # The seeds differ from each other ...
+    assert not np.array_equal(full.metrics["x_T"][0], full.metrics["x_T"][1])
+    # ... and the same seeds reproduce bit for bit.
+    again = runner.run(toy, CFG, "PointProbe", np.array(SEEDS), progress=False)
+    assert_metrics_equal(full.metrics, again.metrics)
+    assert_trees_equal(full.states, again.states)
+
+
+def test_progress_bar_runs(capsys):
+    res = runner.run(toy, CFG, "PointProbe", SEEDS, progress=True, max_chunks=1)
+    err = capsys.readouterr().err
+    assert "env-steps/s" in err and "x_T" in err and "fwhm_T" in err
+    assert res.chunks_done == 1 and res.metrics["x_T"].shape == (2, 1)
+
+
+def test_checkpoint_round_trip(full, tmp_path):
+    d = str(tmp_path / "ckpt")
+    res = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    assert_metrics_equal(full.metrics, res.metrics)
+    loaded = runner.load_run(d)
+    assert loaded.step == N_CHUNKS
+    assert_trees_equal(res.states, loaded.states)  # whole state: params, adam, buffer, keys, ...
+    assert jax.dtypes.issubdtype(loaded.states.key.dtype, jax.dtypes.prng_key)
+    assert_metrics_equal(res.metrics, loaded.metrics)
+    meta = loaded.meta
+    assert meta["algo"] == "_toy_algo" and meta["env_id"] == "PointProbe"
+    assert meta["seeds"] == SEEDS and meta["chunk"] == N_CHUNKS and meta["save_buffer"] is True
+    assert loaded.config == CFG and isinstance(loaded.config.hidden, tuple)
+    with open(os.path.join(d, "run.json")) as f:
+        summary = json.load(f)
+    assert summary["complete"] is True and summary["latest_step"] == N_CHUNKS
+    # max_to_keep=2 by default
+    assert sorted(int(p) for p in os.listdir(d) if p.isdigit()) == [N_CHUNKS - 1, N_CHUNKS]
+
+
+def test_resume_equals_uninterrupted(full, tmp_path):
+    d = str(tmp_path / "ckpt")
+    part = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d, max_chunks=2)
+    assert part.chunks_done == 2 and part.metrics["x_T"].shape == (2, 2)
+    with open(os.path.join(d, "run.json")) as f:
+        assert json.load(f)["complete"] is False
+    rest = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    assert rest.chunks_done == N_CHUNKS
+    assert_metrics_equal(full.metrics, rest.metrics)
+    assert_trees_equal(full.states, rest.states)
+    # Resuming a finished run trains nothing and returns the same result.
+    done = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    assert_metrics_equal(full.metrics, done.metrics)
+    assert_trees_equal(full.states, done.states)
+
+
+def test_keyboard_interrupt_checkpoints_last_chunk(full, tmp_path, monkeypatch):
+    d = str(tmp_path / "ckpt")
+
+    class InterruptingBar:
+        def __init__(self, *a, **k):
+            self.n = 0
+
+        def update(self, k):
+            self.n += k
+            if self.n == 2:
+                raise KeyboardInterrupt
+
+        def set_postfix_str(self, s):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(runner, "tqdm", InterruptingBar)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d, checkpoint_every=4)
+    assert runner.load_run(d).step == 2  # saved on the way out, not only every 4 chunks
+    monkeypatch.undo()
+    rest = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    assert_metrics_equal(full.metrics, rest.metrics)
+    assert_trees_equal(full.states, rest.states)
+
+
+def test_load_policy_matches_trainer_act(full, tmp_path):
+    d = str(tmp_path / "ckpt")
+    runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    obs = np.random.default_rng(0).uniform(size=(5, 3)).astype(np.float32)
+    act = jax.jit(full.trainer.act)
+    batched = jax.jit(jax.vmap(full.trainer.act, in_axes=(None, 0)))
+    for i in range(len(SEEDS)):
+        policy = runner.load_policy(d, seed_index=i)
+        state_i = jax.tree.map(lambda x: x[i], full.states)
+        # Same program, same bits: one observation, then a batch.
+        np.testing.assert_array_equal(np.asarray(policy(obs[0])), np.asarray(act(state_i, obs[0])))
+        np.testing.assert_array_equal(np.asarray(policy(obs)), np.asarray(batched(state_i, obs)))
+        # A batched matmul may round differently from single ones (1 ulp).
+        singles = np.stack([np.asarray(act(state_i, o)) for o in obs])
+        np.testing.assert_allclose(np.asarray(policy(obs)), singles, rtol=0, atol=1e-6)
+    assert policy(obs).shape == (5, 3)
+    with pytest.raises(IndexError, match="seed_index"):
+        runner.load_policy(d, seed_index=2)
+
+
+def test_hparams_grid(full):
+    grid = {"learning_rate": np.array([1e-2, 3e-3], np.float32), "noise_std": 0.3, "gamma": 0.9}
+    res = runner.run(toy, CFG, "PointProbe", SEEDS, hparams=grid, progress=False)
+    np.testing.assert_array_equal(np.asarray(res.states.hparams["learning_rate"]), grid["learning_rate"])
+    # seed 0 has the default learning rate, seed 1 another one
+    np.testing.assert_array_equal(res.metrics["x_T"][0], full.metrics["x_T"][0])
+    assert not np.array_equal(res.metrics["x_T"][1], full.metrics["x_T"][1])
+    assert res.meta["hparams"]["learning_rate"]["value"] == grid["learning_rate"].tolist()
+    with pytest.raises(ValueError, match="learning_rate"):
+        runner.run(toy, CFG, "PointProbe", SEEDS, hparams=dict(grid, learning_rate=np.ones(3)), progress=False)
+    with pytest.raises(ValueError, match="structure"):
+        runner.run(toy, CFG, "PointProbe", SEEDS, hparams={"learning_rate": 0.1}, progress=False)
+
+
+def test_save_buffer_false(full, tmp_path):
+    d = str(tmp_path / "ckpt")
+    runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d, max_chunks=2,
+               save_buffer=False)
+    loaded = runner.load_run(d)
+    assert loaded.meta["save_buffer"] is False
+    assert not np.any(np.asarray(loaded.states.buffer.obs))  # fresh (empty) buffer
+    part = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, max_chunks=2)
+    assert_trees_equal(part.states.params, loaded.states.params)  # everything else is exact
+    assert_trees_equal(part.states.key, loaded.states.key)
+    rest = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    assert rest.chunks_done == N_CHUNKS  # resumes (not bit-exact: documented)
+
+
+def test_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown algorithm 'ddpg'"):
+        runner.run("ddpg", None, "PointProbe", SEEDS, progress=False)
+    with pytest.raises(FileNotFoundError, match="no checkpoint directory"):
+        runner.load_policy(str(tmp_path / "missing"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="holds no checkpoint"):
+        runner.load_run(str(tmp_path / "empty"))
+    with pytest.raises(ValueError, match="unknown environment"):
+        runner.run(toy, CFG, "NoSuchEnv-v0", SEEDS, progress=False)
+    with pytest.raises(ValueError, match="keys_or_seeds"):
+        runner.run(toy, CFG, "PointProbe", [0.5, 1.5], progress=False)
+    d = str(tmp_path / "ckpt")
+    runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d, max_chunks=1)
+    with pytest.raises(FileExistsError, match="resume=True"):
+        runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d, resume=False)
+    with pytest.raises(ValueError, match="different run.*key_data"):
+        runner.run(toy, CFG, "PointProbe", [5, 6], progress=False, checkpoint_dir=d)
+    with pytest.raises(FileNotFoundError, match="step 3"):
+        runner.load_run(d, step=3)
+
+
+def test_config_dict_round_trip():
+    cfg = toy.Config(hidden=(16, 16), learning_rate=3e-4)
+    d = runner.config_to_dict(cfg)
+    assert d["hidden"] == [16, 16]
+    assert runner.config_from_dict(toy.Config, json.loads(json.dumps(d))) == cfg
+    with pytest.raises(ValueError, match="no fields"):
+        runner.config_from_dict(toy.Config, dict(d, bogus=1))
+
+
+def test_env_forms():
+    env = PointProbe()
+    params = env.default_params.replace(step_fraction=0.2)
+    spec = runner._resolve_env((env, params))
+    assert spec.env_id == "PointProbe" and spec.overrides == {"step_fraction": 0.2}
+    _, p2 = runner.make_env(spec.env_id, spec.kwargs, spec.overrides)
+    assert p2.step_fraction == 0.2 and p2.target.dtype == params.target.dtype
+    # An env the id cannot rebuild (other shapes) is stored without an id.
+    small = PointProbe(dim=2)
+    assert runner._resolve_env((small, small.default_params)).env_id is None
+    spec = runner._resolve_env(("PointProbe", {"target": [0.1, 0.2, 0.3]}))
+    assert spec.kwargs == {"target": [0.1, 0.2, 0.3]}
+    np.testing.assert_allclose(np.asarray(spec.params.target), [0.1, 0.2, 0.3])
+    assert runner.make_env("TimeLimitProbe")[0].name == "TimeLimitProbe"
+
+
+def test_key_forms():
+    keys, seeds = runner._as_keys(3)
+    assert keys.shape == (1,) and seeds == [3]
+    raw = np.asarray(jax.random.key_data(keys))
+    k2, s2 = runner._as_keys(raw)
+    assert s2 is None
+    np.testing.assert_array_equal(np.asarray(jax.random.key_data(k2)), raw)
+    typed = jax.random.split(jax.random.key(0), 4)
+    assert runner._as_keys(typed)[0].shape == (4,)
