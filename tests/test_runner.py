@@ -243,3 +243,19 @@ def test_key_forms():
     np.testing.assert_array_equal(np.asarray(jax.random.key_data(k2)), raw)
     typed = jax.random.split(jax.random.key(0), 4)
     assert runner._as_keys(typed)[0].shape == (4,)
+
+
+def test_real_algorithm_resume_is_exact(tmp_path):
+    """PPO on PointProbe, 4 tiny chunks: 2 + resume 2 == 4 uninterrupted."""
+    from temporl_jax.agents import ppo
+
+    cfg = ppo.Config(total_timesteps=128, num_envs=2, n_steps=16, batch_size=16, n_epochs=1,
+                     eval_every=32, eval_episodes=2, hidden=(8,))
+    full = runner.run("ppo", cfg, "PointProbe", SEEDS, progress=False)
+    assert full.metrics["x_T"].shape == (2, 4) and full.env_steps == 128
+    d = str(tmp_path / "ppo")
+    runner.run("ppo", cfg, "PointProbe", SEEDS, progress=False, checkpoint_dir=d, max_chunks=2)
+    rest = runner.run("ppo", cfg, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    assert_metrics_equal(full.metrics, rest.metrics)
+    assert_trees_equal(full.states, rest.states)
+    assert runner.load_run(d).meta["algo"] == "ppo"

@@ -7,14 +7,14 @@ when they want to watch or interrupt a run. It jits two programs once:
     states = jit(vmap(trainer.init))(keys, hparams)      # leading seed axis
     states, metrics = jit(vmap(trainer.train_chunk))(states)  # x num_chunks
 
-and calls the second from a Python loop, one chunk (``config.eval_every``
-environment steps per seed plus an evaluation) at a time. Between chunks the
-host updates the progress bar, stores the evaluation metrics and writes an
-orbax checkpoint of the *whole* train state (params, optimiser states, replay
-buffer, normalisation statistics, RNG keys, environment states). Because a
-chunk is a pure function of the state, restoring the state and calling the
-same jitted chunk again gives bit-identical results: a resumed run equals an
-uninterrupted one.
+and calls the second from a Python loop, one chunk (about
+``config.eval_every`` environment steps per seed plus an evaluation) at a
+time. Between chunks the host updates the progress bar, stores the
+evaluation metrics and writes an orbax checkpoint of the *whole* train state
+(params, optimiser states, replay buffer, normalisation statistics, RNG keys,
+environment states). Because a chunk is a pure function of the state,
+restoring the state and calling the same jitted chunk again gives
+bit-identical results: a resumed run equals an uninterrupted one.
 
 Checkpoint layout (an orbax ``CheckpointManager`` directory)::
 
@@ -67,7 +67,7 @@ class RunResult(NamedTuple):
     states: Any  # final TrainState pytree, leading seed axis
     metrics: dict  # name -> np.ndarray (seeds, chunks_done), restored history included
     wall_time: float  # seconds spent in this call (compilation included)
-    env_steps: int  # environment steps per seed so far (chunks_done * eval_every)
+    env_steps: int  # environment steps per seed so far (metrics["env_steps"][:, -1])
     chunks_done: int
     num_chunks: int
     trainer: Any
@@ -472,6 +472,14 @@ def _stack_metrics(history: dict, n: int) -> dict:
     return {k: np.stack(v, axis=1) if v else np.zeros((n, 0)) for k, v in history.items()}
 
 
+def _env_steps(history: dict, done: int, config) -> int:
+    """Env steps per seed after ``done`` chunks: the agents' own count (PPO
+    rounds a chunk up to whole rollouts), else chunks * eval_every."""
+    if done and history.get("env_steps"):
+        return int(np.max(history["env_steps"][done - 1]))
+    return done * int(config.eval_every)
+
+
 def _canon(x) -> str:
     return json.dumps(x, sort_keys=True)
 
@@ -717,12 +725,13 @@ def run(
 
         stop = num_chunks if max_chunks is None else min(num_chunks, max(max_chunks, start))
         done, saved_at = start, start
+        steps_at_start = _env_steps(history, start, config)
 
         def meta_now():
             return dict(
                 static,
                 chunk=done,
-                env_steps=done * int(config.eval_every),
+                env_steps=_env_steps(history, done, config),
                 metrics=_metrics_to_json(history),
                 wall_time_total=prior_wall + time.perf_counter() - t_start,
             )
@@ -744,7 +753,8 @@ def run(
                     _save(mngr, done, states, save_buffer, meta_now())
                     saved_at = done
                 if progress:
-                    sps = n * (done - start) * config.eval_every / max(time.perf_counter() - t_loop, 1e-9)
+                    steps = _env_steps(history, done, config) - steps_at_start
+                    sps = n * steps / max(time.perf_counter() - t_loop, 1e-9)
                     post = f"{sps:,.0f} env-steps/s"
                     for k, fmt in (("x_T", "{:.3f}"), ("fwhm_T", "{:.3f}")):
                         if k in m:
@@ -774,7 +784,7 @@ def run(
         states=states,
         metrics=_stack_metrics(history, n),
         wall_time=time.perf_counter() - t_start,
-        env_steps=done * int(config.eval_every),
+        env_steps=_env_steps(history, done, config),
         chunks_done=done,
         num_chunks=num_chunks,
         trainer=trainer,
