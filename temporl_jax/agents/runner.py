@@ -663,7 +663,7 @@ def run(
       save_buffer: False leaves the replay buffer (state sub-trees whose path
         contains "buffer") out of checkpoints; a resume then starts from a
         freshly initialised (empty) buffer, so it is NOT identical to an
-        uninterrupted run.
+        uninterrupted run. On resume the checkpoint's setting wins.
       max_to_keep: checkpoints kept on disk (None: all).
       max_chunks: stop once this many chunks are done in total (restored ones
         included); the next call with the same directory resumes.
