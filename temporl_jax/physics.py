@@ -88,7 +88,7 @@ class PulseModel:
     twiddle: jnp.ndarray  # (R, N) complex: (-1)^j exp(2 pi i j r / M) (N/M)
     time_ps: jnp.ndarray  # (M,) time axis
     target: jnp.ndarray  # (M,) target profile tau* (default: TL), max 1
-    target_twice: jnp.ndarray  # (2M,) target repeated, for the circular roll
+    target_twice: jnp.ndarray  # (R, 2L) target repeated twice, in (R, L) layout, for the roll
     target_argmax: jnp.ndarray  # () int
     tl_trapz: jnp.ndarray  # () integral of the normalised TL profile, per dt
     tl_fwhm_ps: jnp.ndarray  # ()
@@ -214,8 +214,10 @@ def _cubic_crossing(y, h):
 
 
 def _natural_index(model):
-    """Natural sample index of every slot of the (R, L) layout."""
-    return jnp.arange(model.m, dtype=jnp.int32).reshape(-1, model.r).T
+    """Natural sample index of every slot of the (R, L) layout, as floats:
+    XLA's CPU backend vectorises float min/max reductions but lowers masked
+    integer ones to slow reduce-windows (indices < 2^24 are exact in float32)."""
+    return jnp.arange(model.m, dtype=_float()).reshape(-1, model.r).T
 
 
 def _fwhm_from_layout(model: PulseModel, lay, peak):
@@ -223,8 +225,8 @@ def _fwhm_from_layout(model: PulseModel, lay, peak):
     h = peak / 2
     n = _natural_index(model)
     above = lay >= h
-    first = jnp.min(jnp.where(above, n, m))
-    last = jnp.max(jnp.where(above, n, -1))
+    first = jnp.min(jnp.where(above, n, m)).astype(jnp.int32)
+    last = jnp.max(jnp.where(above, n, -1)).astype(jnp.int32)
     offs = jnp.arange(-1, 3)
 
     def crossing(i0):
@@ -241,12 +243,21 @@ def _fwhm_from_layout(model: PulseModel, lay, peak):
 
 
 def _l1_from_layout(model: PulseModel, lay_norm, argmax_natural):
-    # Peak-on-peak: roll the profile so its argmax lands on the target's.
-    # Rolling the (precomputed, doubled) target the other way is equivalent:
-    # a contiguous dynamic slice instead of a gather over the profile.
-    shift = jnp.mod(model.target_argmax - argmax_natural, model.m)
-    tgt = jax.lax.dynamic_slice_in_dim(model.target_twice, shift, model.m)
-    return jnp.sum(jnp.abs(_layout_to_natural(lay_norm) - tgt))
+    # Peak-on-peak: roll the profile so that its argmax lands on the target's,
+    # sum |rolled - target|. Rolling the target the other way is equivalent and
+    # keeps the controlled profile in its FFT layout: a shift d = R q + p of
+    # natural indices moves slot (r, l) to slot ((r + p) mod R, l + q + carry),
+    # i.e. R contiguous row slices of the doubled target (also in layout).
+    r = model.r
+    d = jnp.mod(model.target_argmax - argmax_natural, model.m)
+    q, p = d // r, d % r
+    rows = jnp.arange(r)
+    src_row = (rows + p) % r
+    start = q + (rows + p >= r)
+    tgt = jax.vmap(lambda row, st: jax.lax.dynamic_slice_in_dim(model.target_twice[row], st, lay_norm.shape[-1]))(
+        src_row, start
+    )
+    return jnp.sum(jnp.abs(lay_norm - tgt))
 
 
 @struct.dataclass
@@ -262,7 +273,7 @@ def _metrics_from_layout(model, lay, with_l1=True, with_fwhm=True):
     peak = jnp.max(flat)
     # argmax as max + masked min: XLA's variadic argmax reduce is ~50x slower
     # than a max on CPU. Ties resolve to the first sample in natural order.
-    argmax_natural = jnp.min(jnp.where(lay == peak, _natural_index(model), model.m))
+    argmax_natural = jnp.min(jnp.where(lay == peak, _natural_index(model), model.m)).astype(jnp.int32)
     # Trapezoid of the normalised profile (per dt): sum minus half the ends.
     ends = _gather(lay, jnp.array([0, model.m - 1]))
     trapz = (jnp.sum(flat) - 0.5 * (ends[0] + ends[1])) / peak
@@ -330,7 +341,7 @@ def build_pulse_model(spectrum: Spectrum, *, parity: bool | None = None, target=
         twiddle=jnp.asarray(tw, cdt),
         time_ps=jnp.asarray(time, fdt),
         target=jnp.zeros((m,), fdt),
-        target_twice=jnp.zeros((2 * m,), fdt),
+        target_twice=jnp.zeros((r, 2 * m // r), fdt),
         target_argmax=jnp.zeros((), jnp.int32),
         tl_trapz=jnp.ones((), fdt),
         tl_fwhm_ps=jnp.ones((), fdt),
@@ -351,7 +362,7 @@ def build_pulse_model(spectrum: Spectrum, *, parity: bool | None = None, target=
         target = target / jnp.max(target)
     return partial.replace(
         target=target,
-        target_twice=jnp.concatenate([target, target]),
+        target_twice=jnp.concatenate([target, target]).reshape(-1, r).T,
         target_argmax=jnp.argmax(target).astype(jnp.int32),
         tl_trapz=tl_trapz,
         tl_fwhm_ps=tl_fwhm,
