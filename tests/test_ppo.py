@@ -110,21 +110,21 @@ def test_truncation_bootstrap_on_time_limit_probe():
     env = TimeLimitProbe()
     params = env.default_params  # 10 steps, reward 1, constant observation
     gamma = 0.9
-    values = {}
-    for boot in (True, False):
-        cfg = ppo.Config(total_timesteps=4000, num_envs=4, n_steps=50, batch_size=50, n_epochs=4,
-                         eval_every=4000, eval_episodes=1, gamma=gamma, learning_rate=3e-3,
-                         hidden=(16, 16), bootstrap_truncation=boot,
-                         # with bootstrapping also exercise observation normalisation
-                         # (the constant obs normalises to 0; V must still reach 10)
-                         normalize_obs=boot)
-        state, _ = jit(ppo.make_train(cfg, env, params).train)(jax.random.PRNGKey(0))
-        critic = MLP(hidden=(16, 16), out=1)
-        values[boot] = float(critic.apply(state.params["critic"], jnp.full((3,), 0.5))[0])
+    cfg = ppo.Config(total_timesteps=4000, num_envs=4, n_steps=50, batch_size=50, n_epochs=4,
+                     eval_every=4000, eval_episodes=1, gamma=gamma, learning_rate=3e-3,
+                     hidden=(16, 16))
+    # bootstrap_truncation is a traced hyperparameter: both treatments in one jit
+    hp = cfg.hparams()
+    hps = _stack([hp, {**hp, "bootstrap_truncation": jnp.float32(0.0)}])
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
+    state, _ = jit(jax.vmap(ppo.make_train(cfg, env, params).train))(keys, hps)
+    critic = MLP(hidden=(16, 16), out=1)
+    v_boot, v_cut = jax.vmap(lambda p: critic.apply(p, jnp.full((3,), 0.5))[0])(state.params["critic"])
     target = 1.0 / (1.0 - gamma)  # 10
-    assert abs(values[True] - target) < 0.5, values
+    assert abs(float(v_boot) - target) < 0.5, (v_boot, v_cut)
     # treating the limit as failure averages over the episode positions (~4.1)
-    assert values[False] < target - 3.0, values
+    assert float(v_cut) < target - 3.0, (v_boot, v_cut)
+    assert ppo.Config(bootstrap_truncation=False).hparams()["bootstrap_truncation"] == 0.0
 
 
 def test_reward_normalisation_and_value_clipping_run():

@@ -75,7 +75,6 @@ class Config:
       eval_episodes     25        deterministic evaluation episodes [n_eval_episodes]
       eval_ood          False     also evaluate from Sigma_test = 50 Sigma (``ood_*`` metrics)
       hidden            (64, 64)  tanh MLP, separate actor and critic [net_arch=dict(pi=.., vf=..)]
-      bootstrap_truncation True   V(final obs) at time limits; False = paper's done flags
       clip_value_loss   False     SB3 clip_range_vf=None (unclipped value loss)
       normalize_advantage True    per minibatch [normalize_advantage]
       normalize_obs     False     VecNormalize(norm_obs); the paper used none
@@ -88,7 +87,8 @@ class Config:
       ent_coef 0.0 [ent_coef]; vf_coef 0.5 [vf_coef]; max_grad_norm 0.5
       [max_grad_norm]; log_std_init 0.0 [policy_kwargs log_std_init]; adam_eps 1e-5
       (SB3 sets torch Adam eps=1e-5 for on-policy policies); clip_obs 10.0,
-      clip_reward 10.0 [VecNormalize clip_obs, clip_reward].
+      clip_reward 10.0 [VecNormalize clip_obs, clip_reward]; bootstrap_truncation True
+      (V(final obs) at time limits; False = the paper's done flags; 1.0 / 0.0 in hparams()).
     """
 
     total_timesteps: int = _static(700_000)
@@ -100,7 +100,6 @@ class Config:
     eval_episodes: int = _static(25)
     eval_ood: bool = _static(False)
     hidden: tuple = _static((64, 64))
-    bootstrap_truncation: bool = _static(True)
     clip_value_loss: bool = _static(False)
     normalize_advantage: bool = _static(True)
     normalize_obs: bool = _static(False)
@@ -118,6 +117,9 @@ class Config:
     adam_eps: float = 1e-5
     clip_obs: float = 10.0
     clip_reward: float = 10.0
+    # traced too (1.0 / 0.0 in hparams(), as in TRPO): an ablation of the two
+    # truncation treatments vmaps in one jit like any other hyperparameter
+    bootstrap_truncation: bool = True
 
     # -- derived sizes -------------------------------------------------------
     @property
@@ -247,13 +249,14 @@ def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
 
 def _ood_env_params(env_params):
     """Initial-state covariance Sigma_test = 50 Sigma (PHYSICS.md section 7)."""
-    for field in ("init_variance", "init_var", "init_sigma", "sigma0", "sigma"):
-        if hasattr(env_params, field):
-            return env_params.replace(**{field: getattr(env_params, field) * 50.0})
-    raise ValueError(
-        f"eval_ood=True needs env params with an initial-variance field; "
-        f"{type(env_params).__name__} has none"
-    )
+    if not hasattr(env_params, "init_variance"):
+        raise ValueError(
+            f"eval_ood=True needs laser env params with an init_variance field; "
+            f"{type(env_params).__name__} has none"
+        )
+    from temporl_jax.envs import ood_params
+
+    return ood_params(env_params)
 
 
 def make_train(config: Config, env, env_params) -> Trainer:
@@ -337,12 +340,11 @@ def make_train(config: Config, env, env_params) -> Trainer:
             ret_rms = rms_lib.update(ret_rms, ret)
             scaled = rms_lib.scale(ret_rms, reward, hp["clip_reward"])
             ret = jnp.where(done, 0.0, ret)
-        if config.bootstrap_truncation:
-            # Time limit, not failure: the return continues past the cut, so
-            # fold gamma V(s_final) into the reward (d_t = 1 still stops GAE).
-            time_limit = truncated & ~terminated
-            v_final = value_fn(state.params, obs_input(obs_rms, info["final_observation"], hp))
-            scaled = scaled + hp["gamma"] * v_final * time_limit.astype(jnp.float32)
+        # Time limit, not failure: the return continues past the cut, so fold
+        # gamma V(s_final) into the reward (d_t = 1 still stops GAE there).
+        time_limit = (truncated & ~terminated).astype(jnp.float32) * hp["bootstrap_truncation"]
+        v_final = value_fn(state.params, obs_input(obs_rms, info["final_observation"], hp))
+        scaled = scaled + hp["gamma"] * v_final * time_limit
         transition = Transition(x, action, log_prob, value, scaled, done, reward)
         state = state.replace(
             env_state=env_state, obs=next_obs, obs_rms=obs_rms, ret_rms=ret_rms, ret=ret,
