@@ -1,0 +1,169 @@
+"""Command line: ``python -m temporl_jax pulse ...`` (pulse metrics for physicists)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+PULSE_HELP = """\
+Compute the compressed pulse of the L1 pump for one or more stretcher settings.
+
+Controls (repeatable, combinable):
+  --state GDD TOD FOD      normalised knobs in [0, 1]^3 (0 = lower bound, 1 = upper
+                           bound of the feasible region; 0.5 0.5 0.5 is the pure
+                           compressor match, -alpha)
+  --states FILE.json       a JSON list of normalised triples
+  --knobs GDD TOD FOD      physical stretcher dispersion: GDD in ps^2, TOD in ps^3,
+                           FOD in ps^4 (feasible region: GDD 235.22..299.624 ps^2,
+                           TOD -100.3635..95.5955 ps^3, FOD 0.04774..0.14323 ps^4)
+
+Laser (defaults: the published L1 pump model):
+  --spectrum FILE --gain FILE   measured spectrum (CSV: wavelength nm, counts) and
+                                Yb:YAG gain (2 header lines, nm and gain); default:
+                                the embedded parametric fit
+  --b-integral B                DIRA self-phase modulation in rad (default 2)
+  --compressor GDD TOD FOD      compressor dispersion, ps^2 ps^3 ps^4
+                                (default -267.422 2.384 -0.0954893)
+
+Metrics: FWHM in ps, peak-intensity ratio x = PI / PI_TL, peak-on-peak L1 to the
+transform-limited pulse (sum over 35000 samples of normalised intensities).
+"""
+
+
+def _finite_triple(values, what):
+    try:
+        v = [float(x) for x in values]
+    except (TypeError, ValueError):
+        raise SystemExit(f"error: {what} must be 3 numbers, got {values!r}")
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise SystemExit(f"error: {what} must be 3 finite numbers, got {values!r}")
+    return v
+
+
+def _load_states_file(path):
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise SystemExit(f"error: --states file {path!r} does not exist")
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"error: --states file {path!r} is not valid JSON: {e}")
+    if not isinstance(data, list) or not data:
+        raise SystemExit(f"error: --states file {path!r} must hold a non-empty JSON list of [GDD, TOD, FOD] triples")
+    return [_finite_triple(t, f"entry {i} of {path}") for i, t in enumerate(data)]
+
+
+def pulse_main(argv):
+    ap = argparse.ArgumentParser(
+        prog="python -m temporl_jax pulse", description=PULSE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--state", nargs=3, action="append", default=[], metavar=("GDD", "TOD", "FOD"), help=argparse.SUPPRESS)
+    ap.add_argument("--states", metavar="FILE.json", help=argparse.SUPPRESS)
+    ap.add_argument("--knobs", nargs=3, action="append", default=[], metavar=("GDD", "TOD", "FOD"), help=argparse.SUPPRESS)
+    ap.add_argument("--spectrum", metavar="FILE", help=argparse.SUPPRESS)
+    ap.add_argument("--gain", metavar="FILE", help=argparse.SUPPRESS)
+    ap.add_argument("--b-integral", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--compressor", nargs=3, metavar=("GDD", "TOD", "FOD"), help=argparse.SUPPRESS)
+    ap.add_argument("--correct", action="store_true", help="use the physically correct conventions instead of the reference's (parity) ones")
+    ap.add_argument("--x64", action="store_true", help="compute in float64")
+    ap.add_argument("--json", action="store_true", help="print JSON: {tl_fwhm_ps, results: [{control, fwhm_ps, peak_intensity_ratio, l1_to_tl}]}")
+    ap.add_argument("--plot", metavar="FILE.png", help="draw the profiles against the TL pulse")
+    args = ap.parse_args(argv)
+
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import constants as K
+    from . import physics as P
+    from .spectra import SpectrumError, default_spectrum, load_spectrum
+
+    states = [_finite_triple(s, "--state") for s in args.state]
+    if args.states:
+        states += _load_states_file(args.states)
+    for s in states:
+        if not all(0.0 <= x <= 1.0 for x in s):
+            raise SystemExit(f"error: normalised state {s} must lie in [0, 1]^3 (use --knobs for physical units)")
+    knobs = [_finite_triple(k, "--knobs") for k in args.knobs]
+    if not states and not knobs:
+        states = [[0.5, 0.5, 0.5]]
+    if bool(args.spectrum) != bool(args.gain):
+        raise SystemExit("error: give both --spectrum and --gain (or neither, for the embedded default)")
+    parity = not args.correct
+    try:
+        spec = load_spectrum(args.spectrum, args.gain, parity=parity) if args.spectrum else default_spectrum(parity=parity)
+    except SpectrumError as e:
+        raise SystemExit(f"error: {e}")
+    laser = P.LaserParams()
+    if args.b_integral is not None:
+        if not math.isfinite(args.b_integral) or args.b_integral < 0:
+            raise SystemExit(f"error: --b-integral must be a finite number >= 0 (rad), got {args.b_integral}")
+        laser = laser.replace(b_integral=args.b_integral)
+    if args.compressor:
+        c = _finite_triple(args.compressor, "--compressor")
+        laser = laser.replace(compressor_gdd_ps2=c[0], compressor_tod_ps3=c[1], compressor_fod_ps4=c[2])
+
+    model = P.build_pulse_model(spec)
+    controls = [np.asarray(P.denormalise(jnp.asarray(s), K.BOUNDS_LOW_PS, K.BOUNDS_HIGH_PS), float) for s in states]
+    controls += [np.asarray(k, float) for k in knobs]
+    ctrl = jnp.asarray(np.stack(controls))
+    met = jax.jit(jax.vmap(lambda u: P.pulse_metrics(model, laser, u)))(ctrl)
+    results = [
+        {
+            "control": [float(v) for v in controls[i]],
+            "fwhm_ps": float(met.fwhm_ps[i]),
+            "peak_intensity_ratio": float(met.x[i]),
+            "l1_to_tl": float(met.l1[i]),
+        }
+        for i in range(len(controls))
+    ]
+    out = {"tl_fwhm_ps": float(model.tl_fwhm_ps), "results": results}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"spectrum: {spec.source}  f0 = {spec.f0_thz:.6f} THz  B = {float(laser.b_integral):g} rad  "
+              f"TL FWHM = {out['tl_fwhm_ps']:.4f} ps")
+        print(f"{'GDD ps^2':>10s} {'TOD ps^3':>10s} {'FOD ps^4':>10s} {'FWHM ps':>9s} {'x':>7s} {'L1 to TL':>9s}")
+        for r in results:
+            g, t, f = r["control"]
+            print(f"{g:10.4f} {t:10.4f} {f:10.6f} {r['fwhm_ps']:9.4f} {r['peak_intensity_ratio']:7.4f} {r['l1_to_tl']:9.3f}")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        profiles = jax.jit(jax.vmap(lambda u: P.temporal_profile(model, laser, u)))(ctrl)
+        t = np.asarray(model.time_ps)
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax.plot(t, np.asarray(model.target), "k--", lw=1.2, label=f"transform limit ({out['tl_fwhm_ps']:.3f} ps)")
+        for r, prof in zip(results, np.asarray(profiles)):
+            g, tt, f = r["control"]
+            ax.plot(t, prof, label=f"GDD {g:.2f} ps², TOD {tt:.2f} ps³, FOD {f:.4f} ps⁴: FWHM {r['fwhm_ps']:.3f} ps")
+        width = max(5.0, 3 * max(r["fwhm_ps"] for r in results))
+        ax.set_xlim(-min(width, t[-1]), min(width, t[-1]))
+        ax.set_xlabel("time (ps)")
+        ax.set_ylabel("intensity (normalised)")
+        ax.set_title(f"L1 pump compressed pulse, B = {float(laser.b_integral):g} rad")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    return out
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: python -m temporl_jax pulse [options]   (see: python -m temporl_jax pulse --help)")
+        print("\ncommands:\n  pulse   pulse metrics (FWHM ps, x, L1) for stretcher settings; --plot draws them")
+        return 0
+    if argv[0] == "pulse":
+        pulse_main(argv[1:])
+        return 0
+    raise SystemExit(f"error: unknown command {argv[0]!r}; expected 'pulse'")
