@@ -1,4 +1,6 @@
 # Every target installs what it needs into .venv on first use.
+# constraints.txt pins the versions the results were produced with (pip freeze);
+# delete it to resolve the newest versions pyproject.toml allows.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -6,10 +8,10 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install test bench quick sweep notebooks clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[dev,notebooks]"
+	$(BIN)/pip install -q -c constraints.txt -e ".[dev,notebooks]"
 	touch $(STAMP)
 
 install: $(STAMP)
