@@ -36,28 +36,21 @@ def point_runs():
     return jax.device_get(jax.tree.map(as_data, out))
 
 
-def _random_policy_return(env, params, key, episodes=256):
-    def episode(k):
-        k0, k1 = jax.random.split(k)
-        obs, state = env.reset_env(k0, params)
-
-        def body(carry, kk):
-            state, ret = carry
-            ka, ks = jax.random.split(kk)
-            a = jax.random.uniform(ka, (3,), minval=-1.0, maxval=1.0)
-            _, state, r, _, _ = env.step_env(ks, state, a, params)
-            return (state, ret + r), None
-
-        (_, ret), _ = jax.lax.scan(body, (state, 0.0), jax.random.split(k1, params.max_steps_in_episode))
-        return ret
-
-    return float(jnp.mean(jax.vmap(episode)(jax.random.split(key, episodes))))
+def _random_policy_return(params, episodes=2000, seed=0):
+    """Uniform random actions on PointProbe, in numpy (its dynamics are two lines)."""
+    rng = np.random.default_rng(seed)
+    target = np.asarray(params.target)
+    pos = rng.uniform(size=(episodes, target.size))
+    ret = np.zeros(episodes)
+    for _ in range(params.max_steps_in_episode):
+        pos = np.clip(pos + params.step_fraction * rng.uniform(-1, 1, pos.shape), 0.0, 1.0)
+        ret += 1.0 - np.linalg.norm(pos - target, axis=-1)
+    return float(ret.mean())
 
 
 # ---------------------------------------------------------------- training loop
 def test_beats_random_policy_on_point_probe(point_runs):
-    env = PointProbe()
-    random_return = _random_policy_return(env, env.default_params, jax.random.key(7))
+    random_return = _random_policy_return(PointProbe().default_params)
     _, metrics = point_runs["single0"]
     final = metrics["return"][-1]
     assert metrics["return"].shape == (POINT_CFG.num_chunks,)
@@ -97,21 +90,18 @@ def test_vmap_over_seeds_equals_separate_runs(point_runs):
             np.testing.assert_allclose(x[i], y, rtol=1e-4, atol=1e-5)
 
 
-def _time_limit_value(bootstrap: bool) -> float:
+def test_truncation_bootstrap_on_time_limit_probe():
     env = TimeLimitProbe()  # reward 1 per step, 10-step time limit, constant obs
     cfg = trpo.Config(total_timesteps=30 * 200, eval_every=200, num_envs=4, n_steps=50, batch_size=50,
-                      n_critic_updates=10, eval_episodes=1, hidden=(16,), gamma=0.9,
-                      learning_rate=1e-2, bootstrap_truncation=bootstrap)
+                      n_critic_updates=10, eval_episodes=1, hidden=(16,), gamma=0.9, learning_rate=1e-2)
     trainer = trpo.make_train(cfg, env, env.default_params)
-    state, _ = jax.jit(trainer.train)(jax.random.key(3))
+    # bootstrap_truncation is a traced leaf: both treatments in one vmapped jit
+    flags = {"bootstrap_truncation": jnp.array([1.0, 0.0])}
+    state, _ = jax.jit(jax.vmap(trainer.train, in_axes=(None, 0)))(jax.random.key(3), flags)
     critic = trpo.MLP((16,), 1, "tanh")
-    return float(critic.apply(state.critic_params, jnp.full((3,), 0.5))[0])
-
-
-def test_truncation_bootstrap_on_time_limit_probe():
+    v = jax.vmap(lambda p: critic.apply(p, jnp.full((3,), 0.5))[0])(state.critic_params)
+    with_bootstrap, without = float(v[0]), float(v[1])
     true_value = 1.0 / (1.0 - 0.9)  # 10: the time limit is not the end of the world
-    with_bootstrap = _time_limit_value(True)
-    without = _time_limit_value(False)
     assert abs(with_bootstrap - true_value) < 0.1 * true_value, with_bootstrap
     # treating the time limit as failure averages returns-to-go over the episode (about 4.1)
     assert without < 0.65 * true_value, without
@@ -150,52 +140,56 @@ def test_conjugate_gradient_solves_spd_system():
     np.testing.assert_array_equal(x0, 0.0)
 
 
-def _tiny_policy_batch(key, n=64, hidden=(4,)):
-    actor = trpo.GaussianActor(2, hidden)
+_TINY_ACTOR = trpo.GaussianActor(2, (4,))
+
+
+@jax.jit
+def _tiny_policy_batch(key, n=256):
+    # jitted: eager flax init and sampling would compile dozens of single-op programs
     k_init, k_obs, k_act, k_perturb = jax.random.split(key, 4)
     obs = jax.random.uniform(k_obs, (n, 3))
-    params = actor.init(k_init, obs[0])
+    params = _TINY_ACTOR.init(k_init, obs[0])
     # move away from the 0.01-gain init so the Fisher is not nearly diagonal
     flat, unravel = ravel_pytree(params)
     params = unravel(flat + 0.5 * jax.random.normal(k_perturb, flat.shape))
-    mean, log_std = actor.apply(params, obs)
+    mean, log_std = _TINY_ACTOR.apply(params, obs)
     actions = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
-    return actor, params, obs, actions, trpo.gaussian_log_prob(actions, mean, log_std)
+    return params, obs, actions, trpo.gaussian_log_prob(actions, mean, log_std)
 
 
 def test_fisher_vector_product_matches_explicit_hessian():
-    actor, params, obs, _, _ = _tiny_policy_batch(jax.random.key(1))
+    params, obs, _, _ = _tiny_policy_batch(jax.random.key(1))
     theta0, unravel = ravel_pytree(params)
-    mean0, log_std0 = actor.apply(params, obs)
+    mean0, log_std0 = _TINY_ACTOR.apply(params, obs)
 
-    def kl_fn(theta):
-        mean, log_std = actor.apply(unravel(theta), obs)
+    def kl_fn(theta):  # KL(pi_old || pi_theta), pi_old fixed at theta0
+        mean, log_std = _TINY_ACTOR.apply(unravel(theta), obs)
         return jnp.mean(trpo.gaussian_kl(mean0, log_std0, mean, log_std))
 
-    fisher = jax.hessian(kl_fn)(theta0)
     v = jax.random.normal(jax.random.key(2), theta0.shape)
-    fvp = trpo.fisher_vector_product(kl_fn, theta0, v, 0.1)
+    fisher, fvp = jax.jit(lambda th, v: (jax.hessian(kl_fn)(th),
+                                         trpo.fisher_vector_product(kl_fn, th, v, 0.1)))(theta0, v)
     np.testing.assert_allclose(fvp, fisher @ v + 0.1 * v, rtol=1e-4, atol=1e-5)
     # the Hessian of KL(pi_old || pi_theta) at theta_old is a Fisher: symmetric PSD
     eig = np.linalg.eigvalsh(np.asarray(fisher, np.float64))
     assert eig.min() > -1e-5
 
 
-def _policy_step(actor, params, obs, actions, logp, adv, target_kl=0.01):
-    step = jax.jit(lambda p, a: trpo.trpo_policy_step(
-        actor.apply, p, obs, actions, logp, a, target_kl, 0.1, 0.8, cg_iters=15, line_search_iters=10))
-    return step(params, adv)
+@jax.jit
+def _policy_step(params, obs, actions, logp, adv):
+    return trpo.trpo_policy_step(_TINY_ACTOR.apply, params, obs, actions, logp, adv, 0.01, 0.1, 0.8,
+                                 cg_iters=15, line_search_iters=10)
 
 
 def test_accepted_step_respects_trust_region_and_improves_surrogate():
-    actor, params, obs, actions, logp = _tiny_policy_batch(jax.random.key(4), n=256)
+    params, obs, actions, logp = _tiny_policy_batch(jax.random.key(4))
     adv = actions[:, 0] - 0.5 * actions[:, 1]  # prefers some actions: a clear gradient
     adv = (adv - adv.mean()) / adv.std()
-    new_params, diag = _policy_step(actor, params, obs, actions, logp, adv)
+    new_params, diag = _policy_step(params, obs, actions, logp, adv)
     assert diag["line_search_accepted"] == 1.0
 
-    mean0, log_std0 = actor.apply(params, obs)
-    mean1, log_std1 = actor.apply(new_params, obs)
+    mean0, log_std0 = _TINY_ACTOR.apply(params, obs)
+    mean1, log_std1 = _TINY_ACTOR.apply(new_params, obs)
     kl = float(jnp.mean(trpo.gaussian_kl(mean0, log_std0, mean1, log_std1)))
     surr_old = float(jnp.mean(jnp.exp(trpo.gaussian_log_prob(actions, mean0, log_std0) - logp) * adv))
     surr_new = float(jnp.mean(jnp.exp(trpo.gaussian_log_prob(actions, mean1, log_std1) - logp) * adv))
@@ -206,8 +200,8 @@ def test_accepted_step_respects_trust_region_and_improves_surrogate():
 
 
 def test_no_acceptable_step_keeps_old_params():
-    actor, params, obs, actions, logp = _tiny_policy_batch(jax.random.key(5))
-    new_params, diag = _policy_step(actor, params, obs, actions, logp, jnp.zeros(obs.shape[0]))
+    params, obs, actions, logp = _tiny_policy_batch(jax.random.key(5))
+    new_params, diag = _policy_step(params, obs, actions, logp, jnp.zeros(obs.shape[0]))
     assert diag["line_search_accepted"] == 0.0
     for x, y in zip(jax.tree.leaves(new_params), jax.tree.leaves(params)):
         np.testing.assert_array_equal(x, y)
@@ -249,5 +243,6 @@ def test_eval_ood_needs_a_covariance_field():
 def test_hparams_are_the_traced_fields():
     hp = trpo.Config(gamma=0.7).hparams()
     assert set(hp) == {"gamma", "gae_lambda", "target_kl", "cg_damping",
-                       "line_search_shrinking_factor", "learning_rate"}
+                       "line_search_shrinking_factor", "learning_rate", "bootstrap_truncation"}
+    assert float(hp["bootstrap_truncation"]) == 1.0
     assert hp["gamma"].dtype == jnp.float32 and float(hp["gamma"]) == pytest.approx(0.7)

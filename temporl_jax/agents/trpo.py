@@ -1,7 +1,7 @@
 """Trust Region Policy Optimisation (Schulman et al., 2015), hand-written in JAX.
 
-One iteration (``_iteration``) is the sb3-contrib TRPO ``collect_rollouts`` +
-``train`` pair, written for ``jit(vmap(train))`` over seeds:
+One iteration (``iteration`` in ``make_train``) is sb3-contrib TRPO's
+``collect_rollouts`` + ``train`` pair, written for ``jit(vmap(train))``:
 
 1. Rollout: ``n_steps`` steps of ``num_envs`` auto-resetting environments with
    a diagonal Gaussian policy pi(a|s) = N(mu_theta(s), diag(exp(log_std))^2);
@@ -52,9 +52,6 @@ from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate
 # sb3-contrib's conjugate_gradient_solver stops once |r|^2 < 1e-10; here the
 # remaining iterations become no-ops instead (fixed trip count under vmap).
 CG_RESIDUAL_TOL = 1e-10
-# Scale of the initial-state covariance for the out-of-distribution test
-# (Sigma_test = 50 Sigma, PHYSICS.md section 7).
-OOD_SIGMA_SCALE = 50.0
 
 
 @struct.dataclass
@@ -83,7 +80,9 @@ class Config:
     - ``num_envs`` (6): the study's parallel environments.
 
     Extras: ``bootstrap_truncation`` (True: bootstrap V(final_observation) at
-    the time limit; False reproduces done = terminated or truncated).
+    the time limit; False reproduces done = terminated or truncated). It is a
+    traced leaf (1.0 / 0.0 in ``hparams()``), so an ablation of the two
+    treatments vmaps in one jit like any other hyperparameter.
 
     Evaluation chunks: the policy only changes once per rollout, so a chunk is
     ``ceil(eval_every / rollout)`` rollouts (one rollout of 12288 steps for the
@@ -102,7 +101,6 @@ class Config:
     cg_max_steps: int = struct.field(pytree_node=False, default=15)
     line_search_max_iter: int = struct.field(pytree_node=False, default=10)
     normalize_advantage: bool = struct.field(pytree_node=False, default=True)
-    bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
     hidden: tuple = struct.field(pytree_node=False, default=(64, 64))
     activation: str = struct.field(pytree_node=False, default="tanh")
     eval_every: int = struct.field(pytree_node=False, default=10_000)
@@ -115,6 +113,8 @@ class Config:
     cg_damping: float = 0.1
     line_search_shrinking_factor: float = 0.8
     learning_rate: float = 3e-4
+    # traced too (as 1.0 / 0.0), so one jit can vmap over both truncation treatments
+    bootstrap_truncation: bool = True
 
     @property
     def rollout_steps(self) -> int:
@@ -307,7 +307,8 @@ def gae(rewards, values, next_values, terminated, truncated, gamma, gae_lambda, 
     bootstrap term survives at a time limit only if ``bootstrap_truncation``.
     """
     done = jnp.logical_or(terminated, truncated)
-    no_value_after = terminated if bootstrap_truncation else done
+    bootstrap = jnp.asarray(bootstrap_truncation, jnp.float32) > 0.5  # Python bool or traced 1.0/0.0
+    no_value_after = jnp.where(bootstrap, terminated, done)
     deltas = rewards + gamma * jnp.where(no_value_after, 0.0, next_values) - values
     decay = jnp.where(done, 0.0, gamma * gae_lambda)
 
@@ -328,14 +329,15 @@ def _ensure_typed_key(key):
 
 
 def _ood_env_params(env_params):
-    """env_params with the initial covariance scaled by 50 (Sigma_test = 50 Sigma)."""
-    for name in ("init_var", "init_sigma", "sigma", "init_cov"):
-        if hasattr(env_params, name):
-            return env_params.replace(**{name: getattr(env_params, name) * OOD_SIGMA_SCALE})
-    raise ValueError(
-        "eval_ood=True needs env_params with an initial-covariance field "
-        f"(one of init_var, init_sigma, sigma, init_cov); {type(env_params).__name__} has none"
-    )
+    """env_params with Sigma_test = 50 Sigma (the paper's out-of-distribution test)."""
+    if not hasattr(env_params, "init_variance"):
+        raise ValueError(
+            "eval_ood=True needs laser env params with an init_variance field; "
+            f"{type(env_params).__name__} has none"
+        )
+    from temporl_jax.envs import ood_params
+
+    return ood_params(env_params)
 
 
 def make_train(config: Config, env, env_params) -> Trainer:
@@ -434,7 +436,7 @@ def make_train(config: Config, env, env_params) -> Trainer:
         next_values = value(state.critic_params, batch["final_obs"])
         advantages, returns = gae(
             batch["reward"], values, next_values, batch["terminated"], batch["truncated"],
-            hp["gamma"], hp["gae_lambda"], config.bootstrap_truncation,
+            hp["gamma"], hp["gae_lambda"], hp["bootstrap_truncation"],
         )
 
         flat = lambda x: x.reshape((config.rollout_steps,) + x.shape[2:])
