@@ -1,0 +1,425 @@
+"""Tables and figures of a sweep folder, beside the paper's numbers.
+
+    python -m experiments.report results/quick            # (the sweep also runs it at the end)
+    python -m experiments.report results/paper-mdp2 --episodes 200
+
+Writes into the folder:
+
+- ``report.md``: one table per MDP and reward-coefficient pair in the
+  paper's layout (MDP-2: FWHM_T, L1_T, x_T; MDP-1: L1_T and return), each
+  cell the median (IQR) over seeds of the final evaluation's episode means,
+  the best of each column in bold, the published value beside ours; then
+  the runs' budgets and wall times and the machine.
+- ``figures/curves_mdp<m>_c<c1>-<c2>_gamma<g>.png``: training curves per
+  algorithm (mean over seeds, exponentially smoothed with alpha = 0.18) of
+  the evaluation return, terminal L1, FWHM_T and x_T.
+- ``figures/test_time_mdp<m>.png``: the best agent of each MDP (best median
+  x_T on MDP-2, lowest median L1_T on MDP-1; its best seed), loaded from its
+  checkpoint with ``runner.load_policy`` and rolled out in many episodes at
+  once (vmap): the mean temporal profile +- one standard deviation after 0,
+  5, 10 and 50 steps, from rho_0 = N(mu, Sigma) and from Sigma_test = 50
+  Sigma, with the transform-limited pulse for reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from experiments import paper
+from experiments.sweep import _fmt, read_csv, read_json, run_csv_name, write_atomic
+
+ALPHA = 0.18  # exponential smoothing of the training curves
+PROFILE_STEPS = (0, 5, 10, 50)
+WINDOW_PS = (-10.0, 10.0)
+ALGO_NAMES = {"ppo": "PPO", "trpo": "TRPO", "sac": "SAC"}
+ALGO_ORDER = ("ppo", "trpo", "sac")
+COLORS = {"ppo": "tab:blue", "trpo": "tab:orange", "sac": "tab:green"}
+# metric -> (label with units, lower is better)
+METRICS = {
+    "fwhm_T": ("FWHM$_T$ (ps)", True),
+    "l1_T": ("terminal L1 (a.u.)", True),
+    "x_T": ("x$_T$ = PI / PI$_{TL}$", False),
+    "return": ("episode return", False),
+}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str):
+    """PNG via a temporary file and os.replace (atomic like every sweep write)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    write_atomic(path, buf.getvalue())
+
+
+# --------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------
+
+
+def _cell(median, iqr=None, bold=False, digits=4) -> str:
+    if median is None:
+        return "-"
+    s = f"{median:.{digits}g}" + (f" ({iqr:.2g})" if iqr is not None else "")
+    return f"**{s}**" if bold else s
+
+
+def _best(values, lower: bool):
+    vals = [v for v in values if v is not None and np.isfinite(v)]
+    if not vals:
+        return None
+    return min(vals) if lower else max(vals)
+
+
+def _sort_rows(rows):
+    order = {a: i for i, a in enumerate(ALGO_ORDER)}
+    return sorted(rows, key=lambda r: (r["gamma"], order.get(r["algo"], 99)))
+
+
+def table_markdown(rows: list[dict], mdp: int) -> str:
+    """One Markdown table for the rows of one (MDP, c) block."""
+    rows = _sort_rows(rows)
+    metrics = ["fwhm_T", "l1_T", "x_T", "return"] if mdp == 2 else ["l1_T", "return"]
+    best = {m: _best([r.get(f"{m}_median") for r in rows], METRICS[m][1]) for m in metrics}
+    pbest = {m: _best([r.get("paper", {}).get(m, {}).get("median") for r in rows], METRICS[m][1]) for m in metrics}
+    head = ["Algorithm", "γ"]
+    for m in metrics:
+        name = {"fwhm_T": "FWHM_T (ps)", "l1_T": "L1_T", "x_T": "x_T", "return": "Return"}[m]
+        head += [f"{name} ours", f"{name} paper"]
+    if mdp == 2:
+        head.append("first step x_T ≥ 0.856")
+    head += ["seeds", "steps"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [ALGO_NAMES.get(r["algo"], r["algo"]), _fmt(r["gamma"])]
+        for m in metrics:
+            med = r.get(f"{m}_median")
+            cells.append(_cell(med, r.get(f"{m}_iqr"), bold=med is not None and med == best[m]))
+            p = r.get("paper", {}).get(m)
+            cells.append(_cell(p["median"], p.get("iqr"), bold=p["median"] == pbest[m]) if p else "-")
+        if mdp == 2:
+            step = r.get("first_step_x_T_0856")
+            cells.append(f"{step:,}" if step is not None else "never")
+        cells += [str(r["seeds"]), f"{r['steps']:,}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def tables_markdown(rows: list[dict]) -> str:
+    out = []
+    blocks = sorted({(r["mdp"], r["c1"], r["c2"]) for r in rows}, key=lambda b: (-b[0], -b[1], -b[2]))
+    for mdp, c1, c2 in blocks:
+        title = {1: "MDP-1 (shape matching)", 2: "MDP-2 (physics-informed)"}[mdp]
+        out.append(f"### {title}, c = ({_fmt(c1)}, {_fmt(c2)})\n")
+        out.append(table_markdown([r for r in rows if (r["mdp"], r["c1"], r["c2"]) == (mdp, c1, c2)], mdp))
+        out.append("")
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------
+# Training curves
+# --------------------------------------------------------------------------
+
+
+def smooth(y, alpha: float = ALPHA):
+    """Exponential moving average s_t = alpha y_t + (1 - alpha) s_{t-1}, s_0 = y_0."""
+    y = np.asarray(y, dtype=np.float64)
+    s = np.empty_like(y)
+    acc = None
+    for i, v in enumerate(y):
+        acc = v if acc is None or not np.isfinite(acc) else alpha * v + (1 - alpha) * acc
+        s[i] = acc
+    return s
+
+
+def _series(out: str, group: dict, gamma: float):
+    """(env_steps, {metric: (seeds, chunks)}) of one gamma of one group."""
+    gdir = os.path.join(out, "groups", group["name"], "runs")
+    runs = [read_csv(os.path.join(gdir, run_csv_name(g, s))) for g, s in group["rows"] if g == gamma]
+    steps = runs[0]["env_steps"]
+    return steps, {m: np.stack([r[m] for r in runs]) for m in METRICS if m in runs[0]}
+
+
+def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
+    plt = _pyplot()
+    groups = {g["name"]: g for g in cfg["groups"]}
+    paths = []
+    blocks = sorted({(r["mdp"], r["c1"], r["c2"], r["gamma"]) for r in rows})
+    for mdp, c1, c2, gamma in blocks:
+        these = _sort_rows([r for r in rows if (r["mdp"], r["c1"], r["c2"], r["gamma"]) == (mdp, c1, c2, gamma)])
+        fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+        panels = [("return", axes[0, 0]), ("l1_T", axes[0, 1]), ("fwhm_T", axes[1, 0]), ("x_T", axes[1, 1])]
+        for r in these:
+            steps, series = _series(out, groups[r["group"]], gamma)
+            for m, ax in panels:
+                if m not in series:
+                    continue
+                mean = np.nanmean(series[m], axis=0)
+                color = COLORS.get(r["algo"])
+                ax.plot(steps, mean, color=color, alpha=0.25, lw=0.8)
+                ax.plot(steps, smooth(mean), color=color, lw=2,
+                        label=f"{ALGO_NAMES.get(r['algo'], r['algo'])} ({r['seeds']} seeds)")
+        for m, ax in panels:
+            label, _ = METRICS[m]
+            ax.set_ylabel(label)
+            ax.set_title({"return": "evaluation return", "l1_T": "terminal L1 to the TL target",
+                          "fwhm_T": "terminal FWHM", "x_T": "terminal peak-intensity ratio"}[m])
+            ax.grid(alpha=0.3)
+        if mdp == 2:
+            axes[1, 1].axhline(paper.X_STAR, color="k", ls=":", lw=1, label=f"model optimum x* = {paper.X_STAR}")
+            axes[1, 1].axhline(paper.X_TARGET, color="gray", ls="--", lw=1, label="paper SAC x_T = 0.856")
+            axes[1, 0].axhline(paper.X_STAR_FWHM_PS, color="k", ls=":", lw=1, label="FWHM at x*")
+        for ax in axes[1]:
+            ax.set_xlabel("environment steps per run")
+        axes[0, 0].legend(loc="lower right", fontsize=8)
+        axes[1, 1].legend(loc="lower right", fontsize=8)
+        fig.suptitle(
+            f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}), γ = {_fmt(gamma)}: training curves "
+            f"(mean over seeds; thick: exponential smoothing α = {ALPHA})"
+        )
+        fig.tight_layout()
+        path = os.path.join(out, "figures", f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png")
+        _save(fig, path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+# --------------------------------------------------------------------------
+# Test-time profiles of the best agent
+# --------------------------------------------------------------------------
+
+
+def best_agent(out: str, cfg: dict, rows: list[dict], mdp: int):
+    """(summary row, batch index, seed) of the best agent on ``mdp``, or None."""
+    metric, lower = ("x_T", False) if mdp == 2 else ("l1_T", True)
+    cands = [r for r in rows if r["mdp"] == mdp and r.get(f"{metric}_median") is not None]
+    if not cands:
+        return None
+    row = (min if lower else max)(cands, key=lambda r: r[f"{metric}_median"])
+    done = read_json(os.path.join(out, "groups", row["group"], "done.json"))
+    idx = [i for i, (g, _) in enumerate(done["rows"]) if g == row["gamma"]]
+    finals = [done["final"][metric][i] for i in idx]
+    i = idx[int(np.argmin(finals) if lower else np.argmax(finals))]
+    return row, i, done["rows"][i][1], done
+
+
+def profile_rollouts(env, params_list, act, state, key, episodes: int, steps=PROFILE_STEPS, window=WINDOW_PS):
+    """Temporal profiles of the policy's episodes after each of ``steps``.
+
+    For each env params in ``params_list`` (same shapes: rho_0 and the OOD
+    one), ``episodes`` deterministic episodes run in one vmap (frozen once
+    terminated, as in evaluation), and the profile of the state after t
+    actions is cropped to ``window`` (ps). Returns the time axis and, per
+    params, (profiles (len(steps), episodes, W), fwhm (len(steps),
+    episodes), x (...))."""
+    import jax
+    import jax.numpy as jnp
+
+    from temporl_jax.physics import profile_metrics, temporal_profile
+
+    model = params_list[0].model
+    t = np.asarray(model.time_ps)
+    sel = np.nonzero((t >= window[0]) & (t <= window[1]))[0]
+    i0, i1 = int(sel[0]), int(sel[-1]) + 1
+    horizon = min(max(steps), int(params_list[0].max_steps_in_episode))
+    take = jnp.asarray([min(s, horizon) for s in steps])
+
+    @jax.jit
+    def run(state, key, params):
+        def episode(k):
+            obs, s = env.reset_env(k, params)
+
+            def body(carry, k_step):
+                obs, s, alive = carry
+                obs2, s2, _, term, _ = env.step_env(k_step, s, act(state, obs), params)
+                keep = lambda new, old: jnp.where(alive, new, old)
+                obs, s = keep(obs2, obs), jax.tree.map(keep, s2, s)
+                return (obs, s, alive & ~term), obs
+
+            _, traj = jax.lax.scan(body, (obs, s, jnp.ones((), bool)), jax.random.split(k, horizon))
+            return jnp.concatenate([obs[None], traj])[take]  # (len(steps), obs_dim): obs = state
+
+        states = jax.vmap(episode)(jax.random.split(key, episodes))
+
+        def one(s01):
+            prof = temporal_profile(params.model, params.laser, env.control_ps(s01, params))
+            m = profile_metrics(params.model, prof, with_l1=False)
+            return prof[i0:i1], m.fwhm_ps, m.x
+
+        prof, fwhm, x = jax.vmap(jax.vmap(one))(states)
+        return jnp.swapaxes(prof, 0, 1), fwhm.T, x.T
+
+    results = [jax.device_get(run(state, key, p)) for p in params_list]
+    return t[i0:i1], results
+
+
+def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, log=print) -> list[str]:
+    import jax
+
+    from temporl_jax.agents import runner
+    from temporl_jax.envs import ood_params
+    from temporl_jax.physics import transform_limited_profile
+
+    plt = _pyplot()
+    paths, notes = [], []
+    for mdp in sorted({r["mdp"] for r in rows}, reverse=True):
+        best = best_agent(out, cfg, rows, mdp)
+        if best is None:
+            continue
+        row, index, seed, done = best
+        ckpt = os.path.join(out, "groups", row["group"], "ckpt")
+        if not done.get("checkpoint") or not os.path.isdir(ckpt):
+            notes.append(f"MDP-{mdp}: no checkpoint for {row['group']} (multi-process run), no test-time figure")
+            continue
+        policy = runner.load_policy(ckpt, seed_index=index)
+        meta = policy.meta
+        env, params = runner.make_env(meta["env_id"], meta["env_kwargs"], meta["env_overrides"])
+        params_ood = ood_params(params)
+        t, (res, res_ood) = profile_rollouts(
+            env, [params, params_ood], policy.trainer.act, policy.state, jax.random.key(12345), episodes
+        )
+        tl = np.asarray(transform_limited_profile(params.model))
+        tt = np.asarray(params.model.time_ps)
+        tl_w = tl[(tt >= t[0]) & (tt <= t[-1])]
+        fig, axes = plt.subplots(2, len(PROFILE_STEPS), figsize=(4 * len(PROFILE_STEPS), 7), sharex=True, sharey=True)
+        for r_i, (name, (prof, fwhm, x)) in enumerate(
+            [("Σ (training distribution)", res), ("Σ_test = 50 Σ", res_ood)]
+        ):
+            for c_i, step in enumerate(PROFILE_STEPS):
+                ax = axes[r_i, c_i]
+                mean, std = prof[c_i].mean(0), prof[c_i].std(0)
+                ax.plot(t, tl_w, color="k", ls="--", lw=1, label="transform limit")
+                ax.fill_between(t, mean - std, mean + std, color="tab:red", alpha=0.25, label="± σ")
+                ax.plot(t, mean, color="tab:red", lw=1.5, label="mean profile")
+                ax.set_title(f"{name}, step {step}\nFWHM {np.mean(fwhm[c_i]):.3g} ± {np.std(fwhm[c_i]):.2g} ps, "
+                             f"x {np.mean(x[c_i]):.3g} ± {np.std(x[c_i]):.2g}", fontsize=9)
+                ax.grid(alpha=0.3)
+                if r_i == 1:
+                    ax.set_xlabel("time (ps)")
+                if c_i == 0:
+                    ax.set_ylabel("intensity (normalised to peak)")
+        axes[0, 0].legend(fontsize=8, loc="upper left")
+        fig.suptitle(
+            f"Best agent on MDP-{mdp}: {ALGO_NAMES.get(row['algo'], row['algo'])}, γ = {_fmt(row['gamma'])}, "
+            f"c = ({_fmt(row['c1'])}, {_fmt(row['c2'])}), seed {seed}, {row['steps']:,} steps: "
+            f"temporal profiles over {episodes} deterministic episodes"
+        )
+        fig.tight_layout()
+        path = os.path.join(out, "figures", f"test_time_mdp{mdp}.png")
+        _save(fig, path)
+        plt.close(fig)
+        paths.append(path)
+        final = {"Σ": (res[1][-1], res[2][-1]), "Σ_test": (res_ood[1][-1], res_ood[2][-1])}
+        notes.append(
+            f"MDP-{mdp} best agent: {row['group']}, γ {_fmt(row['gamma'])}, seed {seed}; after "
+            f"{PROFILE_STEPS[-1]} steps: "
+            + "; ".join(f"{k}: FWHM {np.mean(f):.4g} ± {np.std(f):.2g} ps, x {np.mean(xx):.4g} ± {np.std(xx):.2g}"
+                        for k, (f, xx) in final.items())
+        )
+    return paths, notes
+
+
+# --------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------
+
+
+def _runs_table(rows: list[dict], cfg: dict, out: str) -> str:
+    lines = ["| group | runs in one jit | env steps per run | wall (s) | env steps/s (all runs) | devices |",
+             "|---|---|---|---|---|---|"]
+    for g in cfg["groups"]:
+        path = os.path.join(out, "groups", g["name"], "done.json")
+        if not os.path.exists(path):
+            lines.append(f"| {g['name']} | {len(g['rows'])} | unfinished | - | - | - |")
+            continue
+        d = read_json(path)
+        n = len(d["rows"])
+        lines.append(
+            f"| {g['name']} | {n} (+{d['padding']} padding) | {d['env_steps']:,} | {d['wall_s']:.0f} | "
+            f"{n * d['env_steps'] / max(d['wall_s'], 1e-9):,.0f} | "
+            f"{d['devices_per_process']} x {d['processes']} process(es) |"
+        )
+    return "\n".join(lines)
+
+
+def write_report(out: str, *, figures: bool = True, test_time: bool = True, episodes: int = 64, log=print) -> str:
+    cfg = read_json(os.path.join(out, "config.json"))
+    rows = read_json(os.path.join(out, "summary.json"))
+    spec = cfg["spec"]
+    env = cfg.get("environment", {})
+    md = [
+        f"# Sweep `{spec['preset']}`",
+        "",
+        f"Algorithms {', '.join(ALGO_NAMES.get(a, a) for a in spec['algos'])}; MDPs {spec['mdps']}; "
+        f"γ {spec['gammas']}; c {[tuple(c) for c in spec['coefs']]}; seeds {spec['seeds']}. "
+        f"Created {cfg.get('created', '?')}; report {time.strftime('%Y-%m-%dT%H:%M:%S')}.",
+        "",
+        "Each cell: median (IQR) over seeds of the final evaluation's means over "
+        f"{cfg['groups'][0]['config'].get('eval_episodes', '?')} deterministic episodes (terminal-state metrics); "
+        "best of each column in **bold**. Paper: Capuano et al. 2023 (25 episodes, 5 seeds, 700k steps); "
+        "its MDP-1 runs used c = (1, 1) whatever its tables say (PHYSICS.md §10), so they stand beside our "
+        f"c = (1, 1) rows. Model optimum on MDP-2: x* = {paper.X_STAR} (FWHM {paper.X_STAR_FWHM_PS} ps, "
+        f"L1 {paper.X_STAR_L1}).",
+        "",
+        tables_markdown(rows) if rows else "_no finished groups yet_",
+        "",
+        "## Runs",
+        "",
+        _runs_table(rows, cfg, out),
+        "",
+        f"Machine: {env.get('processor', '?')}, {env.get('cpu_count', '?')} CPUs, {env.get('platform', '?')}; "
+        f"jax {env.get('jax', '?')} ({env.get('backend', '?')}, devices {env.get('local_devices', '?')}).",
+        "",
+    ]
+    notes = [n for g in cfg["groups"] for n in (f"{g['name']}: {x}" for x in g.get("notes", []))]
+    if figures and rows:
+        md += ["## Figures", ""]
+        for p in plot_curves(out, cfg, rows):
+            md += [f"![{os.path.basename(p)}](figures/{os.path.basename(p)})", ""]
+        if test_time:
+            paths, tnotes = plot_test_time(out, cfg, rows, episodes=episodes, log=log)
+            for p in paths:
+                md += [f"![{os.path.basename(p)}](figures/{os.path.basename(p)})", ""]
+            notes += tnotes
+    if notes:
+        md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    path = os.path.join(out, "report.md")
+    write_atomic(path, "\n".join(md))
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__.split("\n\n")[0])
+    p.add_argument("dir", help="a sweep results folder (with config.json and summary.json)")
+    p.add_argument("--episodes", type=int, default=64, help="episodes of the test-time figure (default 64)")
+    p.add_argument("--no-test-time", action="store_true", help="skip the test-time figure (no checkpoint loading)")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    args = p.parse_args(argv)
+    for f in ("config.json", "summary.json"):
+        if not os.path.exists(os.path.join(args.dir, f)):
+            p.error(f"{args.dir} has no {f}: not a sweep folder (python -m experiments.sweep writes them)")
+    if args.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {args.episodes}")
+    path = write_report(args.dir, figures=not args.no_figures, test_time=not args.no_test_time,
+                        episodes=args.episodes)
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
