@@ -40,10 +40,8 @@ beyond ``total_timesteps``, as SB3's ``learn`` does (700k -> 57 rollouts,
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Callable, NamedTuple
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -279,10 +277,10 @@ def make_train(config: Config, env, env_params) -> Trainer:
     def value_fn(params, x):
         return critic.apply(params["critic"], x)[..., 0]
 
-    def obs_input(state_like_rms, obs, hp):
+    def obs_input(rms, obs, hp):
         if not config.normalize_obs:
             return obs
-        return rms_lib.normalize(state_like_rms, obs, hp["clip_obs"])
+        return rms_lib.normalize(rms, obs, hp["clip_obs"])
 
     env_step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     env_reset = jax.vmap(env.reset, in_axes=(0, None))
