@@ -1,0 +1,512 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018, with the learned temperature of
+"SAC: Algorithms and Applications"), written out by hand, on device.
+
+One file, SB3-compatible defaults, the whole loop in ``lax.scan``:
+
+    collect:  a_t ~ pi(.|s_t) (uniform random before ``learning_starts``) in
+              ``num_envs`` parallel envs; store (s, a, r, s', terminated) with
+              s' the TRUE next observation (``info["final_observation"]``).
+    critic:   y = r + gamma (1 - terminated) (min_i Qtarg_i(s', a') - alpha log pi(a'|s')),
+              a' ~ pi(.|s')                      (bootstrap through truncation)
+              L_Q = 1/2 sum_i mean (Q_i(s, a) - y)^2
+    actor:    L_pi = mean(alpha log pi(a~|s) - min_i Q_i(s, a~)),  a~ ~ pi(.|s)
+    alpha:    L_alpha = -mean(log alpha (log pi(a~|s) + target_entropy))
+    target:   Qtarg <- tau Q + (1 - tau) Qtarg        (every gradient step)
+
+The policy is a tanh-squashed Gaussian, a = tanh(u), u ~ N(mu, sigma), whose
+density needs the change-of-variables correction
+
+    log pi(a|s) = sum_j [log N(u_j; mu_j, sigma_j) - log(1 - tanh(u_j)^2)],
+    log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))     (stable for large |u|)
+
+One gradient step follows SB3's ``SAC.train`` order exactly: a~ and log pi
+are computed once with the current actor, alpha is stepped from them, the
+critics are stepped, and the actor is stepped against the *updated* critics
+using the same a~ (``jax.vjp`` keeps the actor's forward pass so it is not
+recomputed). alpha in the critic target and actor loss is the value before
+its own step, as in SB3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Callable, NamedTuple, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from temporl_jax.agents import buffer as replay
+from temporl_jax.agents import common
+
+_static = partial(struct.field, pytree_node=False)
+_LOG2 = float(np.log(2.0))
+_HALF_LOG_2PI = float(0.5 * np.log(2.0 * np.pi))
+
+
+@struct.dataclass
+class Config:
+    """SAC configuration. Defaults are Stable-Baselines3 ``SAC`` defaults
+    (SB3 name in brackets where it differs):
+
+    Static (shapes / loop lengths, change them and the code recompiles):
+      total_timesteps   700_000   env steps per seed, all parallel envs together
+      num_envs          6         parallel envs per seed (the published runs'
+                                  n_envs; SB3 then does ``gradient_steps``
+                                  updates per 6 transitions)
+      eval_every        9_996     env steps per ``train_chunk``; a multiple of
+                                  num_envs * train_freq (10_000 is not for 6
+                                  envs: 9_996 gives 70 chunks in 700k steps)
+      eval_episodes     25        deterministic evaluation episodes per chunk
+      eval_ood          False     also evaluate from Sigma_test = 50 Sigma
+      buffer_size       1_000_000 replay capacity [buffer_size]; the buffer
+                                  holds min(buffer_size, total_timesteps) rows
+      learning_starts   100       env steps of uniform random actions before
+                                  training [learning_starts]
+      batch_size        256       [batch_size]
+      train_freq        1         vector-env steps between updates [train_freq]
+      gradient_steps    1         updates per ``train_freq`` vector-env steps
+                                  (the update-to-data knob); -1 = as many as
+                                  transitions collected, like SB3
+      hidden            (256,256) ReLU MLP for actor and each critic [net_arch]
+      log_std_min/max   -20, 2    clip of the actor's log-std (SB3 constants)
+      autotune_alpha    True      learn alpha [ent_coef='auto']; False keeps
+                                  alpha = init_alpha fixed [ent_coef=float]
+
+    Traced (pytree leaves; vmap over them trains a grid in one jit):
+      learning_rate     3e-4      Adam (betas 0.9/0.999, eps 1e-8) for actor,
+                                  critics and alpha [learning_rate]
+      gamma             0.99      discount [gamma]; the study uses 0.7
+      tau               0.005     Polyak coefficient [tau], every gradient
+                                  step [target_update_interval=1]
+      init_alpha        1.0       initial temperature [ent_coef='auto' ->
+                                  init 1.0]
+      target_entropy    None      None = 'auto' = -|A| (-3 for the 3 knobs)
+                                  [target_entropy]
+      bootstrap_truncation True   False reproduces the bug of the published
+                                  runs (done flags did not tell the time
+                                  limit from failure): a truncation is stored
+                                  as terminal, so the target does not
+                                  bootstrap there. Traced, so both variants
+                                  can share one jit (vmap over it).
+    """
+
+    total_timesteps: int = _static(default=700_000)
+    num_envs: int = _static(default=6)
+    eval_every: int = _static(default=9_996)
+    eval_episodes: int = _static(default=25)
+    eval_ood: bool = _static(default=False)
+    buffer_size: int = _static(default=1_000_000)
+    learning_starts: int = _static(default=100)
+    batch_size: int = _static(default=256)
+    train_freq: int = _static(default=1)
+    gradient_steps: int = _static(default=1)
+    hidden: Sequence[int] = _static(default=(256, 256))
+    log_std_min: float = _static(default=-20.0)
+    log_std_max: float = _static(default=2.0)
+    autotune_alpha: bool = _static(default=True)
+
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    init_alpha: float = 1.0
+    target_entropy: float | None = None
+    bootstrap_truncation: bool = True
+
+    # ------------------------------------------------------------------
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.train_freq
+
+    @property
+    def num_gradient_steps(self) -> int:
+        return self.steps_per_iteration if self.gradient_steps == -1 else self.gradient_steps
+
+    @property
+    def buffer_capacity(self) -> int:
+        return int(min(self.buffer_size, self.total_timesteps))
+
+    def hparams(self) -> dict:
+        """The traced hyperparameters (non-static fields) as a dict."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.metadata.get("pytree_node", True)
+        }
+
+    def validate(self) -> "Config":
+        pos = common.check_positive
+        for name in ("total_timesteps", "num_envs", "eval_every", "eval_episodes",
+                     "buffer_size", "batch_size", "train_freq"):
+            pos(name, getattr(self, name), integer=True)
+        pos("learning_starts", self.learning_starts, allow_zero=True, integer=True)
+        if not isinstance(self.gradient_steps, (int, np.integer)) or not (
+            self.gradient_steps >= 1 or self.gradient_steps == -1
+        ):
+            raise ValueError(f"gradient_steps must be an int >= 1 or -1, got {self.gradient_steps!r}")
+        if self.eval_every % self.steps_per_iteration:
+            raise ValueError(
+                f"eval_every must be a multiple of num_envs * train_freq = "
+                f"{self.steps_per_iteration}, got {self.eval_every!r} "
+                f"(e.g. {self.eval_every // self.steps_per_iteration * self.steps_per_iteration})"
+            )
+        if self.total_timesteps < self.eval_every:
+            raise ValueError(
+                f"total_timesteps must be >= eval_every = {self.eval_every}, got {self.total_timesteps!r}"
+            )
+        hidden = tuple(self.hidden)
+        if not hidden or not all(isinstance(h, (int, np.integer)) and h > 0 for h in hidden):
+            raise ValueError(f"hidden must be a non-empty sequence of positive ints, got {self.hidden!r}")
+        if not (np.isfinite(self.log_std_min) and np.isfinite(self.log_std_max)
+                and self.log_std_min < self.log_std_max):
+            raise ValueError(
+                f"log_std_min must be < log_std_max (both finite), got "
+                f"{self.log_std_min!r}, {self.log_std_max!r}"
+            )
+        # Traced fields are only checked when they are concrete numbers
+        # (a Config built from traced values is the caller's business).
+        if _concrete(self.learning_rate):
+            pos("learning_rate", self.learning_rate)
+        if _concrete(self.gamma):
+            common.check_gamma(self.gamma)
+        if _concrete(self.tau):
+            pos("tau", self.tau)
+            if self.tau > 1:
+                raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+        if _concrete(self.init_alpha):
+            pos("init_alpha", self.init_alpha, allow_zero=not self.autotune_alpha)
+        if not isinstance(self.bootstrap_truncation, (bool, np.bool_, jax.Array, np.ndarray)):
+            raise ValueError(f"bootstrap_truncation must be a bool, got {self.bootstrap_truncation!r}")
+        if self.target_entropy is not None and _concrete(self.target_entropy):
+            if isinstance(self.target_entropy, bool) or not np.isfinite(self.target_entropy):
+                raise ValueError(f"target_entropy must be a finite number or None, got {self.target_entropy!r}")
+        return self
+
+
+def _concrete(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+# ----------------------------------------------------------------------------
+# Networks. SB3's SAC uses PyTorch's default nn.Linear init (no orthogonal
+# init, unlike its on-policy agents): weights and biases U(+-1/sqrt(fan_in)).
+
+
+def _torch_dense(features: int, fan_in: int) -> nn.Dense:
+    bound = 1.0 / np.sqrt(fan_in)
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return nn.Dense(features, kernel_init=init, bias_init=init)
+
+
+class Actor(nn.Module):
+    """obs -> (mu, log_std) of the pre-tanh Gaussian."""
+
+    act_dim: int
+    hidden: Sequence[int] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs
+        for h in self.hidden:
+            x = nn.relu(_torch_dense(h, x.shape[-1])(x))
+        # SB3 has two heads (mu, log_std) on the same latent; one Dense of
+        # width 2|A| is the same function with the same init distribution.
+        out = _torch_dense(2 * self.act_dim, x.shape[-1])(x)
+        mu, log_std = jnp.split(out, 2, axis=-1)
+        return mu, jnp.clip(log_std, self.log_std_min, self.log_std_max)
+
+
+class QNetwork(nn.Module):
+    """(obs, action) -> Q; two of them with separate params form the twin."""
+
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([obs, action], axis=-1)
+        for h in self.hidden:
+            x = nn.relu(_torch_dense(h, x.shape[-1])(x))
+        return _torch_dense(1, x.shape[-1])(x)[..., 0]
+
+
+def squashed_gaussian(mu, log_std, key):
+    """Sample a = tanh(u), u ~ N(mu, exp(log_std)); return (a, log pi(a))."""
+    eps = jax.random.normal(key, mu.shape, mu.dtype)
+    u = mu + jnp.exp(log_std) * eps
+    log_normal = -0.5 * eps**2 - log_std - _HALF_LOG_2PI
+    log_det = 2.0 * (_LOG2 - u - jax.nn.softplus(-2.0 * u))  # log(1 - tanh(u)^2)
+    return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
+
+
+def q_values(config: Config, critic_params, obs, action):
+    """Both critics' Q(obs, action) (leading axis 2) for a Learner's
+    ``critic_params`` or ``target_params``; for diagnostics and tests."""
+    net = QNetwork(tuple(config.hidden))
+    return jax.vmap(net.apply, in_axes=(0, None, None))(critic_params, obs, action)
+
+
+# ----------------------------------------------------------------------------
+
+
+@struct.dataclass
+class Learner:
+    """Everything a gradient step changes."""
+
+    actor_params: dict
+    critic_params: dict  # twin: every leaf has a leading axis of 2
+    target_params: dict
+    log_alpha: jax.Array
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    alpha_opt: optax.OptState
+
+
+@struct.dataclass
+class TrainState:
+    learner: Learner
+    buffer: replay.ReplayBuffer
+    env_state: object  # batched over num_envs
+    obs: jax.Array  # (num_envs, obs_dim)
+    key: jax.Array
+    env_steps: jax.Array  # () int32, cumulative per seed
+    hparams: dict
+
+    @property
+    def actor_params(self):
+        return self.learner.actor_params
+
+
+class Trainer(NamedTuple):
+    init: Callable
+    train_chunk: Callable
+    num_chunks: int
+    train: Callable
+    act: Callable
+
+
+_DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "entropy")
+
+
+def make_train(config: Config, env, env_params) -> Trainer:
+    config = config.validate()
+    obs_dim = int(np.prod(env.observation_space(env_params).shape))
+    act_shape = env.action_space(env_params).shape
+    act_dim = int(np.prod(act_shape))
+    if len(act_shape) != 1 or len(env.observation_space(env_params).shape) != 1:
+        raise ValueError("SAC expects flat Box observation and action spaces")
+    auto_entropy = -float(act_dim)  # SB3 target_entropy='auto'
+
+    n_envs = config.num_envs
+    n_grad = config.num_gradient_steps
+    iters_per_chunk = config.eval_every // config.steps_per_iteration
+    num_chunks = config.total_timesteps // config.eval_every
+    ood = config.eval_ood and hasattr(env_params, "init_variance")
+
+    actor = Actor(act_dim, tuple(config.hidden), config.log_std_min, config.log_std_max)
+    qnet = QNetwork(tuple(config.hidden))
+    _q_twin = jax.vmap(qnet.apply)
+
+    def q_twin(params, obs, action):  # -> (2, B)
+        # Giving each critic its own copy of the (tiny) input keeps every
+        # matmul a plain batched one; a shared input makes XLA transpose the
+        # (2, B, 256) activations for each weight gradient.
+        twice = lambda x: jnp.broadcast_to(x, (2,) + x.shape)
+        return _q_twin(params, twice(obs), twice(action))
+
+    def adam(hp):
+        # Built from the traced lr each time: vmapping lr needs no recompile.
+        return optax.adam(hp["learning_rate"])
+
+    def resolve(hparams):
+        hp = dict(config.hparams() if hparams is None else hparams)
+        if hp.get("target_entropy") is None:
+            hp["target_entropy"] = auto_entropy
+        hp = {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
+        hp["bootstrap_truncation"] = hp["bootstrap_truncation"].astype(bool)
+        return hp
+
+    # -- init ------------------------------------------------------------------
+    def init(key, hparams=None) -> TrainState:
+        hp = resolve(hparams)
+        key, k_actor, k_q1, k_q2, k_env = jax.random.split(key, 5)
+        dummy_obs = jnp.zeros((obs_dim,), jnp.float32)
+        dummy_act = jnp.zeros((act_dim,), jnp.float32)
+        actor_params = actor.init(k_actor, dummy_obs)
+        # Different keys for the two critics: identical twins would make the
+        # min in the target a no-op (a bug once shipped by Stoix).
+        critic_params = jax.vmap(lambda k: qnet.init(k, dummy_obs, dummy_act))(jnp.stack([k_q1, k_q2]))
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, n_envs), env_params)
+        example = replay.Transition(
+            obs=dummy_obs, action=dummy_act, reward=jnp.zeros((), jnp.float32),
+            next_obs=dummy_obs, terminated=jnp.zeros((), jnp.float32),
+        )
+        if config.autotune_alpha:
+            log_alpha = jnp.log(hp["init_alpha"])
+        else:  # fixed alpha is read from hparams directly; log_alpha unused
+            log_alpha = jnp.zeros((), jnp.float32)
+        opt = optax.adam(1.0)  # Adam's state does not depend on the lr
+        learner = Learner(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_params=critic_params,
+            log_alpha=log_alpha,
+            actor_opt=opt.init(actor_params),
+            critic_opt=opt.init(critic_params),
+            alpha_opt=opt.init(log_alpha),
+        )
+        return TrainState(
+            learner=learner,
+            buffer=replay.init(config.buffer_capacity, example),
+            env_state=env_state,
+            obs=obs.astype(jnp.float32),
+            key=key,
+            env_steps=jnp.zeros((), jnp.int32),
+            hparams=hp,
+        )
+
+    def alpha_of(log_alpha, hp):
+        return jnp.exp(log_alpha) if config.autotune_alpha else hp["init_alpha"]
+
+    # -- one gradient step (SB3 SAC.train, one iteration of its loop) --------
+    # The learner part of the state is carried separately from the replay
+    # buffer: the buffer is only read here, and keeping it out of the carry
+    # (and out of the learning_starts cond, a select under vmap) stops XLA
+    # from copying the whole buffer every iteration.
+    def gradient_step(learner: Learner, key, data: replay.ReplayBuffer, hp):
+        k_sample, k_pi, k_next = jax.random.split(key, 3)
+        b = replay.sample(data, k_sample, config.batch_size)
+        alpha = alpha_of(learner.log_alpha, hp)  # the pre-update value throughout
+
+        # a~ ~ pi(.|s) with the current actor; vjp keeps the forward pass for
+        # the actor gradient at the end.
+        def policy(p):
+            return squashed_gaussian(*actor.apply(p, b.obs), k_pi)
+
+        (a_pi, logp_pi), actor_vjp = jax.vjp(policy, learner.actor_params)
+
+        # Temperature: L_alpha = -log_alpha * mean(log pi + H_target).
+        alpha_loss = -learner.log_alpha * jnp.mean(logp_pi + hp["target_entropy"])
+        if config.autotune_alpha:
+            g_alpha = -jnp.mean(logp_pi + hp["target_entropy"])
+            upd, alpha_opt = adam(hp).update(g_alpha, learner.alpha_opt, learner.log_alpha)
+            log_alpha = optax.apply_updates(learner.log_alpha, upd)
+        else:
+            alpha_opt, log_alpha = learner.alpha_opt, learner.log_alpha
+
+        # Critic target: bootstrap from s' = the true next observation unless
+        # the transition terminated; a time limit is not a terminal state.
+        a_next, logp_next = squashed_gaussian(*actor.apply(learner.actor_params, b.next_obs), k_next)
+        q_next = jnp.min(q_twin(learner.target_params, b.next_obs, a_next), axis=0)
+        y = b.reward + hp["gamma"] * (1.0 - b.terminated) * (q_next - alpha * logp_next)
+        y = jax.lax.stop_gradient(y)
+
+        def critic_loss_fn(cp):
+            q = q_twin(cp, b.obs, b.action)
+            return 0.5 * jnp.sum(jnp.mean((q - y) ** 2, axis=1)), q
+
+        (critic_loss, q), g_critic = jax.value_and_grad(critic_loss_fn, has_aux=True)(learner.critic_params)
+        upd, critic_opt = adam(hp).update(g_critic, learner.critic_opt, learner.critic_params)
+        critic_params = optax.apply_updates(learner.critic_params, upd)
+
+        # Actor against the updated critics (SB3 order), same a~ and log pi:
+        # L_pi = mean(alpha log pi - min_i Q_i(s, a~)); chain rule through a~.
+        def neg_min_q(a):
+            return -jnp.mean(jnp.min(q_twin(critic_params, b.obs, a), axis=0))
+
+        neg_q, g_a = jax.value_and_grad(neg_min_q)(a_pi)
+        actor_loss = jnp.mean(alpha * logp_pi) + neg_q
+        g_logp = jnp.full_like(logp_pi, alpha / config.batch_size)
+        (g_actor,) = actor_vjp((g_a, g_logp))
+        upd, actor_opt = adam(hp).update(g_actor, learner.actor_opt, learner.actor_params)
+        actor_params = optax.apply_updates(learner.actor_params, upd)
+
+        tau = hp["tau"]
+        target_params = jax.tree.map(lambda t, o: t + tau * (o - t), learner.target_params, critic_params)
+
+        learner = Learner(
+            actor_params=actor_params, critic_params=critic_params, target_params=target_params,
+            log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt,
+        )
+        diag = {
+            "critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
+            "alpha": alpha, "q_mean": jnp.mean(q), "entropy": -jnp.mean(logp_pi),
+        }
+        return learner, diag
+
+    # -- one vector-env step in all envs -----------------------------------
+    def env_step(ts: TrainState, _):
+        key, k_pi, k_rand, k_env = jax.random.split(ts.key, 4)
+        mu, log_std = actor.apply(ts.learner.actor_params, ts.obs)
+        a_pi, _ = squashed_gaussian(mu, log_std, k_pi)
+        a_rand = jax.random.uniform(k_rand, a_pi.shape, jnp.float32, -1.0, 1.0)
+        action = jnp.where(ts.env_steps < config.learning_starts, a_rand, a_pi)
+        obs, env_state, reward, terminated, truncated, info = jax.vmap(
+            env.step, in_axes=(0, 0, 0, None)
+        )(jax.random.split(k_env, n_envs), ts.env_state, action, env_params)
+        done = terminated | (truncated & ~ts.hparams["bootstrap_truncation"])
+        tr = replay.Transition(
+            obs=ts.obs, action=action, reward=reward.astype(jnp.float32),
+            next_obs=info["final_observation"].astype(jnp.float32),
+            terminated=done.astype(jnp.float32),
+        )
+        ts = ts.replace(
+            buffer=replay.add_batch(ts.buffer, tr), env_state=env_state,
+            obs=obs.astype(jnp.float32), key=key, env_steps=ts.env_steps + n_envs,
+        )
+        return ts, jnp.mean(tr.reward)
+
+    def iteration(ts: TrainState, _):
+        ts, rewards = jax.lax.scan(env_step, ts, None, length=config.train_freq)
+        key, k_upd = jax.random.split(ts.key)
+        step = partial(gradient_step, data=ts.buffer, hp=ts.hparams)
+
+        def train(learner):
+            return jax.lax.scan(step, learner, jax.random.split(k_upd, n_grad))
+
+        def skip(learner):
+            return learner, {k: jnp.zeros((n_grad,), jnp.float32) for k in _DIAGNOSTICS}
+
+        # SB3 trains once num_timesteps > learning_starts (after collecting).
+        trained = ts.env_steps > config.learning_starts
+        learner, diag = jax.lax.cond(trained, train, skip, ts.learner)
+        ts = ts.replace(learner=learner, key=key)
+        diag = {k: jnp.mean(v) for k, v in diag.items()}
+        return ts, (diag, trained, jnp.mean(rewards))
+
+    # -- the contract ------------------------------------------------------------
+    def act(ts: TrainState, obs):
+        mu, _ = actor.apply(ts.learner.actor_params, obs)
+        return jnp.tanh(mu)
+
+    def train_chunk(ts: TrainState):
+        ts, (diag, trained, rewards) = jax.lax.scan(iteration, ts, None, length=iters_per_chunk)
+        key, k_eval, k_ood = jax.random.split(ts.key, 3)
+        ts = ts.replace(key=key)
+        policy = partial(act, ts)
+        metrics = dict(common.evaluate(env, env_params, policy, k_eval, config.eval_episodes))
+        if ood:
+            ood_params = env_params.replace(init_variance=50.0 * env_params.init_variance)
+            ev = common.evaluate(env, ood_params, policy, k_ood, config.eval_episodes)
+            metrics.update({f"ood_{k}": v for k, v in ev.items()})
+        w = trained.astype(jnp.float32)
+        n = jnp.maximum(jnp.sum(w), 1.0)
+        metrics.update({k: jnp.sum(v * w) / n for k, v in diag.items()})
+        metrics["alpha"] = alpha_of(ts.learner.log_alpha, ts.hparams)  # the value at the end of the chunk
+        metrics["train_reward"] = jnp.mean(rewards)
+        metrics["env_steps"] = ts.env_steps
+        return ts, metrics
+
+    def train(key, hparams=None):
+        ts = init(key, hparams)
+        return jax.lax.scan(lambda s, _: train_chunk(s), ts, None, length=num_chunks)
+
+    return Trainer(init=init, train_chunk=train_chunk, num_chunks=num_chunks, train=train, act=act)
