@@ -101,14 +101,18 @@ def _kernelspec_dir() -> str:
     return base
 
 
-def _setup_environment(small: bool | None) -> None:
+def kernel_environment(small: bool | None = None) -> dict:
+    """Environment variables the kernels need: the private kernelspec on
+    JUPYTER_PATH, the repository on PYTHONPATH (the package imports even
+    without an editable install) and, unless None, TEMPORL_SMALL."""
+    env = {}
     if small is not None:
-        os.environ["TEMPORL_SMALL"] = "1" if small else "0"
+        env["TEMPORL_SMALL"] = "1" if small else "0"
     path = os.environ.get("JUPYTER_PATH")
-    os.environ["JUPYTER_PATH"] = _kernelspec_dir() + (os.pathsep + path if path else "")
-    # the kernels import the package even without an editable install
+    env["JUPYTER_PATH"] = _kernelspec_dir() + (os.pathsep + path if path else "")
     pp = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + pp if pp else "")
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + pp if pp else "")
+    return env
 
 
 def find_notebooks(names=()) -> list[Path]:
@@ -124,7 +128,10 @@ def find_notebooks(names=()) -> list[Path]:
 
 
 def run_notebook(path: Path, *, timeout: int = 900, save_dir: Path | None = None, check_figures: bool = True):
-    """Execute one notebook in a fresh kernel; returns (ok, seconds, error message or None)."""
+    """Execute one notebook in a fresh kernel; returns (ok, seconds, error message or None).
+
+    The kernel named KERNEL_NAME must be findable: apply ``kernel_environment()``
+    to ``os.environ`` first (``main`` does)."""
     import nbformat
     from nbclient import NotebookClient
     from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
@@ -169,7 +176,7 @@ def main(argv=None) -> int:
     if not notebooks:
         print(f"no notebooks in {NOTEBOOK_DIR}", file=sys.stderr)
         return 1
-    _setup_environment(args.small)
+    os.environ.update(kernel_environment(args.small))
     print(f"TEMPORL_SMALL={os.environ.get('TEMPORL_SMALL', '')!r}; kernel {sys.executable}", flush=True)
 
     failures, total = [], time.perf_counter()
