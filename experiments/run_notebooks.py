@@ -92,7 +92,9 @@ def _kernelspec_dir() -> str:
     (spec / "kernel.json").write_text(
         json.dumps(
             {
-                "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+                # log_level: ipykernel 7 warns on every start that local TCP is unencrypted
+                "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}",
+                         "--IPKernelApp.log_level=ERROR"],
                 "display_name": f"Python ({sys.executable})",
                 "language": "python",
             }
