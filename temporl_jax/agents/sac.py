@@ -296,8 +296,28 @@ class Trainer(NamedTuple):
 _DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "entropy")
 
 
-def make_train(config: Config, env, env_params) -> Trainer:
+def _ood_env_params(env_params):
+    """Sigma_test = 50 Sigma, the paper's out-of-distribution test."""
+    if not hasattr(env_params, "init_variance"):
+        raise ValueError(
+            "eval_ood=True needs laser env params with an init_variance field; "
+            f"{type(env_params).__name__} has none"
+        )
+    from temporl_jax.envs import ood_params
+
+    return ood_params(env_params)
+
+
+def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
+    """Build the Trainer (see ``temporl_jax.agents``).
+
+    ``eval_env`` (default ``env``) evaluates with another env object on the
+    same ``env_params``: e.g. train on ``make("TempoRL-MDP2",
+    full_info=False)`` (skips the L1 the reward does not need) and evaluate
+    on the full-info env, whose terminal L1 the metrics report.
+    """
     config = config.validate()
+    eval_env = env if eval_env is None else eval_env
     obs_dim = int(np.prod(env.observation_space(env_params).shape))
     act_shape = env.action_space(env_params).shape
     act_dim = int(np.prod(act_shape))
@@ -309,7 +329,7 @@ def make_train(config: Config, env, env_params) -> Trainer:
     n_grad = config.num_gradient_steps
     iters_per_chunk = config.eval_every // config.steps_per_iteration
     num_chunks = config.total_timesteps // config.eval_every
-    ood = config.eval_ood and hasattr(env_params, "init_variance")
+    ood_params = _ood_env_params(env_params) if config.eval_ood else None
 
     actor = Actor(act_dim, tuple(config.hidden), config.log_std_min, config.log_std_max)
     qnet = QNetwork(tuple(config.hidden))
@@ -327,7 +347,8 @@ def make_train(config: Config, env, env_params) -> Trainer:
         return optax.adam(hp["learning_rate"])
 
     def resolve(hparams):
-        hp = dict(config.hparams() if hparams is None else hparams)
+        # Partial hparams are allowed: missing entries take the config's.
+        hp = {**config.hparams(), **(hparams or {})}
         if hp.get("target_entropy") is None:
             hp["target_entropy"] = auto_entropy
         hp = {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
@@ -337,6 +358,8 @@ def make_train(config: Config, env, env_params) -> Trainer:
     # -- init ------------------------------------------------------------------
     def init(key, hparams=None) -> TrainState:
         hp = resolve(hparams)
+        if not jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key):
+            key = jax.random.wrap_key_data(key)  # raw uint32 PRNGKey -> typed key
         key, k_actor, k_q1, k_q2, k_env = jax.random.split(key, 5)
         dummy_obs = jnp.zeros((obs_dim,), jnp.float32)
         dummy_act = jnp.zeros((act_dim,), jnp.float32)
@@ -492,10 +515,9 @@ def make_train(config: Config, env, env_params) -> Trainer:
         key, k_eval, k_ood = jax.random.split(ts.key, 3)
         ts = ts.replace(key=key)
         policy = partial(act, ts)
-        metrics = dict(common.evaluate(env, env_params, policy, k_eval, config.eval_episodes))
-        if ood:
-            ood_params = env_params.replace(init_variance=50.0 * env_params.init_variance)
-            ev = common.evaluate(env, ood_params, policy, k_ood, config.eval_episodes)
+        metrics = dict(common.evaluate(eval_env, env_params, policy, k_eval, config.eval_episodes))
+        if config.eval_ood:
+            ev = common.evaluate(eval_env, ood_params, policy, k_ood, config.eval_episodes)
             metrics.update({f"ood_{k}": v for k, v in ev.items()})
         w = trained.astype(jnp.float32)
         n = jnp.maximum(jnp.sum(w), 1.0)
