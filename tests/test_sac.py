@@ -196,6 +196,7 @@ def test_default_config_is_sb3():
     assert c.num_envs == 6 and c.bootstrap_truncation is True and c.autotune_alpha is True
     assert c.buffer_capacity == 700_000
     assert set(c.hparams()) == {"learning_rate", "gamma", "tau", "init_alpha", "target_entropy", "bootstrap_truncation"}
+    assert np.isnan(c.hparams()["target_entropy"])  # "auto", resolved to -|A| by init
     c.validate()
 
 

@@ -86,7 +86,8 @@ class Config:
       init_alpha        1.0       initial temperature [ent_coef='auto' ->
                                   init 1.0]
       target_entropy    None      None = 'auto' = -|A| (-3 for the 3 knobs)
-                                  [target_entropy]
+                                  [target_entropy]; NaN in hparams() / a
+                                  hparams pytree means 'auto' too
       bootstrap_truncation True   False reproduces the bug of the published
                                   runs (done flags did not tell the time
                                   limit from failure): a truncation is stored
@@ -131,12 +132,18 @@ class Config:
         return int(min(self.buffer_size, self.total_timesteps))
 
     def hparams(self) -> dict:
-        """The traced hyperparameters (non-static fields) as a dict."""
-        return {
+        """The traced hyperparameters (non-static fields) as a dict of
+        numbers. ``target_entropy=None`` ('auto') is given as NaN, so the
+        pytree structure is the same whether or not it is set; ``init``
+        turns NaN into -|A|."""
+        hp = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
             if f.metadata.get("pytree_node", True)
         }
+        if hp["target_entropy"] is None:
+            hp["target_entropy"] = float("nan")
+        return hp
 
     def validate(self) -> "Config":
         pos = common.check_positive
@@ -349,9 +356,9 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     def resolve(hparams):
         # Partial hparams are allowed: missing entries take the config's.
         hp = {**config.hparams(), **(hparams or {})}
-        if hp.get("target_entropy") is None:
-            hp["target_entropy"] = auto_entropy
         hp = {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
+        te = hp["target_entropy"]
+        hp["target_entropy"] = jnp.where(jnp.isnan(te), auto_entropy, te)
         hp["bootstrap_truncation"] = hp["bootstrap_truncation"].astype(bool)
         return hp
 
