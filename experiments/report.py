@@ -96,10 +96,12 @@ def table_markdown(rows: list[dict], mdp: int) -> str:
     metrics = ["fwhm_T", "l1_T", "x_T", "return"] if mdp == 2 else ["l1_T", "return"]
     best = {m: _best([r.get(f"{m}_median") for r in rows], METRICS[m][1]) for m in metrics}
     pbest = {m: _best([r.get("paper", {}).get(m, {}).get("median") for r in rows], METRICS[m][1]) for m in metrics}
+    # a paper column only where the paper reports that metric for some row
+    with_paper = {m: any(r.get("paper", {}).get(m) for r in rows) for m in metrics}
     head = ["Algorithm", "γ"]
     for m in metrics:
         name = {"fwhm_T": "FWHM_T (ps)", "l1_T": "L1_T", "x_T": "x_T", "return": "Return"}[m]
-        head += [f"{name} ours", f"{name} paper"]
+        head += [f"{name} ours"] + ([f"{name} paper"] if with_paper[m] else [])
     if mdp == 2:
         head.append("first step x_T ≥ 0.856")
     head += ["seeds", "steps"]
@@ -110,7 +112,8 @@ def table_markdown(rows: list[dict], mdp: int) -> str:
             med = r.get(f"{m}_median")
             cells.append(_cell(med, r.get(f"{m}_iqr"), bold=med is not None and med == best[m]))
             p = r.get("paper", {}).get(m)
-            cells.append(_cell(p["median"], p.get("iqr"), bold=p["median"] == pbest[m]) if p else "-")
+            if with_paper[m]:
+                cells.append(_cell(p["median"], p.get("iqr"), bold=p["median"] == pbest[m]) if p else "-")
         if mdp == 2:
             step = r.get("first_step_x_T_0856")
             cells.append(f"{step:,}" if step is not None else "never")
@@ -170,7 +173,7 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
                     continue
                 mean = np.nanmean(series[m], axis=0)
                 color = COLORS.get(r["algo"])
-                ax.plot(steps, mean, color=color, alpha=0.25, lw=0.8)
+                ax.plot(steps, mean, color=color, alpha=0.4, lw=0.8)
                 ax.plot(steps, smooth(mean), color=color, lw=2,
                         label=f"{ALGO_NAMES.get(r['algo'], r['algo'])} ({r['seeds']} seeds)")
         for m, ax in panels:
@@ -185,11 +188,12 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             axes[1, 0].axhline(paper.X_STAR_FWHM_PS, color="k", ls=":", lw=1, label="FWHM at x*")
         for ax in axes[1]:
             ax.set_xlabel("environment steps per run")
-        axes[0, 0].legend(loc="lower right", fontsize=8)
-        axes[1, 1].legend(loc="lower right", fontsize=8)
+        for ax in axes.flat:
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(loc="best", fontsize=8)
         fig.suptitle(
-            f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}), γ = {_fmt(gamma)}: training curves "
-            f"(mean over seeds; thick: exponential smoothing α = {ALPHA})"
+            f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}), γ = {_fmt(gamma)}: training curves, mean over seeds "
+            f"(thin: raw; thick: exponential smoothing α = {ALPHA})"
         )
         fig.tight_layout()
         path = os.path.join(out, "figures", f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png")

@@ -78,8 +78,9 @@ SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
 # ``agent`` holds per-algorithm Config overrides (field -> value).
 PRESETS: dict[str, dict] = {
     "quick": dict(
-        doc="SAC and PPO on MDP-2, gamma 0.7, 2 seeds, 30k steps each: a few "
-        "minutes on a 2-core CPU, and the return / x_T curves rise",
+        doc="SAC and PPO on MDP-2, gamma 0.7, 2 seeds, 30k steps each (small nets, SAC at one "
+        "update per step, PPO rollouts of 6 x 256): a few minutes on a 2-core CPU, x_T rises "
+        "from ~0.1 to ~0.5-0.75",
         algos=("sac", "ppo"),
         mdps=(2,),
         coefs=((1.0, 1.0),),
@@ -90,8 +91,9 @@ PRESETS: dict[str, dict] = {
         eval_episodes=10,
         num_envs=None,
         agent={
-            # SB3-sized SAC learns MDP-2 fast; smaller nets keep a CPU update cheap.
-            "sac": {"hidden": (64, 64), "eval_every": 2_994},
+            # One update per env step (SB3's SAC does one per 6 with 6 envs) on
+            # smaller nets: x_T ~0.7 after 30k steps instead of ~0.1.
+            "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128, "eval_every": 2_994},
             # Rollouts of 6 x 256 = 1536 steps give PPO ~20 updates in 30k steps.
             "ppo": {"n_steps": 256, "batch_size": 64},
         },
@@ -798,6 +800,7 @@ def run_sweep(
     report: bool = True,
     checkpoint_every: int = 1,
     stop_after_chunks: int | None = None,
+    report_episodes: int = 64,
     log=print,
 ) -> list[dict]:
     """Train every group of ``spec`` into ``out`` (skipping finished ones,
@@ -874,8 +877,8 @@ def run_sweep(
                 budget -= _num_chunks(g.config) - start
             results[g.name] = result
             runs_done += len(g.rows)
-            bar.set_description(f"sweep {runs_done}/{total_runs} configs")
             bar.update(len(g.rows) * g.budget)
+            bar.set_description(f"sweep {runs_done}/{total_runs} configs")
             if is_main:
                 write_summary(out, groups, results)
     finally:
@@ -884,7 +887,7 @@ def run_sweep(
     if report and is_main:
         from experiments import report as report_mod
 
-        path = report_mod.write_report(out, log=log)
+        path = report_mod.write_report(out, episodes=report_episodes, log=log)
         log(f"[sweep] report: {path}")
     return rows
 
@@ -950,6 +953,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--checkpoint-every", metavar="N", default="1", help="chunks between checkpoints (default 1)")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.add_argument("--no-report", action="store_true", help="skip experiments.report at the end")
+    r.add_argument("--report-episodes", metavar="N", default="64",
+                   help="episodes of the report's test-time figure (default 64)")
     r.add_argument("--dry-run", action="store_true", help="print the resolved grid and exit")
     r.add_argument("--stop-after-chunks", metavar="N", help=argparse.SUPPRESS)  # tests: simulated kill
     m = p.add_argument_group("several processes (jax.distributed)")
@@ -1073,6 +1078,7 @@ def main(argv=None) -> int:
     devices = _int_arg(parser, "devices", args.devices)
     checkpoint_every = _int_arg(parser, "checkpoint-every", args.checkpoint_every)
     stop = _int_arg(parser, "stop-after-chunks", args.stop_after_chunks)
+    report_episodes = _int_arg(parser, "report-episodes", args.report_episodes)
     multi_process = args.distributed or args.coordinator is not None
     if stop is not None and multi_process:
         parser.error("--stop-after-chunks needs checkpoints, which multi-process sweeps do not write")
@@ -1091,7 +1097,7 @@ def main(argv=None) -> int:
     try:
         rows = run_sweep(
             spec, out, devices=devices, progress=not args.no_progress, report=not args.no_report,
-            checkpoint_every=checkpoint_every, stop_after_chunks=stop,
+            checkpoint_every=checkpoint_every, stop_after_chunks=stop, report_episodes=report_episodes,
         )
     except SweepInterrupted as e:
         print(f"[sweep] {e}")
@@ -1101,6 +1107,12 @@ def main(argv=None) -> int:
         return 130
     except ValueError as e:
         parser.error(str(e))
+    import jax
+
+    if jax.process_index() != 0:
+        print(f"[sweep] process {jax.process_index()}: done ({time.perf_counter() - t0:.0f} s); "
+              f"process 0 wrote {out}")
+        return 0
     print(f"[sweep] {len(rows)} rows in {os.path.join(out, 'summary.json')} ({time.perf_counter() - t0:.0f} s)")
     for r in rows:
         line = f"  {r['algo']:>4} mdp{r['mdp']} c=({_fmt(r['c1'])},{_fmt(r['c2'])}) gamma {_fmt(r['gamma'])}:"
