@@ -62,6 +62,9 @@ class Config:
 
     - ``n_steps`` (2048): steps per environment per rollout; a rollout is
       ``n_steps * num_envs`` = 12288 transitions with the study's 6 envs.
+      TRPO moves the policy by at most ``target_kl`` per rollout, so this
+      sets the number of policy updates: 57 in 700k steps with 6 envs
+      (342 with SB3's single-env default).
     - ``batch_size`` (128): critic minibatch size.
     - ``gamma`` (0.99): discount (the study uses 0.7, 0.8, 0.9).
     - ``cg_max_steps`` (15): conjugate-gradient iterations (fixed here).
@@ -340,8 +343,16 @@ def _ood_env_params(env_params):
     return ood_params(env_params)
 
 
-def make_train(config: Config, env, env_params) -> Trainer:
+def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
+    """Build the Trainer (see ``temporl_jax.agents``).
+
+    ``eval_env`` (optional, default ``env``) evaluates with a different env
+    object on the same ``env_params``: e.g. train on
+    ``make("TempoRL-MDP2", full_info=False)`` (skips the L1 the reward does
+    not need: about 2x faster steps) and evaluate on the full-info env.
+    """
     config.validate()
+    eval_env = env if eval_env is None else eval_env
     obs_shape = env.observation_space(env_params).shape
     action_dim = env.action_space(env_params).shape[0]
     actor = GaussianActor(action_dim, tuple(config.hidden), config.activation)
@@ -471,9 +482,9 @@ def make_train(config: Config, env, env_params) -> Trainer:
         key, k_eval, k_ood = jax.random.split(state.key, 3)
         state = state.replace(key=key)
         policy = lambda o: act(state, o)
-        metrics = evaluate(env, env_params, policy, k_eval, config.eval_episodes)
+        metrics = evaluate(eval_env, env_params, policy, k_eval, config.eval_episodes)
         if config.eval_ood:
-            ood = evaluate(env, ood_params, policy, k_ood, config.eval_episodes)
+            ood = evaluate(eval_env, ood_params, policy, k_ood, config.eval_episodes)
             metrics.update({f"ood_{k}": v for k, v in ood.items()})
         metrics["env_steps"] = state.env_steps
         metrics.update({k: v.mean() for k, v in diag.items()})
