@@ -129,7 +129,7 @@ def find_notebooks(names=()) -> list[Path]:
     return chosen
 
 
-def run_notebook(path: Path, *, timeout: int = 900, save_dir: Path | None = None, check_figures: bool = True):
+def run_notebook(path: Path, *, timeout: int = 3600, save_dir: Path | None = None, check_figures: bool = True):
     """Execute one notebook in a fresh kernel; returns (ok, seconds, error message or None).
 
     The kernel named KERNEL_NAME must be findable: apply ``kernel_environment()``
@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--small", dest="small", action="store_true", default=None, help="set TEMPORL_SMALL=1")
     mode.add_argument("--full", dest="small", action="store_false", help="set TEMPORL_SMALL=0")
-    parser.add_argument("--timeout", type=int, default=900, help="seconds per cell (default 900)")
+    parser.add_argument("--timeout", type=int, default=3600, help="seconds per cell (default 3600)")
     parser.add_argument("--save", type=Path, default=None, help="write the executed notebooks here")
     parser.add_argument("--no-figure-check", action="store_true", help="skip the labels-and-titles check")
     args = parser.parse_args(argv)
