@@ -569,15 +569,33 @@ def _hparams_for(cfg, gammas: Sequence[float]):
 class _Multi:
     """The multi-process pieces: this process's slice and the collectives."""
 
+    BARRIER_TIMEOUT_MS = 12 * 3600 * 1000  # one process may compile or train much longer
+
     def __init__(self):
         import jax
 
         self.index = jax.process_index()
         self.count = jax.process_count()
+        self._barriers = 0
+
+    def _arrive(self, name: str):
+        # Meet at the coordination service first (it waits as long as we ask),
+        # so that the gloo collective below never starts while the other
+        # process is still busy: the collective's own timeout is short.
+        try:
+            from jax._src import distributed
+
+            client = distributed.global_state.client
+        except Exception:  # private API moved: the collective alone still works
+            client = None
+        self._barriers += 1
+        if client is not None:
+            client.wait_at_barrier(f"temporl-sweep-{self._barriers}-{name}", self.BARRIER_TIMEOUT_MS)
 
     def sync(self, name: str):
         from jax.experimental import multihost_utils
 
+        self._arrive(name)
         multihost_utils.sync_global_devices(name)
 
     def gather(self, tree):
@@ -585,11 +603,13 @@ class _Multi:
         new leading axis, on every process."""
         from jax.experimental import multihost_utils
 
+        self._arrive("gather")
         return multihost_utils.process_allgather(tree, tiled=False)
 
     def broadcast(self, x):
         from jax.experimental import multihost_utils
 
+        self._arrive("broadcast")
         return multihost_utils.broadcast_one_to_all(x)
 
 
@@ -629,10 +649,13 @@ def train_group(
         np.stack([np.asarray(jax.random.key_data(jax.random.key(s))) for _, s in mine])
     )
     hp = _hparams_for(group.config, [g for g, _ in mine])
-    # Sharded inputs: the runner's jit(vmap(init)) and jit(vmap(train_chunk))
-    # follow their inputs' sharding, so each device trains its slice of runs.
-    keys = jax.device_put(keys, sharding)
-    hp = jax.device_put(hp, sharding)
+    if n_dev > 1:
+        # Sharded inputs: the runner's jit(vmap(init)) and jit(vmap(train_chunk))
+        # follow their inputs' sharding, so each device trains its slice of runs.
+        # (On one device the arrays stay uncommitted, like the ones the runner
+        # restores from a checkpoint, so a resume reuses the compiled chunk.)
+        keys = jax.device_put(keys, sharding)
+        hp = jax.device_put(hp, sharding)
 
     ckpt = os.path.join(gdir, "ckpt") if multi is None else None
     res = runner.run(
@@ -720,6 +743,7 @@ def summarize_group(result: dict, gdir: str) -> list[dict]:
             "wall_s": result["wall_s"],
             "group": result["name"],
             "group_runs": len(rows),
+            # the group's figures: all its gammas and seeds train together in one jit
             "env_steps_per_s": len(rows) * result["env_steps"] / max(result["wall_s"], 1e-9),
         }
         for m in sorted(result["final"]):
