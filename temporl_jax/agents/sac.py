@@ -25,6 +25,13 @@ critics are stepped, and the actor is stepped against the *updated* critics
 using the same a~ (``jax.vjp`` keeps the actor's forward pass so it is not
 recomputed). alpha in the critic target and actor loss is the value before
 its own step, as in SB3.
+
+Cost: a gradient step is 16 MLP-sized matmul passes (actor on s and s',
+target twin on s', twin forward + backward on s, twin forward + input
+gradient on a~, actor backward); nothing is computed twice. With the
+defaults (6 envs, gradient_steps 1) that is one step per 6 transitions, as
+in SB3. The replay buffer stays out of the gradient-step carry and out of
+the learning_starts ``cond`` (a select under vmap), so it is never copied.
 """
 
 from __future__ import annotations
@@ -343,9 +350,9 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     _q_twin = jax.vmap(qnet.apply)
 
     def q_twin(params, obs, action):  # -> (2, B)
-        # Giving each critic its own copy of the (tiny) input keeps every
-        # matmul a plain batched one; a shared input makes XLA transpose the
-        # (2, B, 256) activations for each weight gradient.
+        # Each critic gets its own copy of the (tiny) input: every matmul is
+        # then a plain batched one (with a shared input XLA transposed the
+        # (2, B, 256) activations for the weight gradients; seen in profiles).
         twice = lambda x: jnp.broadcast_to(x, (2,) + x.shape)
         return _q_twin(params, twice(obs), twice(action))
 
