@@ -147,20 +147,26 @@ def compressed_spectrum(model: PulseModel, laser: LaserParams, control_ps):
     w = model.omega_ps
     phi_s = spectral_phase(w, control_ps[0], control_ps[1], control_ps[2])
     e1 = jnp.fft.ifft(model.amplitude * jnp.exp(1j * phi_s))  # to time, no shift
-    i1 = jnp.real(e1 * jnp.conj(e1))
+    i1 = _abs2(e1)
     # DIRA self-phase modulation: B radians at the peak of the stretched pulse.
     e2 = e1 * jnp.exp(1j * (laser.b_integral / jnp.max(i1)) * i1)
     phi_c = spectral_phase(w, laser.compressor_gdd_ps2, laser.compressor_tod_ps3, laser.compressor_fod_ps4)
     return jnp.fft.fft(e2) * jnp.exp(1j * phi_c)
 
 
+def _abs2(z):
+    # |z|^2 from real and imaginary parts: XLA's CPU backend vectorises real
+    # arithmetic far better than complex products.
+    return jnp.real(z) ** 2 + jnp.imag(z) ** 2
+
+
 def _raw_layout(model: PulseModel, spectrum_e3):
     """Unnormalised |e(t)|^2 in (R, L) layout: natural index n = R * l + r."""
     if model.r > 1:
         e = jnp.fft.ifft(spectrum_e3[..., None, :] * model.twiddle, axis=-1)
-    else:  # M not a multiple of N: plain zero-padded FFT (sign flip = shift)
+    else:  # zero-padded M-point FFT (the sign flip is the ifftshift)
         e = jnp.fft.ifft(spectrum_e3 * model.twiddle[0], n=model.m)[..., None, :]
-    return jnp.real(e * jnp.conj(e))
+    return _abs2(e)
 
 
 def _layout_to_natural(layout):
@@ -312,9 +318,15 @@ def l1_loss(model: PulseModel, profile):
     return _l1_from_layout(model, lay / jnp.max(lay), jnp.argmax(profile))
 
 
-def build_pulse_model(spectrum: Spectrum, *, parity: bool | None = None, target=None, m: int = K.M_TIME) -> PulseModel:
+def build_pulse_model(
+    spectrum: Spectrum, *, parity: bool | None = None, target=None, m: int = K.M_TIME, layout: str = "twiddle"
+) -> PulseModel:
     """Precompute everything spectrum-dependent (host side, once).
 
+    ``layout``: "twiddle" (default) computes the zero-padded M-point inverse
+    FFT as R = M / N interleaved N-point FFTs; "padded" pads and runs one
+    M-point FFT (also the fallback when M is not a multiple of N). Both give
+    the same physics; which is faster depends on the machine's FFT library.
     ``parity`` (default: the spectrum's own flag) selects the reference's
     float32 linspace time axis and its |t1|+|t2| FWHM; otherwise the exact FFT
     axis and t_last - t_first. ``target``: a natural-order profile (M,) for
@@ -326,7 +338,9 @@ def build_pulse_model(spectrum: Spectrum, *, parity: bool | None = None, target=
         raise ValueError(f"time samples m={m} must be >= spectrum samples n={n}")
     if (m - n) % 2:
         raise ValueError(f"padding m - n = {m - n} must be even (P/2 zeros on each side)")
-    r = m // n if m % n == 0 else 1
+    if layout not in ("padded", "twiddle"):
+        raise ValueError(f"layout must be 'padded' or 'twiddle', got {layout!r}")
+    r = m // n if (m % n == 0 and layout == "twiddle") else 1
     j = np.arange(n)
     sign = np.where(j % 2 == 0, 1.0, -1.0) * (1 if ((m - n) // 2) % 2 == 0 else -1)
     if r > 1:

@@ -167,3 +167,17 @@ def test_zero_padded_fallback_matches_twiddle_path():
     ma, mb = P.pulse_metrics(a, P.LaserParams(), ctrl), P.pulse_metrics(b, P.LaserParams(), ctrl)
     assert float(ma.x) == pytest.approx(float(mb.x), rel=2e-3)
     assert float(ma.fwhm_ps) == pytest.approx(float(mb.fwhm_ps), rel=2e-3)
+
+
+def test_padded_layout_matches_twiddle_layout():
+    spec = default_spectrum()
+    a, b = P.build_pulse_model(spec), P.build_pulse_model(spec, layout="padded")
+    assert a.r == 7 and b.r == 1
+    ctrl = jnp.asarray([255.0, -30.0, 0.12])
+    pa, pb = P.temporal_profile(a, P.LaserParams(), ctrl), P.temporal_profile(b, P.LaserParams(), ctrl)
+    np.testing.assert_allclose(np.asarray(pa), np.asarray(pb), atol=2e-5)
+    ma, mb = P.pulse_metrics(a, P.LaserParams(), ctrl), P.pulse_metrics(b, P.LaserParams(), ctrl)
+    for name in ("fwhm_ps", "x", "l1"):
+        assert float(getattr(ma, name)) == pytest.approx(float(getattr(mb, name)), rel=1e-4), name
+    with pytest.raises(ValueError, match="layout must be"):
+        P.build_pulse_model(spec, layout="fancy")
