@@ -93,3 +93,15 @@ def check_gamma(gamma):
     check_positive("gamma", gamma)
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
+
+
+def ood_env_params(env_params):
+    """env_params with Sigma_test = 50 Sigma (the paper's out-of-distribution test)."""
+    if not hasattr(env_params, "init_variance"):
+        raise ValueError(
+            "eval_ood=True needs laser env params with an init_variance field; "
+            f"{type(env_params).__name__} has none"
+        )
+    from temporl_jax.envs import ood_params
+
+    return ood_params(env_params)

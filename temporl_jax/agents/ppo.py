@@ -46,6 +46,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from temporl_jax.agents.common import ood_env_params as _common_ood_env_params
 from flax import struct
 
 from temporl_jax.agents import normalize as rms_lib
@@ -245,17 +247,6 @@ def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
     return advantages, advantages + values
 
 
-def _ood_env_params(env_params):
-    """Initial-state covariance Sigma_test = 50 Sigma (PHYSICS.md section 7)."""
-    if not hasattr(env_params, "init_variance"):
-        raise ValueError(
-            f"eval_ood=True needs laser env params with an init_variance field; "
-            f"{type(env_params).__name__} has none"
-        )
-    from temporl_jax.envs import ood_params
-
-    return ood_params(env_params)
-
 
 def make_train(config: Config, env, env_params) -> Trainer:
     config.validate()
@@ -264,7 +255,7 @@ def make_train(config: Config, env, env_params) -> Trainer:
     num_envs, n_steps = config.num_envs, config.n_steps
     actor = MLP(hidden=tuple(config.hidden), out=act_dim, activation="tanh", out_scale=0.01)
     critic = MLP(hidden=tuple(config.hidden), out=1, activation="tanh", out_scale=1.0)
-    ood_params = _ood_env_params(env_params) if config.eval_ood else None
+    ood_params = _common_ood_env_params(env_params) if config.eval_ood else None
 
     def make_optimizer(hp):
         # Built from the traced hparams at every use: vmapping over learning

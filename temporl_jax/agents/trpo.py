@@ -44,6 +44,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from temporl_jax.agents.common import ood_env_params as _common_ood_env_params
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
@@ -331,17 +333,6 @@ def _ensure_typed_key(key):
     return key
 
 
-def _ood_env_params(env_params):
-    """env_params with Sigma_test = 50 Sigma (the paper's out-of-distribution test)."""
-    if not hasattr(env_params, "init_variance"):
-        raise ValueError(
-            "eval_ood=True needs laser env params with an init_variance field; "
-            f"{type(env_params).__name__} has none"
-        )
-    from temporl_jax.envs import ood_params
-
-    return ood_params(env_params)
-
 
 def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     """Build the Trainer (see ``temporl_jax.agents``).
@@ -357,7 +348,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     action_dim = env.action_space(env_params).shape[0]
     actor = GaussianActor(action_dim, tuple(config.hidden), config.activation)
     critic = MLP(tuple(config.hidden), 1, config.activation, out_scale=1.0)
-    ood_params = _ood_env_params(env_params) if config.eval_ood else None
+    ood_params = _common_ood_env_params(env_params) if config.eval_ood else None
     num_envs, n_steps = config.num_envs, config.n_steps
     n_minibatches = config.rollout_steps // config.batch_size
 
