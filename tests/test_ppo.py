@@ -127,13 +127,23 @@ def test_truncation_bootstrap_on_time_limit_probe():
     assert ppo.Config(bootstrap_truncation=False).hparams()["bootstrap_truncation"] == 0.0
 
 
-def test_reward_normalisation_and_value_clipping_run():
+def test_normalisation_value_clipping_and_target_kl_run():
+    # one compile for the optional features: obs / reward normalisation, the
+    # clipped value loss and target_kl early stopping
     env = PointProbe()
     cfg = ppo.Config(total_timesteps=1024, num_envs=4, n_steps=64, batch_size=64, n_epochs=2,
                      eval_every=512, eval_episodes=2, hidden=(8, 8), normalize_obs=True,
                      normalize_reward=True, clip_value_loss=True, gamma=0.9)
-    state, metrics = jit(ppo.make_train(cfg, env, env.default_params).train)(jax.random.PRNGKey(0))
+    train = jit(ppo.make_train(cfg, env, env.default_params).train)
+    hp = cfg.hparams()
+    state, metrics = train(jax.random.PRNGKey(0), hp)
     assert all(bool(jnp.all(jnp.isfinite(v))) for v in metrics.values())
+    np.testing.assert_array_equal(metrics["update_fraction"], 1.0)  # target_kl off (inf)
+    # a tiny target_kl: the first minibatch step (KL exactly 0) is taken, the
+    # second one's KL exceeds 1.5 target_kl, so 1 of 4 x 2 steps per rollout
+    _, m_kl = train(jax.random.PRNGKey(0), {**hp, "target_kl": jnp.float32(1e-9)})
+    np.testing.assert_allclose(m_kl["update_fraction"], 1.0 / 8.0)
+    np.testing.assert_array_equal(m_kl["approx_kl"], 0.0)
     # 1024 reward updates of the return statistics (+ the 1e-4 pseudo-count)
     np.testing.assert_allclose(state.ret_rms.count, 4 * 256 + 1e-4, rtol=1e-6)
     np.testing.assert_allclose(state.obs_rms.count, 4 * 257 + 1e-4, rtol=1e-6)
@@ -181,6 +191,7 @@ def test_gae_matches_numpy_loop():
     (dict(ent_coef=-0.1), "ent_coef"),
     (dict(eval_every=0), "eval_every"),
     (dict(hidden=()), "hidden"),
+    (dict(target_kl=0.0), "target_kl"),
 ])
 def test_invalid_configs_raise(kwargs, field):
     env = PointProbe()

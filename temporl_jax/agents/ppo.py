@@ -85,7 +85,9 @@ class Config:
       uses 0.7-0.9); gae_lambda 0.95 [gae_lambda]; clip_range 0.2 [clip_range];
       clip_range_vf 0.2 (used only with clip_value_loss) [clip_range_vf];
       ent_coef 0.0 [ent_coef]; vf_coef 0.5 [vf_coef]; max_grad_norm 0.5
-      [max_grad_norm]; log_std_init 0.0 [policy_kwargs log_std_init]; adam_eps 1e-5
+      [max_grad_norm]; target_kl inf (SB3 None: no early stop; else the rollout's
+      update stops at the first minibatch whose approx KL exceeds 1.5 target_kl)
+      [target_kl]; log_std_init 0.0 [policy_kwargs log_std_init]; adam_eps 1e-5
       (SB3 sets torch Adam eps=1e-5 for on-policy policies); clip_obs 10.0,
       clip_reward 10.0 [VecNormalize clip_obs, clip_reward]; bootstrap_truncation True
       (V(final obs) at time limits; False = the paper's done flags; 1.0 / 0.0 in hparams()).
@@ -113,6 +115,7 @@ class Config:
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    target_kl: float = float("inf")
     log_std_init: float = 0.0
     adam_eps: float = 1e-5
     clip_obs: float = 10.0
@@ -173,6 +176,10 @@ class Config:
         for name in ("learning_rate", "clip_range", "clip_range_vf", "max_grad_norm",
                      "adam_eps", "clip_obs", "clip_reward"):
             check_positive(name, getattr(self, name))
+        tkl = self.target_kl
+        if isinstance(tkl, bool) or not isinstance(tkl, (int, float, np.integer, np.floating)) \
+                or np.isnan(tkl) or tkl <= 0:
+            raise ValueError(f"target_kl must be > 0 (inf disables it, SB3's None), got {tkl!r}")
         for name in ("ent_coef", "vf_coef"):
             check_positive(name, getattr(self, name), allow_zero=True)
         check_gamma(self.gamma)
@@ -371,11 +378,19 @@ def make_train(config: Config, env, env_params) -> Trainer:
         return loss, diag
 
     def update_minibatch(carry, mb):
-        params, opt_state, hp = carry
+        params, opt_state, hp, go = carry
         grads, diag = jax.grad(loss_fn, has_aux=True)(params, mb, hp)
-        updates, opt_state = make_optimizer(hp).update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
-        return (params, opt_state, hp), diag
+        # SB3 target_kl: once the KL measured on a minibatch (before its step)
+        # exceeds 1.5 target_kl, no further step on this rollout. A fixed-length
+        # scan cannot break, so the remaining steps are computed and discarded.
+        go = go & (diag["approx_kl"] <= 1.5 * hp["target_kl"])
+        updates, new_opt_state = make_optimizer(hp).update(grads, opt_state, params)
+        new_params = optax.apply_updates(params, updates)
+        keep = lambda new, old: jnp.where(go, new, old)
+        params = jax.tree.map(keep, new_params, params)
+        opt_state = jax.tree.map(keep, new_opt_state, opt_state)
+        diag["updated"] = go.astype(jnp.float32)
+        return (params, opt_state, hp, go), diag
 
     def update_epoch(carry, key, batch):
         perm = jax.random.permutation(key, config.rollout_size)
@@ -397,12 +412,16 @@ def make_train(config: Config, env, env_params) -> Trainer:
             "value": flat(traj.value), "advantage": flat(advantages), "return": flat(returns),
         }
         key, k_perm = jax.random.split(state.key)
-        (params, opt_state, _), diag = jax.lax.scan(
+        (params, opt_state, _, _), diag = jax.lax.scan(
             lambda c, k: update_epoch(c, k, batch),
-            (state.params, state.opt_state, hp),
+            (state.params, state.opt_state, hp, jnp.ones((), bool)),
             jax.random.split(k_perm, config.n_epochs),
         )
-        diag = jax.tree.map(jnp.mean, diag)
+        # losses averaged over the minibatch steps actually taken (all of them
+        # without target_kl); "updated" is the fraction taken
+        w = diag.pop("updated")
+        diag = jax.tree.map(lambda x: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0), diag)
+        diag["update_fraction"] = jnp.mean(w)
         y, v = batch["return"], batch["value"]
         diag["explained_variance"] = 1.0 - jnp.var(y - v) / (jnp.var(y) + 1e-8)
         diag["std"] = jnp.mean(jnp.exp(params["log_std"]))
