@@ -46,12 +46,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
-from temporl_jax.agents.common import ood_env_params as _common_ood_env_params
 from flax import struct
 
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate
+from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate, ood_env_params
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -254,7 +252,6 @@ def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
     return advantages, advantages + values
 
 
-
 def make_train(config: Config, env, env_params) -> Trainer:
     config.validate()
     obs_dim = int(np.prod(env.observation_space(env_params).shape))
@@ -262,7 +259,7 @@ def make_train(config: Config, env, env_params) -> Trainer:
     num_envs, n_steps = config.num_envs, config.n_steps
     actor = MLP(hidden=tuple(config.hidden), out=act_dim, activation="tanh", out_scale=0.01)
     critic = MLP(hidden=tuple(config.hidden), out=1, activation="tanh", out_scale=1.0)
-    ood_params = _common_ood_env_params(env_params) if config.eval_ood else None
+    ood_params = ood_env_params(env_params) if config.eval_ood else None
 
     def make_optimizer(hp):
         # Built from the traced hparams at every use: vmapping over learning
