@@ -127,9 +127,9 @@ def test_truncation_bootstrap_on_time_limit_probe():
     assert ppo.Config(bootstrap_truncation=False).hparams()["bootstrap_truncation"] == 0.0
 
 
-def test_normalisation_value_clipping_and_target_kl_run():
+def test_optional_features_run():
     # one compile for the optional features: obs / reward normalisation, the
-    # clipped value loss and target_kl early stopping
+    # clipped value loss, target_kl early stopping and the lr schedule
     env = PointProbe()
     cfg = ppo.Config(total_timesteps=1024, num_envs=4, n_steps=64, batch_size=64, n_epochs=2,
                      eval_every=512, eval_episodes=2, hidden=(8, 8), normalize_obs=True,
@@ -144,6 +144,11 @@ def test_normalisation_value_clipping_and_target_kl_run():
     _, m_kl = train(jax.random.PRNGKey(0), {**hp, "target_kl": jnp.float32(1e-9)})
     np.testing.assert_allclose(m_kl["update_fraction"], 1.0 / 8.0)
     np.testing.assert_array_equal(m_kl["approx_kl"], 0.0)
+    # linear learning-rate schedule: lr (1 - steps / total) after each 256-step
+    # rollout (0.75, 0.5 | 0.25, 0), averaged over the 2 rollouts of a chunk
+    _, m_lr = train(jax.random.PRNGKey(0), {**hp, "anneal_lr": jnp.float32(1.0)})
+    np.testing.assert_allclose(m_lr["learning_rate"], [0.625 * 3e-4, 0.125 * 3e-4], rtol=1e-5)
+    np.testing.assert_allclose(metrics["learning_rate"], 3e-4, rtol=1e-6)
     # 1024 reward updates of the return statistics (+ the 1e-4 pseudo-count)
     np.testing.assert_allclose(state.ret_rms.count, 4 * 256 + 1e-4, rtol=1e-6)
     np.testing.assert_allclose(state.obs_rms.count, 4 * 257 + 1e-4, rtol=1e-6)

@@ -79,7 +79,8 @@ class Config:
       normalize_reward  False     VecNormalize(norm_reward): reward / std(discounted return)
 
     Traced (``hparams()``, vmappable):
-      learning_rate 3e-4 [learning_rate, constant]; gamma 0.99 [gamma] (the study
+      learning_rate 3e-4 [learning_rate, constant]; anneal_lr False (True: SB3's linear
+      schedule lr * (1 - env_steps / total_timesteps), 1.0 / 0.0 in hparams()); gamma 0.99 [gamma] (the study
       uses 0.7-0.9); gae_lambda 0.95 [gae_lambda]; clip_range 0.2 [clip_range];
       clip_range_vf 0.2 (used only with clip_value_loss) [clip_range_vf];
       ent_coef 0.0 [ent_coef]; vf_coef 0.5 [vf_coef]; max_grad_norm 0.5
@@ -106,6 +107,7 @@ class Config:
     normalize_reward: bool = _static(False)
 
     learning_rate: float = 3e-4
+    anneal_lr: bool = False
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
@@ -167,7 +169,7 @@ class Config:
         if (not isinstance(self.hidden, (tuple, list)) or len(self.hidden) == 0
                 or not all(isinstance(h, (int, np.integer)) and h > 0 for h in self.hidden)):
             raise ValueError(f"hidden must be a non-empty tuple of positive ints, got {self.hidden!r}")
-        for name in ("eval_ood", "bootstrap_truncation", "clip_value_loss",
+        for name in ("eval_ood", "bootstrap_truncation", "anneal_lr", "clip_value_loss",
                      "normalize_advantage", "normalize_obs", "normalize_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -409,9 +411,14 @@ def make_train(config: Config, env, env_params) -> Trainer:
             "value": flat(traj.value), "advantage": flat(advantages), "return": flat(returns),
         }
         key, k_perm = jax.random.split(state.key)
+        # SB3 linear schedule lr * progress_remaining (rl-zoo's "lin_<lr>"),
+        # progress counted after this rollout, floored at 0 for the overshoot
+        # of the last rollout; anneal_lr = 0 keeps SB3's constant default.
+        remaining = 1.0 - state.env_steps.astype(jnp.float32) / config.total_timesteps
+        lr = hp["learning_rate"] * jnp.maximum(1.0 - hp["anneal_lr"] * (1.0 - remaining), 0.0)
         (params, opt_state, _, _), diag = jax.lax.scan(
             lambda c, k: update_epoch(c, k, batch),
-            (state.params, state.opt_state, hp, jnp.ones((), bool)),
+            (state.params, state.opt_state, {**hp, "learning_rate": lr}, jnp.ones((), bool)),
             jax.random.split(k_perm, config.n_epochs),
         )
         # losses averaged over the minibatch steps actually taken (all of them
@@ -419,6 +426,7 @@ def make_train(config: Config, env, env_params) -> Trainer:
         w = diag.pop("updated")
         diag = jax.tree.map(lambda x: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0), diag)
         diag["update_fraction"] = jnp.mean(w)
+        diag["learning_rate"] = lr
         y, v = batch["return"], batch["value"]
         diag["explained_variance"] = 1.0 - jnp.var(y - v) / (jnp.var(y) + 1e-8)
         diag["std"] = jnp.mean(jnp.exp(params["log_std"]))
