@@ -9,6 +9,10 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from ._malloc import tune_malloc as _tune_malloc
+
+_tune_malloc()  # see _malloc.py: removes per-call page faults on XLA CPU
+
 _REGISTRY = {
     "TempoRL-MDP1": "ShapeMatchingEnv",
     "TempoRL-MDP2": "PhysicsInformedEnv",
