@@ -93,7 +93,7 @@ PRESETS: dict[str, dict] = {
         agent={
             # One update per env step (SB3's SAC does one per 6 with 6 envs) on
             # smaller nets: x_T ~0.7 after 30k steps instead of ~0.1.
-            "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128, "eval_every": 2_994},
+            "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128, "eval_every": 3_000},
             # Rollouts of 6 x 256 = 1536 steps give PPO ~20 updates in 30k steps.
             "ppo": {"n_steps": 256, "batch_size": 64},
         },
@@ -111,7 +111,12 @@ PRESETS: dict[str, dict] = {
         eval_every=None,
         eval_episodes=25,
         num_envs=None,
-        agent={},
+        agent={
+            # One gradient step per environment step on (64, 64) networks
+            # (SB3: one per vector step of 6 envs, on (256, 256)): the paper's
+            # x_T by ~170k steps instead of most of 700k.
+            "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
+        },
         env={},
     ),
     "paper-mdp1": dict(
@@ -182,7 +187,7 @@ def _steps_per_chunk(cfg) -> int:
 
 def _num_chunks(cfg) -> int:
     n = getattr(cfg, "num_chunks", None)
-    return int(n) if n is not None else int(cfg.total_timesteps // cfg.eval_every)
+    return int(n) if n is not None else int(-(-cfg.total_timesteps // cfg.eval_every))
 
 
 # --------------------------------------------------------------------------

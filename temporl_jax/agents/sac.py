@@ -67,9 +67,11 @@ class Config:
       num_envs          6         parallel envs per seed (the published runs'
                                   n_envs; SB3 then does ``gradient_steps``
                                   updates per 6 transitions)
-      eval_every        9_996     env steps per ``train_chunk``; a multiple of
+      eval_every        10_002    env steps per ``train_chunk``; a multiple of
                                   num_envs * train_freq (10_000 is not for 6
-                                  envs: 9_996 gives 70 chunks in 700k steps)
+                                  envs). ``num_chunks = ceil(total_timesteps /
+                                  eval_every)``, so a run never trains less than
+                                  asked: 70 chunks = 700,140 steps for 700k
       eval_episodes     25        deterministic evaluation episodes per chunk
       eval_ood          False     also evaluate from Sigma_test = 50 Sigma
       buffer_size       1_000_000 replay capacity [buffer_size]; the buffer
@@ -107,7 +109,7 @@ class Config:
 
     total_timesteps: int = _static(default=700_000)
     num_envs: int = _static(default=6)
-    eval_every: int = _static(default=9_996)
+    eval_every: int = _static(default=10_002)
     eval_episodes: int = _static(default=25)
     eval_ood: bool = _static(default=False)
     buffer_size: int = _static(default=1_000_000)
@@ -333,7 +335,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     n_envs = config.num_envs
     n_grad = config.num_gradient_steps
     iters_per_chunk = config.eval_every // config.steps_per_iteration
-    num_chunks = config.total_timesteps // config.eval_every
+    num_chunks = -(-config.total_timesteps // config.eval_every)  # ceil, like PPO and TRPO
     ood_params = _common_ood_env_params(env_params) if config.eval_ood else None
 
     actor = Actor(act_dim, tuple(config.hidden), config.log_std_min, config.log_std_max)
