@@ -80,23 +80,32 @@ def bench_env(mdp: int, batch: int, x64: bool, repeats: int = 5, min_time: float
     }
 
 
-def bench_agents(algos, seeds_list=(1, 5), steps=None, quiet=False):
+def bench_agents(algos, seeds_list=(1, 5), steps=None, quiet=False, preset=None):
     """Training env steps/s for each algorithm (jit(vmap(train_chunk)) over seeds)."""
     import temporl_jax
     from temporl_jax.agents import get_algorithm
 
+    from temporl_jax.agents import runner
+
     env, params = temporl_jax.make("TempoRL-MDP2")
+    agent_overrides = {}
+    if preset is not None:
+        from experiments.sweep import PRESETS
+
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; expected one of {list(PRESETS)}")
+        agent_overrides = PRESETS[preset]["agent"]
     out = {}
     for name in algos:
         algo = get_algorithm(name)
-        cfg = algo.Config()
+        cfg = algo.Config(**agent_overrides.get(name, {}))
         chunk = {"sac": 3000, "ppo": 12288, "trpo": 12288}.get(name, 10_000) if steps is None else steps
         overrides = dict(eval_every=chunk, total_timesteps=chunk * 3, eval_episodes=1)
         fields = set(cfg.__dataclass_fields__)
         cfg = cfg.replace(**{k: v for k, v in overrides.items() if k in fields})
         if "gamma" in fields:
             cfg = cfg.replace(gamma=0.7)
-        trainer = algo.make_train(cfg, env, params)
+        trainer = runner._make_trainer(algo, cfg, env, params)  # what the sweep trains
         for n_seeds in seeds_list:
             keys = jax.random.split(jax.random.key(0), n_seeds)
             state = jax.jit(jax.vmap(trainer.init))(keys)
@@ -112,7 +121,10 @@ def bench_agents(algos, seeds_list=(1, 5), steps=None, quiet=False):
             done = int(np.asarray(m["env_steps"])[0]) - steps0
             sps = done * n_seeds / dt
             key = f"{name}_{n_seeds}seed" + ("s" if n_seeds > 1 else "")
-            out[key] = {"env_steps_per_s": sps, "seeds": n_seeds, "steps_timed_per_seed": done, "wall_s": dt}
+            out[key] = {"env_steps_per_s": sps, "seeds": n_seeds, "steps_timed_per_seed": done, "wall_s": dt,
+                        "config": "defaults (SB3)" if preset is None else f"preset {preset}",
+                        "config_overrides": {k: list(v) if isinstance(v, tuple) else v
+                                             for k, v in agent_overrides.get(name, {}).items()}}
             if name in SB3_STEPS_PER_S:
                 out[key]["speedup_vs_sb3"] = sps / SB3_STEPS_PER_S[name]
             if not quiet:
@@ -129,6 +141,9 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5, help="repeats per figure (best is kept)")
     ap.add_argument("--agents", action="store_true", help="benchmark training throughput of ppo, sac, trpo")
     ap.add_argument("--algos", nargs="+", default=["sac", "ppo", "trpo"])
+    ap.add_argument("--preset", metavar="NAME", default=None,
+                    help="with --agents: the agent settings of this sweep preset (e.g. paper-mdp2) "
+                    "instead of the SB3 defaults")
     ap.add_argument("--no-env", action="store_true", help="skip the environment benchmark")
     args = ap.parse_args(argv)
 
@@ -156,7 +171,8 @@ def main(argv=None):
                         flush=True,
                     )
     if args.agents:
-        results.update(bench_agents(args.algos))
+        results.update(bench_agents(args.algos, preset=args.preset))
+        results["agents_config"] = args.preset or "defaults (SB3)"
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         tmp = args.json + ".tmp"

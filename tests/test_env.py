@@ -163,3 +163,21 @@ def test_full_info_false_skips_l1_in_mdp2():
     env_full, _ = temporl_jax.make("TempoRL-MDP2")
     *_, r_full, _, _ = env_full.step_env(jax.random.key(0), s, jnp.zeros(3), p)
     assert float(r) == float(r_full)
+
+
+@pytest.mark.parametrize("env_id", ["TempoRL-MDP1", "TempoRL-MDP2"])
+def test_lean_twin_same_dynamics_and_rewards(env_id):
+    # Training loops step env.lean() (skips the metric the reward ignores) and
+    # evaluate on the full env: the trajectories must be the same.
+    env, p = temporl_jax.make(env_id)
+    lean = env.lean()
+    assert lean is not env and not lean.full_info and env.full_info and lean.lean() is lean
+    keys = jax.random.split(jax.random.key(3), 8)
+    acts = jax.random.uniform(jax.random.key(4), (8, 3), minval=-1, maxval=1)
+    _, s0 = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+    step = lambda e: jax.jit(jax.vmap(e.step, in_axes=(0, 0, 0, None)))(keys, s0, acts, p)
+    full, thin = step(env), step(lean)
+    for a, b in zip(full[:5], thin[:5]):
+        np.testing.assert_array_equal(np.asarray(jax.tree.leaves(a)[0]), np.asarray(jax.tree.leaves(b)[0]))
+    skipped = "l1" if env_id == "TempoRL-MDP2" else "fwhm_ps"
+    assert np.all(np.isnan(thin[5][skipped])) and np.all(np.isfinite(full[5][skipped]))

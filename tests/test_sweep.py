@@ -120,6 +120,8 @@ def test_results_folder_has_every_file(resumed):
         assert all(k in r for k in required), sorted(set(required) - set(r))
         assert r["seeds"] == 2 and r["steps"] >= 1200 and r["wall_s"] > 0
         assert np.isfinite(r["x_T_median"]) and r["x_T_iqr"] >= 0
+        # training steps the lean MDP-2 (no L1), evaluation the full env
+        assert np.isfinite(r["l1_T_median"]) and np.isfinite(r["fwhm_T_median"])
         assert r["paper"]["x_T"]["median"] == pytest.approx(0.8559 if r["algo"] == "sac" else 0.5689)
     # the summary is the median over seeds of the final evaluation in the CSVs
     final = [read_csv(str(out / "groups" / GROUPS[1] / "runs" / run))["x_T"][-1] for run in RUNS]

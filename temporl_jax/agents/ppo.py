@@ -254,8 +254,12 @@ def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
     return advantages, advantages + values
 
 
-def make_train(config: Config, env, env_params) -> Trainer:
+def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
+    """Build the Trainer (see ``temporl_jax.agents``). ``eval_env`` (default
+    ``env``) evaluates with another env object on the same ``env_params``,
+    e.g. the full-info twin of a lean training env (``env.lean()``)."""
     config.validate()
+    eval_env = env if eval_env is None else eval_env
     obs_dim = int(np.prod(env.observation_space(env_params).shape))
     act_dim = int(np.prod(env.action_space(env_params).shape))
     num_envs, n_steps = config.num_envs, config.n_steps
@@ -447,9 +451,9 @@ def make_train(config: Config, env, env_params) -> Trainer:
         key, k_eval, k_ood = jax.random.split(state.key, 3)
         state = state.replace(key=key)
         policy = lambda obs: act(state, obs)
-        metrics = dict(evaluate(env, env_params, policy, k_eval, config.eval_episodes))
+        metrics = dict(evaluate(eval_env, env_params, policy, k_eval, config.eval_episodes))
         if config.eval_ood:
-            ood = evaluate(env, ood_params, policy, k_ood, config.eval_episodes)
+            ood = evaluate(eval_env, ood_params, policy, k_ood, config.eval_episodes)
             metrics.update({f"ood_{k}": v for k, v in ood.items()})
         metrics["env_steps"] = state.env_steps
         metrics.update(diag)

@@ -32,6 +32,7 @@ import collections
 import dataclasses
 import functools
 import importlib
+import inspect
 import json
 import os
 import tempfile
@@ -566,6 +567,19 @@ def clear_cache():
     _CACHE.clear()
 
 
+def _make_trainer(module, config, env, env_params):
+    """``module.make_train``, stepping the env's lean twin in training when it
+    has one (``env.lean()``: the laser MDPs then skip the metric their reward
+    does not need, ~15 % of a step) and evaluating on ``env`` itself, so the
+    reported metrics are complete. Algorithms without ``eval_env`` get ``env``."""
+    lean = getattr(env, "lean", None)
+    if lean is not None and "eval_env" in inspect.signature(module.make_train).parameters:
+        train_env = lean()
+        if train_env is not env:
+            return module.make_train(config, train_env, env_params, eval_env=env)
+    return module.make_train(config, env, env_params)
+
+
 def _compiled(module, config, env, env_params, env_key) -> _Compiled:
     """The trainer and its jitted programs for (algo, config, env).
 
@@ -577,7 +591,7 @@ def _compiled(module, config, env, env_params, env_key) -> _Compiled:
     if hit is not None:
         _CACHE.move_to_end(key)
         return hit
-    trainer = module.make_train(config, env, env_params)
+    trainer = _make_trainer(module, config, env, env_params)
     entry = _Compiled(
         trainer=trainer,
         init=jax.jit(lambda k, h: _strip_weak(jax.vmap(trainer.init)(k, h))),

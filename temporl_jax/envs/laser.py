@@ -14,6 +14,8 @@ observation when the step auto-resets).
 
 from __future__ import annotations
 
+import copy
+
 import functools
 
 import jax
@@ -73,6 +75,17 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
         self.full_info = bool(full_info)  # False: compute only what the reward needs
         self._param_overrides = param_overrides
         self._model = None
+
+    def lean(self) -> "_LaserEnv":
+        """The same environment computing only what its reward needs (MDP-2
+        skips the L1 loss, MDP-1 the FWHM): same dynamics, rewards and
+        params, fewer ``info`` entries filled (the others are NaN). Training
+        loops step this one and evaluate on the full-info env."""
+        if not self.full_info:
+            return self
+        twin = copy.copy(self)
+        twin.full_info = False
+        return twin
 
     @property
     def default_params(self) -> LaserEnvParams:
