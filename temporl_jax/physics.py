@@ -162,11 +162,19 @@ def _abs2(z):
 
 def _raw_layout(model: PulseModel, spectrum_e3):
     """Unnormalised |e(t)|^2 in (R, L) layout: natural index n = R * l + r."""
+    # Materialise E3 first: otherwise XLA fuses its last step (the compressor
+    # phase, a complex exp) into the R-fold twiddle broadcast and evaluates the
+    # exp R times per sample (measured: ~5 ms per batch of 64).
+    spectrum_e3 = jax.lax.optimization_barrier(spectrum_e3)
     if model.r > 1:
         e = jnp.fft.ifft(spectrum_e3[..., None, :] * model.twiddle, axis=-1)
     else:  # zero-padded M-point FFT (the sign flip is the ifftshift)
         e = jnp.fft.ifft(spectrum_e3 * model.twiddle[0], n=model.m)[..., None, :]
-    return _abs2(e)
+    # Materialise |e|^2 once: left free, XLA fuses the |.|^2 into every
+    # consumer (max, sum, L1, ...), each then re-reading the complex field
+    # (twice the bytes) and redoing the arithmetic (measured: +7 ms per batch
+    # of 64 over the parts timed separately).
+    return jax.lax.optimization_barrier(_abs2(e))
 
 
 def _layout_to_natural(layout):
@@ -219,20 +227,39 @@ def _cubic_crossing(y, h):
     return u
 
 
-def _natural_index(model):
-    """Natural sample index of every slot of the (R, L) layout, as floats:
-    XLA's CPU backend vectorises float min/max reductions but lowers masked
-    integer ones to slow reduce-windows (indices < 2^24 are exact in float32)."""
-    return jnp.arange(model.m, dtype=_float()).reshape(-1, model.r).T
+def _first_last_index(lay, colmax, mask_col, mask_fn):
+    """First and last natural index n = R l + r whose sample satisfies a
+    predicate, read in two steps: the columns (fixed l, all R rows) through
+    their maxima, then the R samples of the first / last qualifying column.
+
+    Natural order is (l, r) lexicographic, so this is exact, and it replaces
+    three masked reductions over the whole (R, L) profile by reductions over
+    L column maxima (the column max is one vectorised pass over the profile;
+    masked index reductions over 35000 samples cost ~1 ms each per batch of
+    64 on CPU). Returns (first, last) as int32: L * R and -1 when none.
+    ``mask_col`` is the predicate on ``colmax``, ``mask_fn`` on a column."""
+    r, l = lay.shape[-2], lay.shape[-1]
+    # float indices: XLA's CPU backend vectorises float min/max reductions but
+    # lowers masked integer ones to slow reduce-windows (exact below 2^24).
+    l_idx = jnp.arange(l, dtype=colmax.dtype)
+    r_idx = jnp.arange(r, dtype=colmax.dtype)
+    l_first = jnp.min(jnp.where(mask_col, l_idx, l)).astype(jnp.int32)
+    l_last = jnp.max(jnp.where(mask_col, l_idx, -1)).astype(jnp.int32)
+    col_first = mask_fn(lay[:, jnp.clip(l_first, 0, l - 1)])
+    col_last = mask_fn(lay[:, jnp.clip(l_last, 0, l - 1)])
+    r_first = jnp.min(jnp.where(col_first, r_idx, r)).astype(jnp.int32)
+    r_last = jnp.max(jnp.where(col_last, r_idx, -1)).astype(jnp.int32)
+    first = jnp.where(l_first < l, r * l_first + r_first, r * l)
+    last = jnp.where(l_last >= 0, r * l_last + r_last, -1)
+    return first, last
 
 
-def _fwhm_from_layout(model: PulseModel, lay, peak):
+def _fwhm_from_layout(model: PulseModel, lay, peak, colmax=None):
     m = model.m
     h = peak / 2
-    n = _natural_index(model)
-    above = lay >= h
-    first = jnp.min(jnp.where(above, n, m)).astype(jnp.int32)
-    last = jnp.max(jnp.where(above, n, -1)).astype(jnp.int32)
+    if colmax is None:
+        colmax = jnp.max(lay, axis=-2)
+    first, last = _first_last_index(lay, colmax, colmax >= h, lambda c: c >= h)
     offs = jnp.arange(-1, 3)
 
     def crossing(i0):
@@ -276,16 +303,18 @@ class PulseMetrics:
 
 def _metrics_from_layout(model, lay, with_l1=True, with_fwhm=True):
     flat = lay.reshape(-1)
-    peak = jnp.max(flat)
-    # argmax as max + masked min: XLA's variadic argmax reduce is ~50x slower
-    # than a max on CPU. Ties resolve to the first sample in natural order.
-    argmax_natural = jnp.min(jnp.where(lay == peak, _natural_index(model), model.m)).astype(jnp.int32)
+    colmax = jnp.max(lay, axis=-2)  # (L,): one vectorised pass over the profile
+    peak = jnp.max(colmax)
+    # argmax as max + first index equal to it (XLA's variadic argmax reduce is
+    # ~50x slower than a max on CPU). Ties resolve to the first sample in
+    # natural order, like numpy's argmax.
+    argmax_natural, _ = _first_last_index(lay, colmax, colmax == peak, lambda c: c == peak)
     # Trapezoid of the normalised profile (per dt): sum minus half the ends.
     ends = _gather(lay, jnp.array([0, model.m - 1]))
     trapz = (jnp.sum(flat) - 0.5 * (ends[0] + ends[1])) / peak
     x = model.tl_trapz / trapz
     nan = jnp.full((), jnp.nan, lay.dtype)
-    fw = _fwhm_from_layout(model, lay, peak)[0] if with_fwhm else nan
+    fw = _fwhm_from_layout(model, lay, peak, colmax)[0] if with_fwhm else nan
     l1 = _l1_from_layout(model, lay / peak, argmax_natural) if with_l1 else nan
     return PulseMetrics(fwhm_ps=fw, x=x, peak_intensity=_peak_intensity_from_trapz(trapz), l1=l1)
 
