@@ -116,6 +116,9 @@ PRESETS: dict[str, dict] = {
             # (SB3: one per vector step of 6 envs, on (256, 256)): the paper's
             # x_T by ~170k steps instead of most of 700k.
             "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
+            # Rollouts of 6 x 512 instead of 6 x 2048: 228 KL-bounded policy
+            # updates in 700k steps instead of 57 (screened at 300k steps).
+            "trpo": {"n_steps": 512},
         },
         env={},
     ),
