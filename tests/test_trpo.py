@@ -243,6 +243,25 @@ def test_eval_ood_needs_a_covariance_field():
 def test_hparams_are_the_traced_fields():
     hp = trpo.Config(gamma=0.7).hparams()
     assert set(hp) == {"gamma", "gae_lambda", "target_kl", "cg_damping",
-                       "line_search_shrinking_factor", "learning_rate", "bootstrap_truncation"}
+                       "line_search_shrinking_factor", "learning_rate", "bootstrap_truncation", "anneal_kl"}
     assert float(hp["bootstrap_truncation"]) == 1.0
     assert hp["gamma"].dtype == jnp.float32 and float(hp["gamma"]) == pytest.approx(0.7)
+
+
+def test_anneal_kl_shrinks_the_trust_region():
+    # anneal_kl is traced: one jit trains both settings; every accepted step of
+    # the annealed run respects the shrinking bound target_kl * max(0.1, 1 - progress)
+    env = PointProbe()
+    cfg = POINT_CFG
+    trainer = trpo.make_train(cfg, env, env.default_params)
+    hp = jax.tree.map(lambda x: jnp.stack([x, x]), cfg.hparams())
+    hp["anneal_kl"] = jnp.array([0.0, 1.0], jnp.float32)
+    _, m = jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.key(0), 2), hp)
+    kl, steps = np.asarray(m["kl"]), np.asarray(m["env_steps"])
+    # env_steps is counted after each chunk; the last update of a chunk ran at
+    # env_steps - rollout, so its bound is at least this one
+    bound = cfg.target_kl * np.maximum(0.1, 1.0 - (steps[1] - cfg.rollout_steps) / cfg.total_timesteps)
+    assert np.all(kl[1] <= bound + 1e-6), (kl[1], bound)
+    assert kl[1, -1] < 0.5 * cfg.target_kl and kl[1, -1] < kl[0, -1]
+    with pytest.raises(ValueError, match="anneal_kl"):
+        cfg.replace(anneal_kl=0.5).validate()

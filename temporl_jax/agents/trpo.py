@@ -88,6 +88,8 @@ class Config:
     the time limit; False reproduces done = terminated or truncated). It is a
     traced leaf (1.0 / 0.0 in ``hparams()``), so an ablation of the two
     treatments vmaps in one jit like any other hyperparameter.
+    ``anneal_kl`` (False; not in sb3-contrib): target_kl * max(0.1, 1 -
+    env_steps / total_timesteps), a trust region that shrinks as training ends.
 
     Evaluation chunks: the policy only changes once per rollout, so a chunk is
     ``ceil(eval_every / rollout)`` rollouts (one rollout of 12288 steps for the
@@ -120,6 +122,11 @@ class Config:
     learning_rate: float = 3e-4
     # traced too (as 1.0 / 0.0), so one jit can vmap over both truncation treatments
     bootstrap_truncation: bool = True
+    # not in sb3-contrib: shrink the trust region linearly with training
+    # progress, target_kl * max(0.1, 1 - env_steps / total_timesteps), so that
+    # late updates stop shaking a policy that is already near the optimum
+    # (the analogue of PPO's annealed learning rate); traced as 1.0 / 0.0
+    anneal_kl: bool = False
 
     @property
     def rollout_steps(self) -> int:
@@ -149,7 +156,7 @@ class Config:
         for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_critic_updates",
                      "cg_max_steps", "line_search_max_iter", "eval_every", "eval_episodes"):
             check_positive(name, getattr(self, name), integer=True)
-        for name in ("normalize_advantage", "bootstrap_truncation", "eval_ood"):
+        for name in ("normalize_advantage", "bootstrap_truncation", "eval_ood", "anneal_kl"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.rollout_steps % self.batch_size:
@@ -447,9 +454,11 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
         if config.normalize_advantage:
             b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)
 
+        progress = state.env_steps.astype(jnp.float32) / config.total_timesteps
+        kl_scale = jnp.where(hp["anneal_kl"] > 0.5, jnp.maximum(0.1, 1.0 - progress), 1.0)
         actor_params, diag = trpo_policy_step(
             actor.apply, state.actor_params, b_obs, b_act, b_logp, b_adv,
-            hp["target_kl"], hp["cg_damping"], hp["line_search_shrinking_factor"],
+            hp["target_kl"] * kl_scale, hp["cg_damping"], hp["line_search_shrinking_factor"],
             cg_iters=config.cg_max_steps, line_search_iters=config.line_search_max_iter,
         )
         critic_params, opt_state, value_loss = critic_update(
