@@ -119,6 +119,10 @@ PRESETS: dict[str, dict] = {
             # Rollouts of 6 x 512 instead of 6 x 2048: 228 KL-bounded policy
             # updates in 700k steps instead of 57 (screened at 300k steps).
             "trpo": {"n_steps": 512},
+            # SB3's linear learning-rate schedule (lr * (1 - progress)): PPO with
+            # a constant lr swings between 1.6 and 9 ps from one evaluation to
+            # the next late in training; annealing freezes the final policy.
+            "ppo": {"anneal_lr": True},
         },
         env={},
     ),
