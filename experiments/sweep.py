@@ -116,9 +116,12 @@ PRESETS: dict[str, dict] = {
             # (SB3: one per vector step of 6 envs, on (256, 256)): the paper's
             # x_T by ~170k steps instead of most of 700k.
             "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
-            # Rollouts of 6 x 512 instead of 6 x 2048: 228 KL-bounded policy
-            # updates in 700k steps instead of 57 (screened at 300k steps).
-            "trpo": {"n_steps": 512},
+            # Rollouts of 6 x 256 instead of 6 x 2048: 456 KL-bounded policy
+            # updates in 700k steps instead of 57, each allowed KL 0.02 at the
+            # start, shrinking linearly to 0.002 (anneal_kl). With 6 x 512 and
+            # a constant 0.01 the policy was still improving at 700k (median
+            # FWHM_T 3.36 ps, x_T 0.77) and swung between evaluations.
+            "trpo": {"n_steps": 256, "target_kl": 0.02, "anneal_kl": True},
             # SB3's linear learning-rate schedule (lr * (1 - progress)): PPO with
             # a constant lr swings between 1.6 and 9 ps from one evaluation to
             # the next late in training; annealing freezes the final policy.
