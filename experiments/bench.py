@@ -14,6 +14,8 @@ are interleaved so that the ratio is measured under the same machine load
 
 from __future__ import annotations
 
+import temporl_jax  # noqa: F401  first: its allocator tuning must precede jax's threads (see temporl_jax/_malloc.py)
+
 import argparse
 import json
 import os

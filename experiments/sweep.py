@@ -49,6 +49,8 @@ uninterrupted run). A different sweep in the same folder is an error.
 
 from __future__ import annotations
 
+import temporl_jax  # noqa: F401  first: its allocator tuning must precede jax's threads (see temporl_jax/_malloc.py)
+
 import argparse
 import dataclasses
 import json
