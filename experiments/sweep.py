@@ -78,6 +78,25 @@ SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
 
 # Each preset is a full spec; command-line overrides replace single fields.
 # ``agent`` holds per-algorithm Config overrides (field -> value).
+# The paper's protocol (700k steps, 25 evaluation episodes every ~10k, 5 seeds)
+# with our agent settings; SB3's defaults are the Config defaults.
+PAPER_AGENTS: dict[str, dict] = {
+    # One gradient step per environment step on (64, 64) networks
+    # (SB3: one per vector step of 6 envs, on (256, 256)): the paper's
+    # x_T by ~170k steps instead of most of 700k.
+    "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
+    # Rollouts of 6 x 256 instead of 6 x 2048: 456 KL-bounded policy
+    # updates in 700k steps instead of 57, each allowed KL 0.02 at the
+    # start, shrinking linearly to 0.002 (anneal_kl). With 6 x 512 and
+    # a constant 0.01 the policy was still improving at 700k (median
+    # FWHM_T 3.36 ps, x_T 0.77) and swung between evaluations.
+    "trpo": {"n_steps": 256, "target_kl": 0.02, "anneal_kl": True},
+    # SB3's linear learning-rate schedule (lr * (1 - progress)): PPO with
+    # a constant lr swings between 1.6 and 9 ps from one evaluation to
+    # the next late in training; annealing freezes the final policy.
+    "ppo": {"anneal_lr": True},
+}
+
 PRESETS: dict[str, dict] = {
     "quick": dict(
         doc="SAC and PPO on MDP-2, gamma 0.7, 2 seeds, 30k steps each (small nets, SAC at one "
@@ -103,7 +122,9 @@ PRESETS: dict[str, dict] = {
     ),
     "paper-mdp2": dict(
         doc="the paper's MDP-2 study: PPO, TRPO, SAC x gamma {0.7, 0.8, 0.9} x 5 seeds "
-        "x 700k steps, c = (1, 1), SB3 default hyperparameters",
+        "x 700k steps, c = (1, 1); the paper's protocol with our agent settings (SAC one "
+        "update per env step on (64, 64) nets, PPO with a linear lr schedule, TRPO 6 x 256 "
+        "rollouts with an annealed KL 0.02; --set restores any SB3 default)",
         algos=("ppo", "trpo", "sac"),
         mdps=(2,),
         coefs=((1.0, 1.0),),
@@ -113,27 +134,12 @@ PRESETS: dict[str, dict] = {
         eval_every=None,
         eval_episodes=25,
         num_envs=None,
-        agent={
-            # One gradient step per environment step on (64, 64) networks
-            # (SB3: one per vector step of 6 envs, on (256, 256)): the paper's
-            # x_T by ~170k steps instead of most of 700k.
-            "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
-            # Rollouts of 6 x 256 instead of 6 x 2048: 456 KL-bounded policy
-            # updates in 700k steps instead of 57, each allowed KL 0.02 at the
-            # start, shrinking linearly to 0.002 (anneal_kl). With 6 x 512 and
-            # a constant 0.01 the policy was still improving at 700k (median
-            # FWHM_T 3.36 ps, x_T 0.77) and swung between evaluations.
-            "trpo": {"n_steps": 256, "target_kl": 0.02, "anneal_kl": True},
-            # SB3's linear learning-rate schedule (lr * (1 - progress)): PPO with
-            # a constant lr swings between 1.6 and 9 ps from one evaluation to
-            # the next late in training; annealing freezes the final policy.
-            "ppo": {"anneal_lr": True},
-        },
+        agent=PAPER_AGENTS,
         env={},
     ),
     "paper-mdp1": dict(
         doc="the paper's MDP-1 study: PPO, TRPO, SAC x gamma {0.7, 0.8, 0.9} x 5 seeds "
-        "x 700k steps, c = (1, 1) and (0, 1)",
+        "x 700k steps, c = (1, 1) and (0, 1), agent settings as paper-mdp2",
         algos=("ppo", "trpo", "sac"),
         mdps=(1,),
         coefs=((1.0, 1.0), (0.0, 1.0)),
@@ -143,7 +149,7 @@ PRESETS: dict[str, dict] = {
         eval_every=None,
         eval_episodes=25,
         num_envs=None,
-        agent={},
+        agent=PAPER_AGENTS,
         env={},
     ),
 }
