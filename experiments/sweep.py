@@ -49,7 +49,23 @@ uninterrupted run). A different sweep in the same folder is an error.
 
 from __future__ import annotations
 
-import temporl_jax  # noqa: F401  first: its allocator tuning must precede jax's threads (see temporl_jax/_malloc.py)
+def _tune_allocator_early():
+    # temporl_jax's allocator tuning (temporl_jax/_malloc.py) must precede jax's
+    # worker threads, but importing the package (its gymnax registration) would
+    # also initialise the XLA backend, which jax.distributed.initialize()
+    # forbids: load that one module on its own.
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "temporl_jax" / "_malloc.py"
+    spec = importlib.util.spec_from_file_location("_temporl_malloc_early", path)
+    if spec is not None and spec.loader is not None and path.is_file():
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        module.tune_malloc()
+
+
+_tune_allocator_early()
 
 import argparse
 import dataclasses
@@ -85,12 +101,10 @@ PAPER_AGENTS: dict[str, dict] = {
     # (SB3: one per vector step of 6 envs, on (256, 256)): the paper's
     # x_T by ~170k steps instead of most of 700k.
     "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
-    # Rollouts of 6 x 256 instead of 6 x 2048: 456 KL-bounded policy
-    # updates in 700k steps instead of 57, each allowed KL 0.02 at the
-    # start, shrinking linearly to 0.002 (anneal_kl). With 6 x 512 and
-    # a constant 0.01 the policy was still improving at 700k (median
-    # FWHM_T 3.36 ps, x_T 0.77) and swung between evaluations.
-    "trpo": {"n_steps": 256, "target_kl": 0.02, "anneal_kl": True},
+    # Rollouts of 6 x 512 instead of 6 x 2048: 228 KL-bounded policy updates
+    # in 700k steps instead of 57. (Tried and worse: 6 x 256 rollouts with
+    # target_kl 0.02 annealed to 0.002, median FWHM_T 5.82 ps against 3.36.)
+    "trpo": {"n_steps": 512},
     # SB3's linear learning-rate schedule (lr * (1 - progress)): PPO with
     # a constant lr swings between 1.6 and 9 ps from one evaluation to
     # the next late in training; annealing freezes the final policy.
@@ -123,8 +137,8 @@ PRESETS: dict[str, dict] = {
     "paper-mdp2": dict(
         doc="the paper's MDP-2 study: PPO, TRPO, SAC x gamma {0.7, 0.8, 0.9} x 5 seeds "
         "x 700k steps, c = (1, 1); the paper's protocol with our agent settings (SAC one "
-        "update per env step on (64, 64) nets, PPO with a linear lr schedule, TRPO 6 x 256 "
-        "rollouts with an annealed KL 0.02; --set restores any SB3 default)",
+        "update per env step on (64, 64) nets, PPO with a linear lr schedule, TRPO 6 x 512 "
+        "rollouts; --set restores any SB3 default)",
         algos=("ppo", "trpo", "sac"),
         mdps=(2,),
         coefs=((1.0, 1.0),),
