@@ -49,23 +49,6 @@ uninterrupted run). A different sweep in the same folder is an error.
 
 from __future__ import annotations
 
-def _tune_allocator_early():
-    # temporl_jax's allocator tuning (temporl_jax/_malloc.py) must precede jax's
-    # worker threads, but importing the package (its gymnax registration) would
-    # also initialise the XLA backend, which jax.distributed.initialize()
-    # forbids: load that one module on its own.
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "temporl_jax" / "_malloc.py"
-    spec = importlib.util.spec_from_file_location("_temporl_malloc_early", path)
-    if spec is not None and spec.loader is not None and path.is_file():
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        module.tune_malloc()
-
-
-_tune_allocator_early()
 
 import argparse
 import dataclasses
