@@ -14,7 +14,7 @@ are interleaved so that the ratio is measured under the same machine load
 
 from __future__ import annotations
 
-import temporl_jax  # noqa: F401  first: its allocator tuning must precede jax's threads (see temporl_jax/_malloc.py)
+import temporl_jax  # first: its allocator tuning must precede jax's threads (see temporl_jax/_malloc.py)
 
 import argparse
 import json
@@ -41,8 +41,6 @@ def _time_calls(fn, args, n_calls):
 
 
 def bench_env(mdp: int, batch: int, x64: bool, repeats: int = 5, min_time: float = 0.3):
-    import temporl_jax
-
     with jax.enable_x64(x64):
         env, params = temporl_jax.make(f"TempoRL-MDP{mdp}")
         keys = jax.random.split(jax.random.key(0), batch)
@@ -84,10 +82,7 @@ def bench_env(mdp: int, batch: int, x64: bool, repeats: int = 5, min_time: float
 
 def bench_agents(algos, seeds_list=(1, 5), steps=None, quiet=False, preset=None):
     """Training env steps/s for each algorithm (jit(vmap(train_chunk)) over seeds)."""
-    import temporl_jax
-    from temporl_jax.agents import get_algorithm
-
-    from temporl_jax.agents import runner
+    from temporl_jax.agents import get_algorithm, runner
 
     env, params = temporl_jax.make("TempoRL-MDP2")
     agent_overrides = {}

@@ -49,7 +49,6 @@ uninterrupted run). A different sweep in the same folder is an error.
 
 from __future__ import annotations
 
-
 import argparse
 import dataclasses
 import json

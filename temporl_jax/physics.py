@@ -227,7 +227,7 @@ def _cubic_crossing(y, h):
     return u
 
 
-def _first_last_index(lay, colmax, mask_col, mask_fn):
+def _first_last_index(lay, colmax, pred):
     """First and last natural index n = R l + r whose sample satisfies a
     predicate, read in two steps: the columns (fixed l, all R rows) through
     their maxima, then the R samples of the first / last qualifying column.
@@ -237,16 +237,18 @@ def _first_last_index(lay, colmax, mask_col, mask_fn):
     L column maxima (the column max is one vectorised pass over the profile;
     masked index reductions over 35000 samples cost ~1 ms each per batch of
     64 on CPU). Returns (first, last) as int32: L * R and -1 when none.
-    ``mask_col`` is the predicate on ``colmax``, ``mask_fn`` on a column."""
+    ``pred`` (elementwise) must hold for some sample of a column exactly when
+    it holds for the column's maximum: true of ``>= h`` and of ``== peak``."""
     r, l = lay.shape[-2], lay.shape[-1]
     # float indices: XLA's CPU backend vectorises float min/max reductions but
     # lowers masked integer ones to slow reduce-windows (exact below 2^24).
     l_idx = jnp.arange(l, dtype=colmax.dtype)
     r_idx = jnp.arange(r, dtype=colmax.dtype)
+    mask_col = pred(colmax)
     l_first = jnp.min(jnp.where(mask_col, l_idx, l)).astype(jnp.int32)
     l_last = jnp.max(jnp.where(mask_col, l_idx, -1)).astype(jnp.int32)
-    col_first = mask_fn(lay[:, jnp.clip(l_first, 0, l - 1)])
-    col_last = mask_fn(lay[:, jnp.clip(l_last, 0, l - 1)])
+    col_first = pred(lay[:, jnp.clip(l_first, 0, l - 1)])
+    col_last = pred(lay[:, jnp.clip(l_last, 0, l - 1)])
     r_first = jnp.min(jnp.where(col_first, r_idx, r)).astype(jnp.int32)
     r_last = jnp.max(jnp.where(col_last, r_idx, -1)).astype(jnp.int32)
     first = jnp.where(l_first < l, r * l_first + r_first, r * l)
@@ -259,7 +261,7 @@ def _fwhm_from_layout(model: PulseModel, lay, peak, colmax=None):
     h = peak / 2
     if colmax is None:
         colmax = jnp.max(lay, axis=-2)
-    first, last = _first_last_index(lay, colmax, colmax >= h, lambda c: c >= h)
+    first, last = _first_last_index(lay, colmax, lambda v: v >= h)
     offs = jnp.arange(-1, 3)
 
     def crossing(i0):
@@ -308,7 +310,7 @@ def _metrics_from_layout(model, lay, with_l1=True, with_fwhm=True):
     # argmax as max + first index equal to it (XLA's variadic argmax reduce is
     # ~50x slower than a max on CPU). Ties resolve to the first sample in
     # natural order, like numpy's argmax.
-    argmax_natural, _ = _first_last_index(lay, colmax, colmax == peak, lambda c: c == peak)
+    argmax_natural, _ = _first_last_index(lay, colmax, lambda v: v == peak)
     # Trapezoid of the normalised profile (per dt): sum minus half the ends.
     ends = _gather(lay, jnp.array([0, model.m - 1]))
     trapz = (jnp.sum(flat) - 0.5 * (ends[0] + ends[1])) / peak

@@ -45,8 +45,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
-from temporl_jax.agents.common import ood_env_params as _common_ood_env_params
 from flax import struct
 
 from temporl_jax.agents import buffer as replay
@@ -314,7 +312,6 @@ class Trainer(NamedTuple):
 _DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "entropy")
 
 
-
 def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     """Build the Trainer (see ``temporl_jax.agents``).
 
@@ -336,7 +333,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     n_grad = config.num_gradient_steps
     iters_per_chunk = config.eval_every // config.steps_per_iteration
     num_chunks = -(-config.total_timesteps // config.eval_every)  # ceil, like PPO and TRPO
-    ood_params = _common_ood_env_params(env_params) if config.eval_ood else None
+    ood_params = common.ood_env_params(env_params) if config.eval_ood else None
 
     actor = Actor(act_dim, tuple(config.hidden), config.log_std_min, config.log_std_max)
     qnet = QNetwork(tuple(config.hidden))

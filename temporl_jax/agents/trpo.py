@@ -44,12 +44,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
-from temporl_jax.agents.common import ood_env_params as _common_ood_env_params
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate
+from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate, ood_env_params
 
 # sb3-contrib's conjugate_gradient_solver stops once |r|^2 < 1e-10; here the
 # remaining iterations become no-ops instead (fixed trip count under vmap).
@@ -340,7 +338,6 @@ def _ensure_typed_key(key):
     return key
 
 
-
 def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     """Build the Trainer (see ``temporl_jax.agents``).
 
@@ -355,7 +352,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     action_dim = env.action_space(env_params).shape[0]
     actor = GaussianActor(action_dim, tuple(config.hidden), config.activation)
     critic = MLP(tuple(config.hidden), 1, config.activation, out_scale=1.0)
-    ood_params = _common_ood_env_params(env_params) if config.eval_ood else None
+    ood_params = ood_env_params(env_params) if config.eval_ood else None
     num_envs, n_steps = config.num_envs, config.n_steps
     n_minibatches = config.rollout_steps // config.batch_size
 

@@ -15,7 +15,6 @@ observation when the step auto-resets).
 from __future__ import annotations
 
 import copy
-
 import functools
 
 import jax
