@@ -546,22 +546,27 @@ def _batch_layout(group: Group, gdir: str, n_shards: int, is_main: bool, multi) 
     resume with another device count keeps the checkpoint's batch."""
     path = os.path.join(gdir, "group.json")
     rows = [list(r) for r in group.rows]
+    if multi is not None:
+        # Every process looks for group.json before process 0 may write it;
+        # otherwise a process that finds the fresh file would skip the sync
+        # below while process 0 waits in it forever.
+        multi.sync(f"layout check {group.name}")
     if os.path.exists(path):
         layout = read_json(path)
         if layout["rows"] != rows:
             raise ValueError(f"{path} lists other runs than this sweep: {layout['rows']} != {rows}")
-        return layout
-    batch = -(-len(rows) // n_shards) * n_shards
-    layout = {
-        "name": group.name,
-        "rows": rows,  # real runs
-        "batch": [rows[min(i, len(rows) - 1)] for i in range(batch)],  # + padding copies
-        "padding": batch - len(rows),
-        "shards": n_shards,
-    }
-    if is_main:
-        write_json(path, layout)
-    if multi is not None:
+    else:
+        batch = -(-len(rows) // n_shards) * n_shards
+        layout = {
+            "name": group.name,
+            "rows": rows,  # real runs
+            "batch": [rows[min(i, len(rows) - 1)] for i in range(batch)],  # + padding copies
+            "padding": batch - len(rows),
+            "shards": n_shards,
+        }
+        if is_main:
+            write_json(path, layout)
+    if multi is not None:  # the same number of meetings on every path
         multi.sync(f"layout {group.name}")
     return layout
 

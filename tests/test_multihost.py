@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 
 def test_two_processes_write_one_results_folder(tmp_path):
     out = tmp_path / "mh"
-    results = multihost_demo.run_two_processes(multihost_demo.TINY, str(out), timeout=600)
+    results = multihost_demo.run_two_processes(multihost_demo.TINY, str(out), timeout=300)
     for i, (code, text) in enumerate(results):
         assert code == 0, f"process {i}:\n{text}"
     log0, log1 = results[0][1], results[1][1]
