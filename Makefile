@@ -1,17 +1,27 @@
 # Every target installs what it needs into .venv on first use.
-# constraints.txt pins the versions the results were produced with (pip freeze);
-# delete it to resolve the newest versions pyproject.toml allows.
-PY ?= python3
+# constraints.txt pins the versions the results were produced with (pip freeze,
+# Python 3.12, jax 0.11.2); delete it to resolve the newest versions
+# pyproject.toml allows.
+#
+# Python 3.12 is preferred: jax >= 0.11 needs it, and jaxlib 0.11 fixed an XLA
+# CPU bug that ran every FFT preceded by another op on one thread
+# (openxla/xla#46345): MDP-2 steps ~25% faster here. Without a 3.12 the
+# install falls back to python3 with constraints-py311.txt (jax 0.10.2).
+# Choose another interpreter with `make PY=/path/to/python ...`.
+PY ?= $(shell for p in python3 python3.12 $(HOME)/.pyenv/versions/3.12*/bin/python3.12; do \
+	  if "$$p" -c 'import sys; sys.exit(sys.version_info[:2] < (3, 12))' >/dev/null 2>&1; then echo "$$p"; exit 0; fi; \
+	done; echo python3)
+CONSTRAINTS ?= $(shell "$(PY)" -c 'import sys; print("constraints.txt" if sys.version_info[:2] >= (3, 12) else "constraints-py311.txt")')
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: install test bench quick sweep notebooks clean
 
-$(STAMP): pyproject.toml constraints.txt
-	$(PY) -m venv $(VENV)
+$(STAMP): pyproject.toml constraints.txt constraints-py311.txt
+	"$(PY)" -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -c constraints.txt -e ".[dev,notebooks]"
+	$(BIN)/pip install -q -c $(CONSTRAINTS) -e ".[dev,notebooks]"
 	touch $(STAMP)
 
 install: $(STAMP)

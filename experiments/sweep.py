@@ -1117,9 +1117,22 @@ def _init_distributed(parser, args):
     jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=n, process_id=i)
 
 
+def _guard_xla_cpu():
+    # temporl_jax/_xla_cpu.py, loaded by path: importing the package would
+    # start jax's backend before jax.distributed.initialize may run.
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "temporl_jax", "_xla_cpu.py")
+    spec = importlib.util.spec_from_file_location("_temporl_xla_cpu", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.guard_multi_device_fft()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _guard_xla_cpu()  # before jax creates its CPU backend
     if args.preset not in PRESETS:
         parser.error(f"unknown preset {args.preset!r}; expected one of {', '.join(PRESETS)}")
     overrides = overrides_from_args(parser, args)

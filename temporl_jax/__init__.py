@@ -10,8 +10,10 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from ._malloc import tune_malloc as _tune_malloc
+from ._xla_cpu import guard_multi_device_fft as _guard_multi_device_fft
 
 _tune_malloc()  # see _malloc.py: removes per-call page faults on XLA CPU
+_guard_multi_device_fft()  # see _xla_cpu.py: several forced CPU devices, jaxlib >= 0.11
 
 _REGISTRY = {
     "TempoRL-MDP1": "ShapeMatchingEnv",
