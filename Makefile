@@ -8,10 +8,13 @@
 # (openxla/xla#46345): MDP-2 steps ~25% faster here. Without a 3.12 the
 # install falls back to python3 with constraints-py311.txt (jax 0.10.2).
 # Choose another interpreter with `make PY=/path/to/python ...`.
-PY ?= $(shell for p in python3 python3.12 $(HOME)/.pyenv/versions/3.12*/bin/python3.12; do \
+PYENV_DIR := $(shell pyenv root 2>/dev/null || echo "$(HOME)/.pyenv")
+ifeq ($(origin PY),undefined)
+PY := $(shell for p in python3 python3.12 $(PYENV_DIR)/versions/3.12*/bin/python3.12; do \
 	  if "$$p" -c 'import sys; sys.exit(sys.version_info[:2] < (3, 12))' >/dev/null 2>&1; then echo "$$p"; exit 0; fi; \
 	done; echo python3)
-CONSTRAINTS ?= $(shell "$(PY)" -c 'import sys; print("constraints.txt" if sys.version_info[:2] >= (3, 12) else "constraints-py311.txt")')
+endif
+CONSTRAINTS := $(shell "$(PY)" -c 'import sys; print("constraints.txt" if sys.version_info[:2] >= (3, 12) else "constraints-py311.txt")')
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
