@@ -49,11 +49,12 @@ def guard_multi_device_fft(environ=os.environ) -> bool:
     flags = environ.get("XLA_FLAGS", "")
     if environ.get("TEMPORL_XLA_GUARD", "1") == "0" or "xla_cpu_multi_thread_eigen" in flags:
         return False
-    if forced_cpu_devices(environ) <= 1 or _jaxlib_version() < (0, 11):
+    n = forced_cpu_devices(environ)
+    if n <= 1 or _jaxlib_version() < (0, 11):
         return False
     environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
     warnings.warn(
-        f"temporl_jax: {forced_cpu_devices(environ)} CPU devices per process on jaxlib "
+        f"temporl_jax: {n} CPU devices per process on jaxlib "
         f">= 0.11: added {_FLAG} to XLA_FLAGS (otherwise FFTs on the shared thread pool "
         "can deadlock; see temporl_jax/_xla_cpu.py; TEMPORL_XLA_GUARD=0 turns this off)",
         RuntimeWarning,
