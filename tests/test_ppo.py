@@ -228,3 +228,27 @@ def test_running_mean_std_matches_numpy():
     np.testing.assert_allclose(rms.var, data.var(0), rtol=1e-3)
     x = normalize.normalize(rms, data)
     assert float(jnp.max(jnp.abs(x.mean(0)))) < 1e-3
+
+
+def test_state_dependent_std():
+    # the per-state log-std head: log_std(s) = log_std + head(s), near the
+    # global log_std at init (0.01 output gain), varying across states after
+    # training, finite throughout, and the mean still deterministic
+    env = PointProbe()
+    cfg = ppo.Config(total_timesteps=2048, num_envs=4, n_steps=64, batch_size=64, n_epochs=2,
+                     eval_every=1024, eval_episodes=2, hidden=(8, 8), gamma=0.9,
+                     learning_rate=3e-3, state_dependent_std=True, log_std_init=-0.5)
+    trainer = ppo.make_train(cfg, env, env.default_params)
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (16, 3))
+    state0 = trainer.init(jax.random.PRNGKey(0))
+    mean0, log_std0 = trainer.dist(state0, obs)
+    assert mean0.shape == log_std0.shape == (16, 3)
+    np.testing.assert_allclose(log_std0, -0.5, atol=0.05)
+    state, metrics = jit(trainer.train)(jax.random.PRNGKey(0), cfg.hparams())
+    assert all(bool(jnp.all(jnp.isfinite(v))) for v in metrics.values())
+    _, log_std = trainer.dist(state, obs)
+    assert float(jnp.std(log_std, axis=0).max()) > 1e-3  # depends on the state
+    assert bool(jnp.all((log_std >= ppo.LOG_STD_MIN) & (log_std <= ppo.LOG_STD_MAX)))
+    np.testing.assert_array_equal(trainer.act(state, obs), jnp.clip(trainer.dist(state, obs)[0], -1, 1))
+    with pytest.raises(ValueError, match="state_dependent_std"):
+        ppo.Config(state_dependent_std=1).validate()

@@ -265,3 +265,43 @@ def test_anneal_kl_shrinks_the_trust_region():
     assert kl[1, -1] < 0.5 * cfg.target_kl and kl[1, -1] < kl[0, -1]
     with pytest.raises(ValueError, match="anneal_kl"):
         cfg.replace(anneal_kl=0.5).validate()
+
+
+def test_state_dependent_std_actor():
+    # GaussianActor with a per-state log-std: same mean network width, log-std
+    # varies with the state, stays in its bounds; the Fisher-vector product
+    # machinery sees it (KL between two actors with different heads > 0)
+    actor = trpo.GaussianActor(3, (8, 8), "tanh", state_dependent_std=True)
+    obs = jax.random.uniform(jax.random.key(1), (32, 3))
+    p = actor.init(jax.random.key(0), obs[0])
+    mean, log_std = actor.apply(p, obs)
+    assert mean.shape == log_std.shape == (32, 3)
+    np.testing.assert_allclose(log_std, 0.0, atol=0.05)
+    theta, unravel = ravel_pytree(p)
+    theta2 = theta + 0.5 * jax.random.normal(jax.random.key(2), theta.shape)
+    m2, s2 = actor.apply(unravel(theta2), obs)
+    assert float(jnp.std(s2, axis=0).max()) > 1e-3
+    assert bool(jnp.all((s2 >= trpo.LOG_STD_MIN) & (s2 <= trpo.LOG_STD_MAX)))
+    assert float(jnp.mean(trpo.gaussian_kl(mean, log_std, m2, s2))) > 0.0
+    with pytest.raises(ValueError, match="state_dependent_std"):
+        trpo.Config(state_dependent_std="yes").validate()
+
+
+def test_normalize_obs_keeps_running_statistics():
+    # VecNormalize semantics: the reset observations and every next observation
+    # are counted; the networks (and act) see the normalised observation
+    env = PointProbe()
+    cfg = trpo.Config(total_timesteps=512, eval_every=256, normalize_obs=True,
+                      **{**SMALL, "hidden": (8, 8), "eval_episodes": 2})
+    trainer = trpo.make_train(cfg, env, env.default_params)
+    state, metrics = jax.jit(trainer.train)(jax.random.key(0))
+    assert all(bool(np.all(np.isfinite(v))) for v in jax.tree.leaves(metrics))
+    n = cfg.num_envs * (cfg.total_timesteps // cfg.num_envs + 1)
+    np.testing.assert_allclose(state.obs_rms.count, n + 1e-4, rtol=1e-6)
+    assert float(jnp.abs(state.obs_rms.mean - 0.5).max()) < 0.5  # positions live in [0, 1]
+    obs = jnp.full((3,), 0.3)
+    x = (obs - state.obs_rms.mean) / jnp.sqrt(state.obs_rms.var + 1e-8)
+    mean, _ = trpo.GaussianActor(3, (8, 8)).apply(state.actor_params, x)
+    np.testing.assert_allclose(trainer.act(state, obs), jnp.clip(mean, -1, 1), rtol=1e-6)
+    with pytest.raises(ValueError, match="normalize_obs"):
+        trpo.Config(normalize_obs=None).validate()

@@ -52,6 +52,8 @@ from temporl_jax.agents import normalize as rms_lib
 from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate, ood_env_params
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+# bounds of a state-dependent log-std (std 0.0067 .. 7.4): keeps exp() finite
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 def _static(default):
@@ -77,6 +79,11 @@ class Config:
       normalize_advantage True    per minibatch [normalize_advantage]
       normalize_obs     False     VecNormalize(norm_obs); the paper used none
       normalize_reward  False     VecNormalize(norm_reward): reward / std(discounted return)
+      state_dependent_std False   False: SB3's state-independent log_std. True: the actor
+                                  also outputs a log-std offset per state, log_std(s) =
+                                  log_std + head(s) (clipped to [-5, 2]), so exploration can
+                                  stay wide in rarely visited states (the laser's bad starts)
+                                  while it narrows where most of the data is
 
     Traced (``hparams()``, vmappable):
       learning_rate 3e-4 [learning_rate, constant]; anneal_lr False (True: SB3's linear
@@ -105,6 +112,7 @@ class Config:
     normalize_advantage: bool = _static(True)
     normalize_obs: bool = _static(False)
     normalize_reward: bool = _static(False)
+    state_dependent_std: bool = _static(False)
 
     learning_rate: float = 3e-4
     anneal_lr: bool = False
@@ -170,7 +178,8 @@ class Config:
                 or not all(isinstance(h, (int, np.integer)) and h > 0 for h in self.hidden)):
             raise ValueError(f"hidden must be a non-empty tuple of positive ints, got {self.hidden!r}")
         for name in ("eval_ood", "bootstrap_truncation", "anneal_lr", "clip_value_loss",
-                     "normalize_advantage", "normalize_obs", "normalize_reward"):
+                     "normalize_advantage", "normalize_obs", "normalize_reward",
+                     "state_dependent_std"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("learning_rate", "clip_range", "clip_range_vf", "max_grad_norm",
@@ -220,6 +229,7 @@ class Trainer(NamedTuple):
     num_chunks: int
     train: Callable
     act: Callable
+    dist: Callable = None  # (state, obs) -> (mean, log_std) of the Gaussian policy
 
 
 def gaussian_log_prob(action, mean, log_std):
@@ -263,7 +273,9 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     obs_dim = int(np.prod(env.observation_space(env_params).shape))
     act_dim = int(np.prod(env.action_space(env_params).shape))
     num_envs, n_steps = config.num_envs, config.n_steps
-    actor = MLP(hidden=tuple(config.hidden), out=act_dim, activation="tanh", out_scale=0.01)
+    sds = config.state_dependent_std
+    actor = MLP(hidden=tuple(config.hidden), out=act_dim * (2 if sds else 1), activation="tanh",
+                out_scale=0.01)
     critic = MLP(hidden=tuple(config.hidden), out=1, activation="tanh", out_scale=1.0)
     ood_params = ood_env_params(env_params) if config.eval_ood else None
 
@@ -274,6 +286,14 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
             optax.clip_by_global_norm(hp["max_grad_norm"]),
             optax.adam(hp["learning_rate"], eps=hp["adam_eps"]),
         )
+
+    def policy(params, x):
+        """(mean, log_std) of the Gaussian at network input x."""
+        out = actor.apply(params["actor"], x)
+        if not sds:
+            return out, params["log_std"]
+        mean, head = out[..., :act_dim], out[..., act_dim:]
+        return mean, jnp.clip(params["log_std"] + head, LOG_STD_MIN, LOG_STD_MAX)
 
     def value_fn(params, x):
         return critic.apply(params["critic"], x)[..., 0]
@@ -318,8 +338,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
         hp = state.hparams
         key, k_act, k_env = jax.random.split(state.key, 3)
         x = obs_input(state.obs_rms, state.obs, hp)
-        mean = actor.apply(state.params["actor"], x)
-        log_std = state.params["log_std"]
+        mean, log_std = policy(state.params, x)
         value = value_fn(state.params, x)
         action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
         log_prob = gaussian_log_prob(action, mean, log_std)
@@ -353,8 +372,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
 
     # -- update ------------------------------------------------------------------
     def loss_fn(params, mb, hp):
-        mean = actor.apply(params["actor"], mb["obs"])
-        log_std = params["log_std"]
+        mean, log_std = policy(params, mb["obs"])
         log_prob = gaussian_log_prob(mb["action"], mean, log_std)
         value = value_fn(params, mb["obs"])
         adv = mb["advantage"]
@@ -442,7 +460,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     def act(state: TrainState, obs):
         """Deterministic action: clip(mean, -1, 1), as SB3's predict(deterministic=True)."""
         x = obs_input(state.obs_rms, obs, state.hparams)
-        return jnp.clip(actor.apply(state.params["actor"], x), -1.0, 1.0)
+        return jnp.clip(policy(state.params, x)[0], -1.0, 1.0)
 
     def train_chunk(state: TrainState):
         state, diag = jax.lax.scan(rollout_and_update, state, None, length=config.rollouts_per_chunk)
@@ -463,4 +481,8 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
         state = init(key, hparams)
         return jax.lax.scan(lambda s, _: train_chunk(s), state, None, length=config.num_chunks)
 
-    return Trainer(init=init, train_chunk=train_chunk, num_chunks=config.num_chunks, train=train, act=act)
+    def dist(state: TrainState, obs):
+        return policy(state.params, obs_input(state.obs_rms, obs, state.hparams))
+
+    return Trainer(init=init, train_chunk=train_chunk, num_chunks=config.num_chunks, train=train,
+                   act=act, dist=dist)

@@ -47,11 +47,16 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
+from temporl_jax.agents import normalize as rms_lib
 from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate, ood_env_params
 
 # sb3-contrib's conjugate_gradient_solver stops once |r|^2 < 1e-10; here the
 # remaining iterations become no-ops instead (fixed trip count under vmap).
 CG_RESIDUAL_TOL = 1e-10
+# VecNormalize's default clip of normalised observations
+CLIP_OBS = 10.0
+# bounds of a state-dependent log-std (std 0.0067 .. 7.4): keeps exp() finite
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 @struct.dataclass
@@ -88,6 +93,14 @@ class Config:
     treatments vmaps in one jit like any other hyperparameter.
     ``anneal_kl`` (False; not in sb3-contrib): target_kl * max(0.1, 1 -
     env_steps / total_timesteps), a trust region that shrinks as training ends.
+    ``normalize_obs`` (False): SB3's ``VecNormalize(norm_obs=True)`` in front
+    of both networks, running mean / variance in the train state (so in
+    checkpoints), normalised values clipped to +-10. On the laser MDPs this is
+    what lets a small tanh network learn the rescue from the worst starting
+    states: the right TOD move flips sign at TOD ~ 0.5, and centred inputs put
+    that flip where a tanh unit needs no bias (README, "Reproducing the paper").
+    ``state_dependent_std`` (False): a per-state log-std offset from the actor
+    (see ``GaussianActor``).
 
     Evaluation chunks: the policy only changes once per rollout, so a chunk is
     ``ceil(eval_every / rollout)`` rollouts (one rollout of 12288 steps for the
@@ -111,6 +124,11 @@ class Config:
     eval_every: int = struct.field(pytree_node=False, default=10_000)
     eval_episodes: int = struct.field(pytree_node=False, default=25)
     eval_ood: bool = struct.field(pytree_node=False, default=False)
+    # not in sb3-contrib: a per-state log-std offset from the actor (see GaussianActor)
+    state_dependent_std: bool = struct.field(pytree_node=False, default=False)
+    # VecNormalize(norm_obs=True): networks see (obs - mean) / std of running
+    # statistics (clipped to +-CLIP_OBS), kept in the train state
+    normalize_obs: bool = struct.field(pytree_node=False, default=False)
     # traced: vmappable hyperparameters (read from TrainState.hparams)
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -154,7 +172,8 @@ class Config:
         for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_critic_updates",
                      "cg_max_steps", "line_search_max_iter", "eval_every", "eval_episodes"):
             check_positive(name, getattr(self, name), integer=True)
-        for name in ("normalize_advantage", "bootstrap_truncation", "eval_ood", "anneal_kl"):
+        for name in ("normalize_advantage", "bootstrap_truncation", "eval_ood", "anneal_kl",
+                     "state_dependent_std", "normalize_obs"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.rollout_steps % self.batch_size:
@@ -188,7 +207,8 @@ class TrainState:
     critic_params: Any
     critic_opt_state: Any
     env_state: Any
-    obs: jax.Array  # (num_envs, obs_dim)
+    obs: jax.Array  # (num_envs, obs_dim), raw (unnormalised)
+    obs_rms: rms_lib.RunningMeanStd  # observation statistics (used with normalize_obs)
     key: jax.Array  # typed key
     env_steps: jax.Array  # int32, per seed, all envs together
     hparams: dict
@@ -200,20 +220,28 @@ class Trainer(NamedTuple):
     num_chunks: int
     train: Callable
     act: Callable
+    dist: Callable = None  # (state, obs) -> (mean, log_std) of the Gaussian policy
 
 
 class GaussianActor(nn.Module):
-    """mu_theta(s) from an MLP, a state-independent log_std (SB3 DiagGaussian)."""
+    """mu_theta(s) from an MLP and a state-independent log_std (SB3 DiagGaussian);
+    with ``state_dependent_std`` the MLP also outputs a per-state offset,
+    log_std(s) = log_std + head(s), clipped to [LOG_STD_MIN, LOG_STD_MAX]."""
 
     action_dim: int
     hidden: Sequence[int] = (64, 64)
     activation: str = "tanh"
+    state_dependent_std: bool = False
 
     @nn.compact
     def __call__(self, obs):
-        mean = MLP(tuple(self.hidden), self.action_dim, self.activation, out_scale=0.01)(obs)
-        log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
-        return mean, jnp.broadcast_to(log_std, mean.shape)
+        a = self.action_dim
+        out = MLP(tuple(self.hidden), a * (2 if self.state_dependent_std else 1), self.activation,
+                  out_scale=0.01)(obs)
+        log_std = self.param("log_std", nn.initializers.zeros, (a,))
+        if not self.state_dependent_std:
+            return out, jnp.broadcast_to(log_std, out.shape)
+        return out[..., :a], jnp.clip(log_std + out[..., a:], LOG_STD_MIN, LOG_STD_MAX)
 
 
 def gaussian_log_prob(action, mean, log_std):
@@ -350,7 +378,8 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     eval_env = env if eval_env is None else eval_env
     obs_shape = env.observation_space(env_params).shape
     action_dim = env.action_space(env_params).shape[0]
-    actor = GaussianActor(action_dim, tuple(config.hidden), config.activation)
+    actor = GaussianActor(action_dim, tuple(config.hidden), config.activation,
+                          config.state_dependent_std)
     critic = MLP(tuple(config.hidden), 1, config.activation, out_scale=1.0)
     ood_params = ood_env_params(env_params) if config.eval_ood else None
     num_envs, n_steps = config.num_envs, config.n_steps
@@ -358,6 +387,9 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
 
     def value(params, obs):
         return critic.apply(params, obs)[..., 0]
+
+    def obs_input(rms, obs):
+        return rms_lib.normalize(rms, obs, CLIP_OBS) if config.normalize_obs else obs
 
     def make_critic_tx(hp):  # built from the traced lr so vmapping over it needs no recompile
         return optax.adam(hp["learning_rate"], eps=1e-5)
@@ -375,12 +407,16 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
             jax.random.split(k_env, num_envs), env_params
         )
+        obs_rms = rms_lib.init(obs_shape)
+        if config.normalize_obs:  # VecNormalize also counts the reset observations
+            obs_rms = rms_lib.update(obs_rms, obs)
         return TrainState(
             actor_params=actor_params,
             critic_params=critic_params,
             critic_opt_state=make_critic_tx(hp).init(critic_params),
             env_state=env_state,
             obs=obs,
+            obs_rms=obs_rms,
             key=key,
             env_steps=jnp.zeros((), jnp.int32),
             hparams=hp,
@@ -388,27 +424,30 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
 
     def rollout(state: TrainState, key):
         def step(carry, k):
-            env_state, obs = carry
+            env_state, obs, rms = carry
             k_act, k_env = jax.random.split(k)
-            mean, log_std = actor.apply(state.actor_params, obs)
+            x = obs_input(rms, obs)  # what the networks see (and the batch stores)
+            mean, log_std = actor.apply(state.actor_params, x)
             action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
             log_prob = gaussian_log_prob(action, mean, log_std)
             next_obs, env_state, reward, terminated, truncated, info = jax.vmap(
                 env.step, in_axes=(0, 0, 0, None)
             )(jax.random.split(k_env, num_envs), env_state, jnp.clip(action, -1.0, 1.0), env_params)
+            if config.normalize_obs:
+                rms = rms_lib.update(rms, next_obs)
             transition = dict(
-                obs=obs, action=action, log_prob=log_prob,
+                obs=x, action=action, log_prob=log_prob,
                 reward=reward.astype(jnp.float32),
                 terminated=terminated.astype(bool),
                 truncated=truncated.astype(bool),
-                final_obs=info["final_observation"],
+                final_obs=obs_input(rms, info["final_observation"]),
             )
-            return (env_state, next_obs), transition
+            return (env_state, next_obs, rms), transition
 
-        (env_state, obs), batch = jax.lax.scan(
-            step, (state.env_state, state.obs), jax.random.split(key, n_steps)
+        (env_state, obs, rms), batch = jax.lax.scan(
+            step, (state.env_state, state.obs, state.obs_rms), jax.random.split(key, n_steps)
         )
-        return env_state, obs, batch  # batch leaves: (n_steps, num_envs, ...)
+        return env_state, obs, rms, batch  # batch leaves: (n_steps, num_envs, ...)
 
     def critic_update(params, opt_state, obs, returns, hp, key):
         tx = make_critic_tx(hp)
@@ -436,7 +475,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
     def iteration(state: TrainState, _):
         hp = state.hparams
         key, k_roll, k_critic = jax.random.split(state.key, 3)
-        env_state, obs, batch = rollout(state, k_roll)
+        env_state, obs, obs_rms, batch = rollout(state, k_roll)
 
         values = value(state.critic_params, batch["obs"])
         next_values = value(state.critic_params, batch["final_obs"])
@@ -465,13 +504,13 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
                     policy_std=jnp.exp(actor_params["params"]["log_std"]).mean())
         state = state.replace(
             actor_params=actor_params, critic_params=critic_params, critic_opt_state=opt_state,
-            env_state=env_state, obs=obs, key=key,
+            env_state=env_state, obs=obs, obs_rms=obs_rms, key=key,
             env_steps=state.env_steps + config.rollout_steps,
         )
         return state, diag
 
     def act(state: TrainState, obs):
-        mean, _ = actor.apply(state.actor_params, obs)
+        mean, _ = actor.apply(state.actor_params, obs_input(state.obs_rms, obs))
         return jnp.clip(mean, -1.0, 1.0)
 
     def train_chunk(state: TrainState):
@@ -491,4 +530,8 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> Trainer:
         state = init(key, hparams)
         return jax.lax.scan(lambda s, _: train_chunk(s), state, None, length=config.num_chunks)
 
-    return Trainer(init=init, train_chunk=train_chunk, num_chunks=config.num_chunks, train=train, act=act)
+    def dist(state: TrainState, obs):
+        return actor.apply(state.actor_params, obs_input(state.obs_rms, obs))
+
+    return Trainer(init=init, train_chunk=train_chunk, num_chunks=config.num_chunks, train=train,
+                   act=act, dist=dist)
