@@ -84,13 +84,24 @@ PAPER_AGENTS: dict[str, dict] = {
     # x_T by ~170k steps instead of most of 700k.
     "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
     # Rollouts of 6 x 512 instead of 6 x 2048: 228 KL-bounded policy updates
-    # in 700k steps instead of 57. (Tried and worse: 6 x 256 rollouts with
-    # target_kl 0.02 annealed to 0.002, median FWHM_T 5.82 ps against 3.36.)
-    "trpo": {"n_steps": 512},
+    # in 700k steps instead of 57. Observation normalisation (VecNormalize)
+    # is what lets the policy learn the first-step rescue from the ~14 % of
+    # rho_0 starts that are already past 20 ps: the saving TOD move flips sign
+    # at TOD ~ 0.5, the middle of the raw [0, 1] input (README, "Reproducing
+    # the paper"; python -m experiments.bad_starts). Critic lr 1e-3 is
+    # sb3-contrib's default; (256, 256) networks. Same budget, 5 seeds,
+    # median FWHM_T of the final evaluation: this 2.57 ps, (64, 64) nets
+    # 2.71, target_kl 0.02 4.88, no normalisation 3.24. (Also worse: 6 x 256
+    # rollouts with target_kl 0.02 annealed to 0.002, 5.82 ps.)
+    "trpo": {"n_steps": 512, "learning_rate": 1e-3, "normalize_obs": True, "hidden": (256, 256)},
     # SB3's linear learning-rate schedule (lr * (1 - progress)): PPO with
     # a constant lr swings between 1.6 and 9 ps from one evaluation to
     # the next late in training; annealing freezes the final policy.
-    "ppo": {"anneal_lr": True},
+    # VecNormalize on observations (the rescue, as for TRPO) and rewards
+    # (the -20 termination penalty against per-step rewards of -2..7), with
+    # (256, 256) networks and lr 1e-3: 1.59 ps median FWHM_T instead of 3.93.
+    "ppo": {"anneal_lr": True, "learning_rate": 1e-3, "normalize_obs": True,
+            "normalize_reward": True, "hidden": (256, 256)},
 }
 
 PRESETS: dict[str, dict] = {
@@ -119,8 +130,9 @@ PRESETS: dict[str, dict] = {
     "paper-mdp2": dict(
         doc="the paper's MDP-2 study: PPO, TRPO, SAC x gamma {0.7, 0.8, 0.9} x 5 seeds "
         "x 700k steps, c = (1, 1); the paper's protocol with our agent settings (SAC one "
-        "update per env step on (64, 64) nets, PPO with a linear lr schedule, TRPO 6 x 512 "
-        "rollouts; --set restores any SB3 default)",
+        "update per env step on (64, 64) nets; PPO and TRPO with observation normalisation, "
+        "lr 1e-3 and (256, 256) nets, PPO also reward normalisation and a linear lr "
+        "schedule, TRPO 6 x 512 rollouts; --set restores any SB3 default)",
         algos=("ppo", "trpo", "sac"),
         mdps=(2,),
         coefs=((1.0, 1.0),),
