@@ -82,8 +82,9 @@ class Config:
       state_dependent_std False   False: SB3's state-independent log_std. True: the actor
                                   also outputs a log-std offset per state, log_std(s) =
                                   log_std + head(s) (clipped to [-5, 2]), so exploration can
-                                  stay wide in rarely visited states (the laser's bad starts)
-                                  while it narrows where most of the data is
+                                  stay wide in rarely visited states while it narrows where
+                                  most of the data is (on MDP-2's bad starts it did not help:
+                                  observation normalisation did, README)
 
     Traced (``hparams()``, vmappable):
       learning_rate 3e-4 [learning_rate, constant]; anneal_lr False (True: SB3's linear
