@@ -60,8 +60,12 @@ def main(argv=None) -> dict:
     from temporl_jax.envs.laser import LaserEnvState
 
     env, params = temporl_jax.make("TempoRL-MDP2", full_info=False)
-    f = jnp.asarray(params.action_fraction, jnp.float32)
     fwhm = jax.jit(jax.vmap(lambda s: env.metrics(s, params).fwhm_ps))
+    step_key = jax.random.PRNGKey(0)  # the laser step is deterministic
+
+    def fwhm_after(s, a):  # FWHM after one environment step from state s
+        start = LaserEnvState(state=s, time=jnp.zeros((), jnp.int32))
+        return env.step_env(step_key, start, a, params)[4]["fwhm_ps"]
     limit = float(params.fwhm_max_ps)
 
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.draws)
@@ -73,11 +77,8 @@ def main(argv=None) -> dict:
     g = np.linspace(-1.0, 1.0, args.grid)
     actions = jnp.asarray(list(itertools.product(g, g, g)), jnp.float32)
 
-    def after(s, a):  # the environment's own step map (PHYSICS.md 7)
-        return jnp.clip(s + (-f + f * (jnp.clip(a, -1.0, 1.0) + 1.0)), 0.0, 1.0)
-
     # one bad start at a time over the whole grid keeps memory flat
-    f1 = np.asarray(jax.lax.map(lambda s: fwhm(jax.vmap(after, in_axes=(None, 0))(s, actions)), s_bad))
+    f1 = np.asarray(jax.lax.map(lambda s: jax.vmap(fwhm_after, in_axes=(None, 0))(s, actions), s_bad))
     saved = f1 < limit  # (bad, grid^3)
     rescuable = saved.any(axis=1)
     volume = saved.mean(axis=1)
@@ -102,7 +103,7 @@ def main(argv=None) -> dict:
 
         policy = runner.load_policy(args.checkpoint, args.seed_index)
         a0 = policy(s_bad)
-        first_ok = np.asarray(fwhm(jax.vmap(after)(s_bad, a0))) < limit
+        first_ok = np.asarray(jax.jit(jax.vmap(fwhm_after))(s_bad, a0)) < limit
 
         def episode(s0):
             def body(carry, k):

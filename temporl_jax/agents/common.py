@@ -31,6 +31,9 @@ class MLP(nn.Module):
         return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
 
 
+# bounds of a state-dependent log-std (PPO, TRPO; std 0.0067 .. 7.4): keeps exp() finite
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
 EVAL_KEYS = ("return", "length", "l1_T", "fwhm_T", "x_T", "terminated", "truncated")
 
 

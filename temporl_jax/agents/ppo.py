@@ -49,11 +49,10 @@ import optax
 from flax import struct
 
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate, ood_env_params
+from temporl_jax.agents.common import (LOG_STD_MAX, LOG_STD_MIN, MLP, check_gamma, check_positive,
+                                       evaluate, ood_env_params)
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
-# bounds of a state-dependent log-std (std 0.0067 .. 7.4): keeps exp() finite
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 def _static(default):

@@ -48,15 +48,14 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate, ood_env_params
+from temporl_jax.agents.common import (LOG_STD_MAX, LOG_STD_MIN, MLP, check_gamma, check_positive,
+                                       evaluate, ood_env_params)
 
 # sb3-contrib's conjugate_gradient_solver stops once |r|^2 < 1e-10; here the
 # remaining iterations become no-ops instead (fixed trip count under vmap).
 CG_RESIDUAL_TOL = 1e-10
 # VecNormalize's default clip of normalised observations
 CLIP_OBS = 10.0
-# bounds of a state-dependent log-std (std 0.0067 .. 7.4): keeps exp() finite
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 @struct.dataclass
