@@ -15,7 +15,7 @@ measures, on the embedded default spectrum at B = 2:
   starts on its first step and over the whole 50-step episode.
 
     python -m experiments.bad_starts --json bad_starts.json
-    python -m experiments.bad_starts --checkpoint results/.../groups/ppo_mdp2_c1-1/ckpt --seed-index 0
+    python -m experiments.bad_starts --checkpoint results/.../groups/ppo_mdp2_c1-1_gamma0.7/ckpt --seed-index 0
 """
 
 from __future__ import annotations

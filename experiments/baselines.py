@@ -2,7 +2,7 @@
 
     python -m experiments.baselines --preset quick          # 16 starts, 50 and 200 shots: a few minutes
     python -m experiments.baselines --preset full           # 64 starts, 50, 200 and 1000 shots (results/baselines)
-    python -m experiments.baselines --preset full --policies results/paper-mdp2/groups/sac_mdp2_c1-1 DIR:2
+    python -m experiments.baselines --preset full --policies runs/paper-mdp2-sac/groups/sac_mdp2_c1-1 DIR:2
 
 Every method of ``temporl_jax.baselines`` (BO, CMA-ES, Nelder-Mead, random
 search, finite-difference and exact gradient ascent), unconstrained and safe

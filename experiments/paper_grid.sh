@@ -6,7 +6,11 @@
 #
 # Each sweep skips finished groups and resumes unfinished ones from their last
 # checkpoint (bit-identical to an uninterrupted run), so the order below is
-# also the order in which results land.
+# also the order in which results land. --group-by-gamma: one group per
+# (algorithm, c, gamma), 5 seeds each, so that a group finishes within a few
+# hours on a 2-core CPU (35-60 min each here) and its summary can be committed
+# even where the checkpoints of an unfinished one are lost. On a GPU leave it
+# out: one jit per (algorithm, c) with every gamma and seed in its batch.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -15,6 +19,7 @@ mkdir -p runs
 # the policies the baselines (experiments.baselines --policies) compare against
 # and the nominal-trained knob-observation row of the robust study (issue 13).
 "$PY" -m experiments.sweep --preset paper-mdp2 --gammas 0.7 --algos sac --out runs/paper-mdp2-sac
-"$PY" -m experiments.sweep --preset paper-mdp1 --out results/paper-mdp1
-"$PY" -m experiments.sweep --preset paper-mdp2 --gammas 0.8 0.9 --out results/paper-mdp2/gamma0.8-0.9
-"$PY" -m experiments.sweep --preset paper-mdp1-written --out results/paper-mdp1/written-coefficients
+# MDP-1 at c = (1, 1), gamma 0.7 first, with SAC at the written coefficients.
+"$PY" -m experiments.sweep --preset paper-mdp1 --group-by-gamma
+# MDP-2 at gamma 0.8 and 0.9 (the gamma 0.7 groups are in the folder already).
+"$PY" -m experiments.sweep --preset paper-mdp2 --group-by-gamma

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import itertools
 import json
 
 ALGOS = ("ppo", "sac", "trpo")
@@ -119,20 +120,15 @@ PRESETS: dict[str, dict] = {
 }
 # The published MDP-1 runs used c = (1, 1) whatever the paper's table headers
 # say (PHYSICS.md section 10): that is the grid to compare with its Table 3.
+# The coefficients as the paper's Table 3 writes them, (0.1, 1) and (0, 1),
+# ride along for SAC at gamma 0.7: the best agent of the MDP-2 study.
 PRESETS["paper-mdp1"] = dict(
     PRESETS["paper-mdp2"],
     doc="the paper's MDP-1 study: PPO, TRPO, SAC x gamma {0.7, 0.8, 0.9} x 5 seeds "
-    "x 700k steps, c = (1, 1) (what the published runs used), agent settings as paper-mdp2",
+    "x 700k steps, c = (1, 1) (what the published runs used), agent settings as paper-mdp2; "
+    "plus SAC at gamma 0.7 with the coefficients as the paper writes them, (0.1, 1) and (0, 1)",
     mdps=(1,),
-)
-# The coefficients as the paper's Table 3 writes them, for one algorithm.
-PRESETS["paper-mdp1-written"] = dict(
-    PRESETS["paper-mdp1"],
-    doc="MDP-1 with the reward coefficients as the paper writes them, c = (0.1, 1) and "
-    "(0, 1): SAC, gamma 0.7, 5 seeds x 700k steps",
-    algos=("sac",),
-    coefs=((0.1, 1.0), (0.0, 1.0)),
-    gammas=(0.7,),
+    extra=({"algos": ("sac",), "coefs": ((0.1, 1.0), (0.0, 1.0)), "gammas": (0.7,)},),
 )
 
 # Robust control (issue #13): SAC with the paper settings on MDP-2, trained at
@@ -188,11 +184,23 @@ class Spec:
     # ``env``), "agent" ({algo: Config fields} over ``agent``), "steps" (its
     # budget; --steps overrides it)}
     variants: tuple | None = None
+    # One group (jitted program) per gamma instead of one for all gammas: the
+    # same runs in groups that each finish sooner, so that a CPU working through
+    # the paper grid in sessions of a few hours lands whole groups.
+    group_by_gamma: bool = False
+    # None, or further blocks of groups beside the grid, each an algos x coefs x
+    # gammas product of its own with every other field shared (the paper's MDP-1
+    # table also has the coefficients as written, for one agent and gamma).
+    # Command-line grid overrides change the main grid only.
+    extra: tuple | None = None
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         if d["variants"] is None:  # the specs of presets without variants, as before they existed
             del d["variants"]
+        for key in ("group_by_gamma", "extra"):  # nor these, unset
+            if not d[key]:
+                del d[key]
         return json.loads(json.dumps(d, default=list))
 
 
@@ -280,7 +288,7 @@ def resolve(preset: str, *, variants=None, **overrides) -> Spec:
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {list(PRESETS)}")
-    own = {k: v for k, v in PRESETS[preset].items() if k not in ("doc", "out", "variants")}
+    own = {k: v for k, v in PRESETS[preset].items() if k not in ("doc", "out", "variants", "extra")}
     base = _merge(own, overrides)
     chosen_variants = _variants(PRESETS[preset].get("variants"), variants, overrides.get("steps") is not None)
     for algo, fields in base["agent"].items():
@@ -315,7 +323,11 @@ def resolve(preset: str, *, variants=None, **overrides) -> Spec:
         agent={a: dict(f) for a, f in base["agent"].items()},
         env=dict(base["env"]),
         variants=chosen_variants,
+        group_by_gamma=base.get("group_by_gamma", False),
     )
+    if not isinstance(spec.group_by_gamma, bool):
+        raise ValueError(f"group_by_gamma must be True or False, got {spec.group_by_gamma!r}")
+    spec = dataclasses.replace(spec, extra=_extra_blocks(PRESETS[preset].get("extra"), spec))
     check_env(spec)
     for variant in spec.variants or ():
         for algo in variant["agent"]:
@@ -324,15 +336,52 @@ def resolve(preset: str, *, variants=None, **overrides) -> Spec:
                 if name not in known or name == "gamma":
                     raise ValueError(f"variant {variant['name']}: {algo} Config field {name!r} cannot be set")
         check_env(spec, variant)
-    for algo in spec.algos:  # every Config is built and validated now, not hours in
-        for variant in spec.variants or (None,):
-            cfg, _ = agent_config(spec, algo, variant)
-            for gamma in spec.gammas:
+    spec = dataclasses.replace(spec, gammas=tuple(float(g) for g in spec.gammas))
+    for block in blocks(spec):  # every Config is built and validated now, not hours in
+        for algo, variant in itertools.product(block.algos, spec.variants or (None,)):
+            cfg, _ = agent_config(block, algo, variant)
+            for gamma in block.gammas:
                 try:
                     cfg.replace(gamma=gamma).validate()
                 except (TypeError, ValueError) as e:
                     raise ValueError(f"{algo}: {e} (--gammas)") from None
-    return dataclasses.replace(spec, gammas=tuple(float(g) for g in spec.gammas))
+    return spec
+
+
+EXTRA_KEYS = ("algos", "coefs", "gammas")
+
+
+def _extra_blocks(blocks, spec: Spec) -> tuple | None:
+    """The preset's extra blocks, normalised; each must add coefficient pairs of
+    its own (so that no run or group name is in two blocks)."""
+    from temporl_jax.agents import get_algorithm
+    from temporl_jax.envs import LaserEnvParams, make_params
+
+    if not blocks:
+        return None
+    out, seen = [], set(spec.coefs)
+    for i, b in enumerate(blocks):
+        if set(b) != set(EXTRA_KEYS):
+            raise ValueError(f"extra block {i} needs exactly the keys {list(EXTRA_KEYS)}, got {sorted(b)}")
+        coefs = []
+        for c in b["coefs"]:
+            p = make_params(LaserEnvParams(), reward_coefficients=c)
+            coefs.append((float(p.c1), float(p.c2)))
+        if seen & set(coefs):
+            raise ValueError(f"extra block {i}: coefficients {sorted(seen & set(coefs))} are already in the grid; "
+                             "an extra block adds coefficient pairs of its own")
+        seen |= set(coefs)
+        for algo in b["algos"]:
+            get_algorithm(algo)
+        out.append({"algos": _axis("algos", b["algos"]), "coefs": _axis("coefs", coefs),
+                    "gammas": _axis("gammas", tuple(float(g) for g in b["gammas"]))})
+    return tuple(out)
+
+
+def blocks(spec: Spec) -> list[Spec]:
+    """The grid and its extra blocks, each as a Spec of its own."""
+    return [dataclasses.replace(spec, extra=None)] + [dataclasses.replace(spec, extra=None, **b)
+                                                      for b in spec.extra or ()]
 
 
 def _count(x) -> bool:

@@ -30,6 +30,8 @@ Output (``--out``, default results/robust; every file written atomically)::
                             compressor_gdd_ps2, x_T_median, x_T_iqr, fwhm_T_median, x_star, seeds, steps
                             (and x_T_over_x_star, x_T_seeds, fwhm_T_iqr, env_id, group, gamma)
     optimum.json            x*(xi) on the grid (the optimum_table format)
+    policies/<label>.json   each policy's evaluation, kept: a later call with other policies
+                            reports these too (their checkpoints may be gone; --fresh: not)
     report.md               the gap to x*(xi) per cell and policy, the goal checked
     figures/heatmap_<obs>.png   x_T / x*(xi) per cell, nominal- and randomised-trained side by side
     figures/x_star.png      x*(xi) and the stretcher GDD that reaches it
@@ -49,7 +51,7 @@ from experiments.optimum_table import B_GRID, COMPRESSOR_GDD_GRID
 from experiments.presets import OBS_SUFFIX, positive_int
 
 __all__ = ["Policy", "discover", "train_xi_of", "obs_of", "cell_params", "evaluate_grid", "evaluate_policy",
-           "optimum_on_grid", "summary_rows", "write_results", "main"]
+           "optimum_on_grid", "summary_rows", "store_result", "stored_results", "write_results", "main"]
 
 EPISODES = 25
 GOAL = 0.98  # best randomised-trained policy: x_T >= 0.98 x*(xi) in every cell (median over seeds)
@@ -214,6 +216,27 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
         "spectrum": {k: (meta.get("env_kwargs") or {}).get(k) for k in ("spectrum_path", "gain_path", "parity")},
         "metrics": metrics, "wall_s": time.perf_counter() - t0,
     }
+
+
+def store_result(out: str, result: dict, grid: dict):
+    """Keep one policy's evaluation in ``out/policies/<label>.json``: its
+    checkpoint (git keeps none) may be gone when a later call reports it."""
+    from temporl_jax.files import write_json
+
+    data = dict(result, grid=grid, metrics={k: np.asarray(v).tolist() for k, v in result["metrics"].items()})
+    write_json(os.path.join(out, "policies", f"{result['policy']}.json"), data)
+
+
+def stored_results(out: str, grid: dict) -> list[dict]:
+    """The evaluations kept in ``out/policies`` on the same grid, episodes and seed."""
+    from temporl_jax.files import read_json
+
+    found = []
+    for path in sorted(glob.glob(os.path.join(out, "policies", "*.json"))):
+        data = read_json(path)
+        if data.get("grid") == grid:
+            found.append(dict(data, metrics={k: np.asarray(v) for k, v in data["metrics"].items()}))
+    return found
 
 
 # ----------------------------------------------------------------------------- x*(xi)
@@ -568,6 +591,8 @@ def build_parser():
     p.add_argument("--optimum", metavar="FILE", default=DEFAULT_OPTIMUM,
                    help=f"x*(xi) table to use where it covers the grid (default {DEFAULT_OPTIMUM}; 'none': compute)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the episode starts (default 0)")
+    p.add_argument("--fresh", action="store_true",
+                   help="report only the policies given, not the earlier evaluations kept in OUT/policies")
     p.add_argument("--no-figures", action="store_true", help="skip the heat maps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -587,12 +612,22 @@ def main(argv=None) -> int:
     except (FileNotFoundError, ValueError) as e:
         parser.error(str(e))
     b_grid, gdd_grid = [float(b) for b in args.b], [float(g) for g in args.gdd]
+    command = "python -m experiments.robust --policies " + " ".join(args.policies) + f" --out {args.out}"
+    grid = {"b_integral": b_grid, "compressor_gdd_ps2": gdd_grid, "episodes": args.episodes, "seed": args.seed}
+    given = {pol.label for pol in policies}
+    kept = [] if args.fresh else [r for r in stored_results(args.out, grid) if r["policy"] not in given]
+    if kept:
+        log(f"[robust] kept the earlier evaluations of {', '.join(r['policy'] for r in kept)} "
+            f"({os.path.join(args.out, 'policies')}; --fresh drops them)")
     results = []
     bar = tqdm(policies, unit="policy", desc="robust", disable=args.no_progress, dynamic_ncols=True)
     for pol in bar:
         bar.set_postfix_str(pol.label)
-        results.append(evaluate_policy(pol, b_grid, gdd_grid, episodes=args.episodes, seed=args.seed))
+        results.append(dict(evaluate_policy(pol, b_grid, gdd_grid, episodes=args.episodes, seed=args.seed),
+                            command=command))
+        store_result(args.out, results[-1], grid)
     bar.close()
+    results = kept + results
     spectra = {tuple(sorted((k, v) for k, v in r["spectrum"].items() if v is not None and k != "parity"))
                for r in results}
     if len(spectra) > 1:
@@ -601,7 +636,7 @@ def main(argv=None) -> int:
     optimum = optimum_on_grid(b_grid, gdd_grid, spectrum=spectrum,
                               committed=None if args.optimum.lower() == "none" else args.optimum,
                               cache=os.path.join(args.out, "optimum.json"), log=log)
-    command = "python -m experiments.robust --policies " + " ".join(args.policies) + f" --out {args.out}"
+    command = "`; `".join(dict.fromkeys(r.get("command", "?") for r in results))  # kept ones: their own calls
     rows = write_results(args.out, results, optimum, b_grid, gdd_grid, episodes=args.episodes, command=command,
                          figures=not args.no_figures)
     _, stats = policy_table(rows, b_grid, gdd_grid)

@@ -8,8 +8,9 @@
 
 The grid is algorithm x MDP x reward coefficients (c1, c2) x gamma x seed, plus an
 optional variant axis (``robust``: training laser x observation; ``--variants``); presets
-live in ``experiments/presets.py``. One group (algorithm, MDP, c, variant) is ONE jitted
-program whose batch holds every (gamma, seed) pair, sharded over the local devices (and
+live in ``experiments/presets.py``. One group (algorithm, MDP, c, variant; ``experiments/groups.py``)
+is ONE jitted program whose batch holds every (gamma, seed) pair (``--group-by-gamma``: the
+seeds of one gamma, groups that finish sooner on a CPU), sharded over the local devices (and
 over processes: ``--coordinator HOST:PORT --num-processes N --process-id I``, see
 ``experiments/multiprocess.py``); the host loop, checkpoints and resume are the runner's.
 
@@ -32,100 +33,27 @@ metrics turn non-finite is marked diverged and the sweep exits 3 naming it.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
 import sys
 import time
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
 import temporl_jax
 from experiments import live_log, multiprocess, summary
-from experiments.presets import (ALGOS, MDP_IDS, PRESETS, Spec, agent_config, default_out, env_id_of, parse_pair,
-                                 parse_seeds, resolve, text_overrides)
-from temporl_jax.files import (FolderLock, FolderLocked, diverged_at, fmt_number, json_default, metrics_csv,
+from experiments.groups import Group, describe, group_name, make_groups  # noqa: F401 (group_name: the sweep's API)
+from experiments.presets import (ALGOS, MDP_IDS, PRESETS, Spec, default_out, parse_pair, parse_seeds, resolve,
+                                 text_overrides)
+from temporl_jax.files import (FolderLock, FolderLocked, diverged_at, json_default, metrics_csv,
                                read_json, remove_temporaries, run_csv_name, write_atomic, write_json)
 
 __all__ = ["Group", "Spec", "make_groups", "resolve", "run_sweep", "train_group", "main"]
 
 FORMAT_VERSION = 1
 EXIT_DIVERGED = 3  # the sweep's exit status when a run diverged
-
-
-# --- Groups ---
-
-
-@dataclasses.dataclass
-class Group:
-    """One jitted program: an algorithm on one MDP and coefficient pair,
-    batched over every (gamma, seed)."""
-
-    name: str
-    algo: str
-    mdp: int
-    c1: float
-    c2: float
-    env_id: str
-    env_kwargs: dict
-    config: Any  # the algorithm's Config
-    rows: list  # [(gamma, seed), ...] real runs, gamma-major
-    notes: list
-    variant: str | None = None  # the preset's variant (issue #13), None without a variant axis
-    obs: str = "knobs"  # what the agent observes (presets.OBS_SUFFIX)
-
-    def describe_variant(self) -> dict:
-        """The group's variant fields for config.json, done.json and summary
-        rows (nothing for presets without variants, whose files stay as they were)."""
-        return {} if self.variant is None else {"variant": self.variant, "obs": self.obs}
-
-    @property
-    def budget(self) -> int:
-        """Env steps per seed this config trains (whole chunks)."""
-        return self.config.steps_per_chunk * self.config.num_chunks
-
-
-def group_name(algo: str, mdp: int, c1: float, c2: float, variant: str | None = None) -> str:
-    name = f"{algo}_mdp{mdp}_c{fmt_number(float(c1))}-{fmt_number(float(c2))}"
-    return name if variant is None else f"{name}_{variant}"
-
-
-def make_groups(spec: Spec) -> list[Group]:
-    """One group per (MDP, c, variant, algorithm); without variants as before."""
-    groups = []
-    for mdp in spec.mdps:
-        for c1, c2 in spec.coefs:
-            for variant in spec.variants or (None,):
-                v = variant or {}
-                for algo in spec.algos:
-                    cfg, notes = agent_config(spec, algo, variant)
-                    groups.append(Group(
-                        name=group_name(algo, mdp, c1, c2, v.get("name")), algo=algo, mdp=mdp, c1=c1, c2=c2,
-                        env_id=env_id_of(mdp, v.get("obs", "knobs")),
-                        env_kwargs=dict(spec.env, **v.get("env", {}), reward_coefficients=[c1, c2]), config=cfg,
-                        rows=[(g, s) for g in spec.gammas for s in spec.seeds], notes=notes,
-                        variant=v.get("name"), obs=v.get("obs", "knobs"),
-                    ))
-    return groups
-
-
-def describe(spec: Spec) -> str:
-    groups = make_groups(spec)
-    runs = sum(len(g.rows) for g in groups)
-    lines = [
-        f"preset {spec.preset}: {len(groups)} groups (one jit each), {runs} runs",
-        f"  algos {list(spec.algos)}, MDPs {list(spec.mdps)}, c {[list(c) for c in spec.coefs]}, "
-        f"gammas {list(spec.gammas)}, seeds {list(spec.seeds)}",
-    ]
-    for g in groups:
-        lines.append(
-            f"  {g.name}: {len(g.rows)} runs x {g.budget:,} env steps "
-            f"({g.config.num_chunks} evaluations every {g.config.steps_per_chunk:,} steps, "
-            f"{g.config.eval_episodes} episodes)" + "".join(f"; {n}" for n in g.notes)
-        )
-    return "\n".join(lines)
 
 
 # --- Training one group ---
@@ -512,6 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an agent Config field (ALGO may be 'all'); repeatable")
     g.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
                    help="an environment parameter (b_integral, init_variance, ...); repeatable")
+    g.add_argument("--group-by-gamma", action="store_true",
+                   help="one jitted program per gamma, not one for all: the same runs in groups that each "
+                   "finish sooner (a CPU landing the paper grid a group at a time); part of the folder's config")
     g.add_argument("--variants", nargs="+", metavar="NAME",
                    help="only these variants of a preset with a variant axis (robust: nominal-knobs, "
                    "randomised-knobs, ..., see --dry-run)")
@@ -545,7 +476,8 @@ def overrides_from_args(args) -> dict:
                 gammas=tuple(args.gammas) if args.gammas else None, coefs=tuple(args.coefs) if args.coefs else None,
                 seeds=args.seeds, steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                 num_envs=args.num_envs, agent=agent or None, env=env or None,
-                variants=tuple(args.variants) if args.variants else None)
+                variants=tuple(args.variants) if args.variants else None,
+                group_by_gamma=True if args.group_by_gamma else None)
 
 
 def main(argv=None) -> int:

@@ -164,3 +164,22 @@ def test_robust_presets_resolve_to_their_groups():
     (g,) = [g for g in sweep.make_groups(spec) if g.algo == "sac"]
     assert g.name == "sac_mdp2_c1-1" and g.env_id == "TempoRL-MDP2" and g.describe_variant() == {}
     assert "variant" not in sweep._resolved(spec, sweep.make_groups(spec))["groups"][0]
+
+
+def test_evaluations_are_kept_for_later_reports(setting, tmp_path):
+    """A policy's evaluation outlives its checkpoint: stored per policy, read
+    back only on the same grid, episodes and seed."""
+    result = {"policy": "oracle", "group": "oracle", "gamma": 0.7, "ckpt": "-", "algo": "oracle",
+              "env_id": "TempoRL-MDP2", "env_kwargs": {}, "obs": "knobs", "train_xi": "nominal",
+              "seed_list": [0, 1], "steps": 0, "complete": True, "spectrum": {}, "wall_s": 0.0,
+              "metrics": {k: np.asarray(v) for k, v in setting["metrics"].items()}, "command": "python -m x"}
+    grid = {"b_integral": list(B), "compressor_gdd_ps2": list(GDD), "episodes": EPISODES, "seed": 0}
+    robust.store_result(str(tmp_path), result, grid)
+    (back,) = robust.stored_results(str(tmp_path), grid)
+    for k, v in result["metrics"].items():
+        np.testing.assert_array_equal(back["metrics"][k], v)
+    assert {k: back[k] for k in result if k != "metrics"} == {k: result[k] for k in result if k != "metrics"}
+    assert robust.stored_results(str(tmp_path), dict(grid, episodes=EPISODES + 1)) == []
+    assert robust.stored_results(str(tmp_path / "none"), grid) == []
+    rows = robust.summary_rows(back, B, GDD, setting["optimum"])
+    assert rows == robust.summary_rows(result, B, GDD, setting["optimum"])

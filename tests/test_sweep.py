@@ -292,9 +292,9 @@ def test_presets_resolve_to_the_paper_grid():
     assert all(len(g.rows) == 15 and g.config.total_timesteps == 700_000 for g in groups)
     assert {g.config.eval_episodes for g in groups} == {25}
     mdp1 = sweep.make_groups(presets.resolve("paper-mdp1"))
-    assert {(g.c1, g.c2) for g in mdp1} == {(1.0, 1.0)} and len(mdp1) == 3  # what the published runs used
-    assert [g.config for g in mdp1] == [g.config for g in groups]  # the same agents as paper-mdp2
-    written = sweep.make_groups(presets.resolve("paper-mdp1-written"))
+    assert {(g.c1, g.c2) for g in mdp1[:3]} == {(1.0, 1.0)}  # what the published runs used
+    assert [g.config for g in mdp1[:3]] == [g.config for g in groups]  # the same agents as paper-mdp2
+    written = mdp1[3:]  # and the coefficients as the paper writes them
     assert [(g.algo, g.c1, g.c2, g.rows[0][0]) for g in written] == [("sac", 0.1, 1.0, 0.7), ("sac", 0.0, 1.0, 0.7)]
     quick = presets.resolve("quick", algos=("sac",), seeds=3, gammas=(0.7, 0.9))
     (g,) = sweep.make_groups(quick)
