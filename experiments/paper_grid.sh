@@ -15,10 +15,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 mkdir -p runs
-# The gamma 0.7 SAC checkpoints of results/paper-mdp2 (git keeps no checkpoints):
-# the policies the baselines (experiments.baselines --policies) compare against
-# and the nominal-trained knob-observation row of the robust study (issue 13).
-"$PY" -m experiments.sweep --preset paper-mdp2 --gammas 0.7 --algos sac --out runs/paper-mdp2-sac
 # MDP-1 at c = (1, 1), gamma 0.7 first, with SAC at the written coefficients.
 "$PY" -m experiments.sweep --preset paper-mdp1 --group-by-gamma
 # MDP-2 at gamma 0.8 and 0.9 (the gamma 0.7 groups are in the folder already).

@@ -33,10 +33,11 @@ import time
 
 import numpy as np
 
-from experiments import paper
+from experiments import claims, paper
+from experiments.claims import QUASI_TL
 from experiments.summary import diverged_runs
 from temporl_jax.files import fmt_number as _fmt
-from temporl_jax.files import read_csv, read_json, run_csv_name, write_atomic, write_png
+from temporl_jax.files import read_csv, read_json, run_csv_name, write_atomic, write_json, write_png
 
 ALPHA = 0.18  # exponential smoothing of the training curves
 PROFILE_STEPS = (0, 5, 10, 50)
@@ -326,6 +327,9 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
 
     plt = _pyplot()
     paths, notes = [], []
+    stored_path = os.path.join(out, "test_time.json")
+    stored = read_json(stored_path) if os.path.exists(stored_path) else {}
+    quasi = {}  # MDP -> the best agent's steps to quasi-TL (claims.quasi_tl_lines)
     for mdp in sorted({r["mdp"] for r in rows}, reverse=True):
         best = best_agent(out, cfg, rows, mdp)
         if best is None:
@@ -340,13 +344,24 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
                 log(f"[report] MDP-{mdp}: no checkpoint for {row['group']}: kept the earlier test-time figure")
             else:
                 notes.append(f"MDP-{mdp}: no checkpoint for {row['group']} (deleted?), no test-time figure")
+            old = stored.get(str(mdp))
+            if old and (old["group"], old["gamma"]) == (row["group"], row["gamma"]):
+                quasi[mdp] = old
             continue
         policy = runner.load_policy(ckpt, seed_index=index)
         env, params = policy.env, policy.env_params  # the evaluation env of the run
         params_ood = ood_params(params)
-        t, (res, res_ood) = profile_rollouts(
-            env, [params, params_ood], policy.trainer.act, policy.state, jax.random.key(12345), episodes
+        # Every step of the episode (the quasi-TL claim); the figure shows PROFILE_STEPS of them.
+        every = tuple(range(max(PROFILE_STEPS) + 1))
+        t, both = profile_rollouts(
+            env, [params, params_ood], policy.trainer.act, policy.state, jax.random.key(12345), episodes, steps=every
         )
+        x_star = row.get("x_star") or paper.X_STAR
+        quasi[mdp] = {"group": row["group"], "gamma": row["gamma"], "seed": seed, "x_star": x_star,
+                      "threshold": QUASI_TL, "steps_to_quasi_tl": {
+                          name: _steps_to(x, QUASI_TL * x_star) for name, (_, _, x) in zip(("rho0", "ood"), both)}}
+        pick = list(PROFILE_STEPS)
+        res, res_ood = [tuple(a[pick] for a in r) for r in both]
         tl = np.asarray(transform_limited_profile(params.model))
         tt = np.asarray(params.model.time_ps)
         tl_w = tl[(tt >= t[0]) & (tt <= t[-1])]
@@ -385,7 +400,19 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
             + "; ".join(f"{k}: FWHM {np.mean(f):.4g} ± {np.std(f):.2g} ps, x {np.mean(xx):.4g} ± {np.std(xx):.2g}"
                         for k, (f, xx) in final.items())
         )
-    return paths, notes
+    if quasi:
+        write_json(stored_path, {str(m): q for m, q in quasi.items()})
+    return paths, notes, quasi
+
+
+def _steps_to(x, threshold: float) -> dict:
+    """Steps (actions taken) until x >= threshold per episode, x: (steps, episodes):
+    the median over episodes (None when most never get there) and how many do."""
+    hit = np.asarray(x) >= threshold
+    first = np.where(hit.any(0), hit.argmax(0), np.inf)
+    med = float(np.median(first))
+    return {"median": med if np.isfinite(med) else None, "reached": int(np.isfinite(first).sum()),
+            "episodes": int(first.size)}
 
 
 # --------------------------------------------------------------------------
@@ -436,6 +463,22 @@ def _runs_table(rows: list[dict], cfg: dict, out: str) -> str:
     return "\n".join(lines)
 
 
+CLAIMS = ["<claims>"]  # placeholder of the claims section in write_report
+
+
+def _stored_quasi(out: str, cfg: dict, rows: list[dict]) -> dict:
+    """test_time.json's entries (an earlier report's rollouts) that are still of each MDP's best agent."""
+    path = os.path.join(out, "test_time.json")
+    if not os.path.exists(path) or not rows:
+        return {}
+    found = {}
+    for key, q in read_json(path).items():
+        best = best_agent(out, cfg, rows, int(key))
+        if best is not None and (best[0]["group"], best[0]["gamma"]) == (q["group"], q["gamma"]):
+            found[int(key)] = q
+    return found
+
+
 def write_report(out: str, *, figures: bool = True, test_time: bool = True, episodes: int = 64, log=print) -> str:
     cfg = read_json(os.path.join(out, "config.json"))
     rows = read_json(os.path.join(out, "summary.json"))
@@ -457,6 +500,7 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
         "",
         tables_markdown(rows) if rows else "_no finished groups yet_",
         "",
+        *CLAIMS,
         *_diverged_section(rows),
         "## Runs",
         "",
@@ -467,15 +511,18 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
         "",
     ]
     notes = [n for g in cfg["groups"] for n in (f"{g['name']}: {x}" for x in g.get("notes", []))]
+    quasi = _stored_quasi(out, cfg, rows)
     if figures and rows:
         md += ["## Figures", ""]
         for p in plot_curves(out, cfg, rows):
             md += [f"![{os.path.basename(p)}](figures/{os.path.basename(p)})", ""]
         if test_time:
-            paths, tnotes = plot_test_time(out, cfg, rows, episodes=episodes, log=log)
+            paths, tnotes, quasi = plot_test_time(out, cfg, rows, episodes=episodes, log=log)
             for p in paths:
                 md += [f"![{os.path.basename(p)}](figures/{os.path.basename(p)})", ""]
             notes += tnotes
+    at = md.index(CLAIMS[0])  # the claims need the test-time rollouts: filled in last
+    md[at: at + len(CLAIMS)] = claims.claims_markdown(rows, cfg, quasi) if rows else []
     if notes:
         md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     path = os.path.join(out, "report.md")

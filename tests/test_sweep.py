@@ -189,6 +189,13 @@ def test_results_folder_has_every_file(reference):
         png = out / "figures" / fig
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, fig
         assert f"figures/{fig}" in report
+    # the paper's claims, the quasi-TL one from the test-time rollouts (kept in test_time.json)
+    quasi = json.loads((out / "test_time.json").read_text())["2"]
+    assert quasi["group"] == rows[0]["group"] or quasi["group"] == rows[1]["group"]
+    assert {k: set(v) for k, v in quasi["steps_to_quasi_tl"].items()} == {
+        s: {"median", "reached", "episodes"} for s in ("rho0", "ood")}
+    assert quasi["steps_to_quasi_tl"]["rho0"]["episodes"] == 8  # report_episodes
+    assert "## The paper's claims, checked" in report and f"best agent {quasi['group']} γ 0.7" in report
     assert not list(out.rglob(".tmp-*")), "temporary files left behind"
     # result files get the umask's mode like any other file (#14: the sweep wrote them 0600)
     mask = os.umask(0)

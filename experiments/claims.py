@@ -1,0 +1,145 @@
+"""The paper's qualitative claims, checked against a sweep folder (issue #11.3).
+
+Each check returns markdown bullet lines for the report, with the numbers it
+rests on, and says "not checkable yet" where the folder lacks the rows:
+
+- smaller gamma does better (the paper's MDP-2 curves; its MDP-1 table):
+  per (MDP, c, algorithm) the final median at each gamma (x_T on MDP-2, L1_T
+  on MDP-1), the best gamma and whether the order is monotone;
+- PPO's return hides its terminal loss on MDP-1 (the paper: return 46.93
+  against TRPO's 48.88 at gamma 0.7 while its L1_T is 4.9x TRPO's);
+- "quasi transform-limited in less than 10 interactions": the steps until
+  x >= 0.98 x* of the best agent's episodes from rho_0 and Sigma_test (the
+  report's test-time rollouts, kept in ``test_time.json``);
+- "three hours of simulation" per run: our wall time per group, per run and
+  for the folder.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from experiments import paper
+from temporl_jax.files import fmt_number as _fmt
+
+ALGO_NAMES = {"ppo": "PPO", "trpo": "TRPO", "sac": "SAC"}
+QUASI_TL = 0.98  # x >= 0.98 x*: "quasi transform-limited"
+QUASI_TL_STEPS = 10  # "in less than 10 interactions"
+PAPER_RUN_S = 3 * 3600.0  # "three hours of simulation" per training run
+# The discrepancy as the paper shows it: PPO's return within 10 % of TRPO's
+# while its terminal L1 is at least twice TRPO's.
+RETURN_CLOSE, L1_FAR = 0.9, 2.0
+
+
+def _metric(mdp: int):
+    return ("x_T", False) if mdp == 2 else ("l1_T", True)
+
+
+def _key(r):
+    return (r["mdp"], r["c1"], r["c2"], r.get("variant") or "")
+
+
+def gamma_lines(rows: list[dict]) -> list[str]:
+    """Smaller gamma does better: per (MDP, c, algorithm) with two or more gammas."""
+    out = []
+    rows = [r for r in rows if r.get(f"{_metric(r['mdp'])[0]}_median") is not None]
+    for (key, algo), rs in itertools.groupby(sorted(rows, key=lambda r: (_key(r), r["algo"], r["gamma"])),
+                                             key=lambda r: (_key(r), r["algo"])):
+        rs = list(rs)
+        if len(rs) < 2:
+            continue
+        mdp, c1, c2, variant = key
+        metric, lower = _metric(mdp)
+        vals = [(r["gamma"], r[f"{metric}_median"]) for r in rs]
+        better = (lambda a, b: a <= b) if lower else (lambda a, b: a >= b)
+        best = (min if lower else max)(vals, key=lambda v: v[1])[0]
+        monotone = all(better(vals[i][1], vals[i + 1][1]) for i in range(len(vals) - 1))
+        if monotone:
+            verdict = "**yes**, at every step down in γ"
+        elif best == vals[0][0]:
+            verdict = f"**yes** for the best (γ {_fmt(best)}), not at every step"
+        else:
+            verdict = f"**no**, best at γ {_fmt(best)}"
+        paper_note = ""
+        if mdp == 1 and (c1, c2) == (1.0, 1.0):
+            pub = [(g, paper.MDP1[g][algo]["l1_T"].median) for g in sorted(paper.MDP1) if algo in paper.MDP1[g]]
+            if pub:
+                pbest = min(pub, key=lambda v: v[1])[0]
+                paper_note = f"; the paper's best: γ {_fmt(pbest)} (" + ", ".join(
+                    f"{v:.4g}" for _, v in pub) + ")"
+        out.append(f"- MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}){' ' + variant if variant else ''}, "
+                   f"{ALGO_NAMES.get(algo, algo)}: {metric} " + ", ".join(f"{v:.4g} (γ {_fmt(g)})" for g, v in vals)
+                   + f"; smaller γ better: {verdict}{paper_note}")
+    return out or ["- smaller γ better: not checkable yet (no algorithm has two finished gammas)"]
+
+
+def ppo_discrepancy_lines(rows: list[dict]) -> list[str]:
+    """PPO's return against its terminal L1 on MDP-1, beside TRPO's, per gamma."""
+    out = []
+    mdp1 = {(r["algo"], r["gamma"]): r for r in rows
+            if r["mdp"] == 1 and (r["c1"], r["c2"]) == (1.0, 1.0) and r.get("l1_T_median") is not None}
+    for gamma in sorted({g for _, g in mdp1}):
+        ppo, trpo = mdp1.get(("ppo", gamma)), mdp1.get(("trpo", gamma))
+        if ppo is None or trpo is None:
+            continue
+        r_ratio = ppo["return_median"] / trpo["return_median"] if trpo["return_median"] else math.nan
+        l_ratio = ppo["l1_T_median"] / trpo["l1_T_median"]
+        seen = r_ratio >= RETURN_CLOSE and l_ratio >= L1_FAR
+        pub = paper.MDP1.get(gamma, {})
+        pnote = ""
+        if "ppo" in pub and "trpo" in pub:
+            pnote = (f" (paper: return {pub['ppo']['return'].median:.4g} vs {pub['trpo']['return'].median:.4g}, "
+                     f"L1_T {pub['ppo']['l1_T'].median / pub['trpo']['l1_T'].median:.2g}x)")
+        out.append(f"- γ {_fmt(gamma)}: PPO return {ppo['return_median']:.4g} vs TRPO {trpo['return_median']:.4g} "
+                   f"({r_ratio:.2f}x), PPO L1_T {ppo['l1_T_median']:.4g} vs TRPO {trpo['l1_T_median']:.4g} "
+                   f"({l_ratio:.2g}x){pnote}: discrepancy (return within {1 - RETURN_CLOSE:.0%}, L1_T >= "
+                   f"{L1_FAR:g}x) **{'reproduced' if seen else 'not reproduced'}**")
+    return out or ["- PPO's return vs terminal loss on MDP-1: not checkable yet (no gamma with both PPO and TRPO)"]
+
+
+def quasi_tl_lines(test_time: dict) -> list[str]:
+    """Steps until x >= 0.98 x* of each MDP's best agent (the report's rollouts)."""
+    out = []
+    for mdp, t in sorted(test_time.items(), reverse=True):
+        parts, fast = [], True
+        for name, label in (("rho0", "ρ_0"), ("ood", "Σ_test")):
+            s = t["steps_to_quasi_tl"][name]
+            med = "never" if s["median"] is None else f"{s['median']:g}"
+            parts.append(f"{med} from {label} (reached in {s['reached']}/{s['episodes']} episodes)")
+            fast &= s["median"] is not None and s["median"] < QUASI_TL_STEPS
+        out.append(f"- MDP-{mdp}, best agent {t['group']} γ {_fmt(t['gamma'])} seed {t['seed']}: steps until x >= "
+                   f"{QUASI_TL:g} x* (x* = {t['x_star']:.4f}), median over episodes: " + "; ".join(parts)
+                   + f"; quasi-TL in less than {QUASI_TL_STEPS} interactions: **{'yes' if fast else 'no'}**")
+    return out or ["- quasi-TL in less than 10 interactions: not checkable (no test-time rollouts: the best "
+                   "agent's checkpoint is needed once)"]
+
+
+def wall_lines(rows: list[dict], cfg: dict) -> list[str]:
+    """Our wall time per group, per run and for the folder, beside the paper's ~3 h per run."""
+    groups = {}
+    for r in rows:
+        groups.setdefault(r["group"], r)
+    if not groups:
+        return []
+    env = cfg.get("environment", {})
+    total = sum(r["wall_s"] for r in groups.values())
+    runs = sum(r["group_runs"] for r in groups.values())
+    per_run = [r["wall_s"] / r["group_runs"] for r in groups.values()]
+    return [f"- \"three hours of simulation\" per run (paper, {PAPER_RUN_S / 3600:.0f} h = {PAPER_RUN_S:,.0f} s): "
+            f"here {len(groups)} groups, {runs} runs of ~{max(r['steps'] for r in groups.values()):,} steps, "
+            f"{total / 3600:.2f} h, the sum of the groups' wall times ({env.get('cpu_count', '?')}-CPU "
+            f"{env.get('backend', '?')} machine); per run (a group's wall over its runs, trained at once): "
+            f"{min(per_run):,.0f}-{max(per_run):,.0f} s, {PAPER_RUN_S / max(per_run):.1f}-"
+            f"{PAPER_RUN_S / min(per_run):.1f}x less than the paper's"]
+
+
+def claims_markdown(rows: list[dict], cfg: dict, test_time: dict) -> list[str]:
+    """The report's section on the paper's claims."""
+    return ["## The paper's claims, checked", "",
+            "Smaller γ does better (final medians over seeds, x_T on MDP-2 where higher is better, L1_T on "
+            "MDP-1 where lower is):", "", *gamma_lines(rows), "",
+            "PPO's return looks fine while its terminal loss does not (MDP-1, c = (1, 1)):", "",
+            *ppo_discrepancy_lines(rows), "",
+            "Quasi transform-limited within 10 interactions:", "", *quasi_tl_lines(test_time), "",
+            "Compute:", "", *wall_lines(rows, cfg), ""]
