@@ -2,7 +2,7 @@
 
     python -m experiments.baselines --preset quick          # 16 starts, 50 and 200 shots: a few minutes
     python -m experiments.baselines --preset full           # 64 starts, 50, 200 and 1000 shots (results/baselines)
-    python -m experiments.baselines --preset full --policies runs/paper-mdp2-sac/groups/sac_mdp2_c1-1 DIR:2
+    python -m experiments.baselines --preset full --policies results/paper-mdp2/groups/sac_mdp2_c1-1_gamma0.7 DIR:2
 
 Every method of ``temporl_jax.baselines`` (BO, CMA-ES, Nelder-Mead, random
 search, finite-difference and exact gradient ascent), unconstrained and safe
@@ -303,8 +303,9 @@ def main(argv=None):
         policies = discover_policies()
         policy_note = None if policies else (
             f"No RL checkpoints were given (--policies) or found under {DEFAULT_POLICY_GLOB} (git ignores "
-            "checkpoints; regenerate them with the sweep, e.g. `python -m experiments.sweep --preset paper-mdp2 "
-            "--gammas 0.7 --out results/paper-mdp2`): the RL rows are left out.")
+            "checkpoints; regenerate one with the sweep, e.g. `python -m experiments.sweep --preset paper-mdp2 "
+            "--gammas 0.7 --algos sac --group-by-gamma --out DIR`, and pass --policies "
+            "DIR/groups/sac_mdp2_c1-1_gamma0.7/ckpt): the RL rows are left out.")
     else:
         policies = parse_policy_specs(args.policies)
         policy_note = None if policies else "RL policies switched off (--policies given without folders)."
