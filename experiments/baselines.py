@@ -551,25 +551,6 @@ def report_md(summary: dict, figures: list[str]) -> str:
     L += ["", "## The RL policies", ""]
     if not rl_rows:
         L.append(summary.get("rl_note") or "No RL policies were evaluated.")
-        ref = summary.get("rl_reference")
-        if ref:
-            safe = {r["label"]: r for r in _find(rows, variant="safe", start_set="rho0", budget=b50)}
-            L += ["", f"For reference, the committed sweep's final evaluations ({ref[0]['source']}: deterministic "
-                  "50-step episodes from rho_0, other draws than these starts; x_T is the x where the episode "
-                  "ends, i.e. a policy's current x after 50 shots; median (IQR) over seeds of each seed's mean over its "
-                  "evaluation episodes):", ""]
-            for r in ref:
-                # x_T / x*: over the sweep environment's own x* where its summary has it (the same laser)
-                rxs = r.get("x_star") or xs
-                L.append(f"- {r['algo'].upper()} (gamma {r['gamma']:g}, {r['seeds']} seeds): x_T {r['x_T_median']:.4f} "
-                         f"({r['x_T_iqr']:.3f}), x_T / x* = {r['x_T_median'] / rxs:.3f} "
-                         f"({100 * r['x_T_median'] / rxs:.1f}% of x*"
-                         + (f" = {rxs:.4f}, {r['x_star_source']}" if r.get("x_star_source") else "") + ")")
-            if safe and b50 == 50:
-                lines = [f"{lab} best {r['best_x']['50']['median']:.4f} / current {r['current_x']['50']['median']:.4f}"
-                         for lab, r in safe.items()]
-                L += ["", "against the safe baselines after 50 shots from rho_0 (best-so-far / current x, "
-                      "medians): " + "; ".join(lines) + "."]
     else:
         L += ["x after k shots (one shot per step, no optimisation shots), median (IQR) over seeds x starts:", "",
               "| policy | start set | best x after 50 | current x after 50 | x / x* | shots to 0.98 x* | steps > 10% |",
@@ -587,6 +568,26 @@ def report_md(summary: dict, figures: list[str]) -> str:
                     best = max(safe)
                     L.append(f"- {s}: {r['label']} current x {r['current_x'][str(b50)]['median']:.4f}, best safe "
                              f"baseline {best[1]} best-so-far {best[0]:.4f}.")
+    # The committed sweep's numbers for every agent, with or without a checkpoint here.
+    ref = summary.get("rl_reference")
+    if ref:
+        safe = {r["label"]: r for r in _find(rows, variant="safe", start_set="rho0", budget=b50)}
+        L += ["", f"For reference, the committed sweep's final evaluations ({ref[0]['source']}: deterministic "
+              "50-step episodes from rho_0, other draws than these starts; x_T is the x where the episode "
+              "ends, i.e. a policy's current x after 50 shots; median (IQR) over seeds of each seed's mean over its "
+              "evaluation episodes):", ""]
+        for r in ref:
+            # x_T / x*: over the sweep environment's own x* where its summary has it (the same laser)
+            rxs = r.get("x_star") or xs
+            L.append(f"- {r['algo'].upper()} (gamma {r['gamma']:g}, {r['seeds']} seeds): x_T {r['x_T_median']:.4f} "
+                     f"({r['x_T_iqr']:.3f}), x_T / x* = {r['x_T_median'] / rxs:.3f} "
+                     f"({100 * r['x_T_median'] / rxs:.1f}% of x*"
+                     + (f" = {rxs:.4f}, {r['x_star_source']}" if r.get("x_star_source") else "") + ")")
+        if safe and b50 == 50:
+            lines = [f"{lab} best {r['best_x']['50']['median']:.4f} / current {r['current_x']['50']['median']:.4f}"
+                     for lab, r in safe.items()]
+            L += ["", "against the safe baselines after 50 shots from rho_0 (best-so-far / current x, "
+                  "medians): " + "; ".join(lines) + "."]
     # --- full tables
     L += ["", "## All methods", "",
           "best x, current x: median (IQR) over starts after the budget; shots to 0.98 / 0.995 x*: median over "
