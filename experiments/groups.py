@@ -88,7 +88,9 @@ def describe(spec: Spec) -> str:
         f"preset {spec.preset}: {len(groups)} groups (one jit each), {runs} runs",
         f"  algos {list(spec.algos)}, MDPs {list(spec.mdps)}, c {[list(c) for c in spec.coefs]}, "
         f"gammas {list(spec.gammas)}, seeds {list(spec.seeds)}",
-    ] + [f"  and {list(b['algos'])} x c {[list(c) for c in b['coefs']]} x gammas {list(b['gammas'])}" for b in spec.extra or ()]
+    ]
+    lines += [f"  and {list(b['algos'])} x c {[list(c) for c in b['coefs']]} x gammas {list(b['gammas'])}"
+              for b in spec.extra or ()]
     for g in groups:
         lines.append(
             f"  {g.name}: {len(g.rows)} runs x {g.budget:,} env steps "
