@@ -214,8 +214,20 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
         "seed_list": [seeds[i] for i in idx], "steps": int(meta.get("env_steps", 0)),
         "complete": int(meta.get("chunk", 0)) == int(meta.get("num_chunks", -1)),
         "spectrum": {k: (meta.get("env_kwargs") or {}).get(k) for k in ("spectrum_path", "gain_path", "parity")},
-        "metrics": metrics, "wall_s": time.perf_counter() - t0,
+        "metrics": metrics, "wall_s": time.perf_counter() - t0, "train_wall_s": training_wall_s(policy.ckpt),
     }
+
+
+def training_wall_s(ckpt: str) -> float | None:
+    """The training wall time of the sweep group that wrote ``ckpt`` (its
+    done.json, summed over resumes), None where there is none."""
+    from temporl_jax.files import read_json
+
+    done = os.path.join(os.path.dirname(os.path.normpath(ckpt)), "done.json")
+    if not os.path.exists(done):
+        return None
+    wall = read_json(done).get("wall_s")
+    return float(wall) if wall is not None else None
 
 
 def store_result(out: str, result: dict, grid: dict):
@@ -235,6 +247,8 @@ def stored_results(out: str, grid: dict) -> list[dict]:
     for path in sorted(glob.glob(os.path.join(out, "policies", "*.json"))):
         data = read_json(path)
         if data.get("grid") == grid:
+            if data.get("train_wall_s") is None:  # kept before training times were recorded
+                data["train_wall_s"] = training_wall_s(data["ckpt"])
             found.append(dict(data, metrics={k: np.asarray(v) for k, v in data["metrics"].items()}))
     return found
 
@@ -539,9 +553,12 @@ def report_md(rows, results, optimum, b_grid, gdd_grid, episodes, figures, comma
     if figures:
         L += ["## Figures", "", *[f"- `{os.path.relpath(p, os.path.dirname(figures[0]) + '/..')}`" for p in figures],
               ""]
-    L += ["## Runs", "", "| policy | checkpoint | env | evaluation wall (s) |", "|---|---|---|---|"]
+    L += ["## Runs", "", "Wall times on the machine that ran them (training: the sweep group's, summed over resumes).",
+          "", "| policy | checkpoint | env | training wall (s) | evaluation wall (s) |", "|---|---|---|---|---|"]
     for r in results:
-        L.append(f"| {r['policy']} | `{r['ckpt']}` | {r['env_id']} {r['env_kwargs'] or {}} | {r['wall_s']:.1f} |")
+        train = r.get("train_wall_s")
+        L.append(f"| {r['policy']} | `{r['ckpt']}` | {r['env_id']} {r['env_kwargs'] or {}} | "
+                 f"{'-' if train is None else f'{train:,.0f}'} | {r['wall_s']:.1f} |")
     L.append("")
     return "\n".join(L)
 

@@ -183,3 +183,22 @@ def test_evaluations_are_kept_for_later_reports(setting, tmp_path):
     assert robust.stored_results(str(tmp_path / "none"), grid) == []
     rows = robust.summary_rows(back, B, GDD, setting["optimum"])
     assert rows == robust.summary_rows(result, B, GDD, setting["optimum"])
+
+
+def test_training_wall_time_comes_from_the_group_and_reaches_the_report(setting, tmp_path):
+    group = tmp_path / "groups" / "sac_mdp2_c1-1_nominal-knobs"
+    (group / "ckpt").mkdir(parents=True)
+    assert robust.training_wall_s(str(group / "ckpt")) is None  # unfinished: no done.json yet
+    (group / "done.json").write_text(json.dumps({"wall_s": 1234.5}))
+    assert robust.training_wall_s(str(group / "ckpt") + "/") == 1234.5
+    result = {"policy": "oracle", "group": "oracle", "gamma": 0.7, "ckpt": str(group / "ckpt"), "algo": "oracle",
+              "env_id": "TempoRL-MDP2", "env_kwargs": {}, "obs": "knobs", "train_xi": "nominal",
+              "seed_list": [0, 1], "steps": 0, "complete": True, "spectrum": {}, "wall_s": 0.0,
+              "metrics": {k: np.asarray(v) for k, v in setting["metrics"].items()}}
+    grid = {"b_integral": list(B), "compressor_gdd_ps2": list(GDD), "episodes": EPISODES, "seed": 0}
+    robust.store_result(str(tmp_path / "out"), result, grid)  # kept without a training time
+    (back,) = robust.stored_results(str(tmp_path / "out"), grid)
+    assert back["train_wall_s"] == 1234.5
+    robust.write_results(str(tmp_path / "out"), [back], setting["optimum"], B, GDD, episodes=EPISODES,
+                         command="python -m experiments.robust", figures=False)
+    assert "| 1,234 | 0.0 |" in (tmp_path / "out" / "report.md").read_text()
