@@ -35,6 +35,7 @@ Output (``--out``, default results/robust; every file written atomically)::
     report.md               the gap to x*(xi) per cell and policy, the goal checked
     figures/heatmap_<obs>.png   x_T / x*(xi) per cell, nominal- and randomised-trained side by side
     figures/x_star.png      x*(xi) and the stretcher GDD that reaches it
+    figures/training.png    training curves (x_T of the periodic evaluations) from the sweep groups' CSVs
 """
 
 from __future__ import annotations
@@ -215,6 +216,7 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
         "complete": int(meta.get("chunk", 0)) == int(meta.get("num_chunks", -1)),
         "spectrum": {k: (meta.get("env_kwargs") or {}).get(k) for k in ("spectrum_path", "gain_path", "parity")},
         "metrics": metrics, "wall_s": time.perf_counter() - t0, "train_wall_s": training_wall_s(policy.ckpt),
+        "training": training_curves(policy.ckpt, policy.gamma, [seeds[i] for i in idx]),
     }
 
 
@@ -228,6 +230,38 @@ def training_wall_s(ckpt: str) -> float | None:
         return None
     wall = read_json(done).get("wall_s")
     return float(wall) if wall is not None else None
+
+
+def training_curves(ckpt: str, gamma, seeds) -> dict | None:
+    """The policy's training curves from its sweep group's run CSVs beside
+    ``ckpt`` (x_T and FWHM_T of the periodic evaluations, on the training
+    laser): {"env_steps": [...], "x_T": [[...] per seed], "fwhm_T": ...}, None
+    where the group has no CSV for some seed (not a sweep's checkpoint)."""
+    import csv
+
+    from temporl_jax.files import read_json, run_csv_name
+
+    group = os.path.dirname(os.path.normpath(ckpt))
+    if gamma is None:
+        layout = os.path.join(group, "group.json")
+        gammas = {g for g, _ in read_json(layout)["rows"]} if os.path.exists(layout) else set()
+        if len(gammas) != 1:
+            return None
+        (gamma,) = gammas
+    curves = {"env_steps": None, "x_T": [], "fwhm_T": []}
+    for s in seeds:
+        path = os.path.join(group, "runs", run_csv_name(gamma, s))
+        if not os.path.exists(path):
+            return None
+        with open(path, newline="") as f:
+            table = list(csv.DictReader(f))
+        steps = [int(float(r["env_steps"])) for r in table]
+        if curves["env_steps"] is not None and steps != curves["env_steps"]:
+            return None
+        curves["env_steps"] = steps
+        for k in ("x_T", "fwhm_T"):
+            curves[k].append([float(r[k]) for r in table])
+    return curves
 
 
 def store_result(out: str, result: dict, grid: dict):
@@ -247,8 +281,10 @@ def stored_results(out: str, grid: dict) -> list[dict]:
     for path in sorted(glob.glob(os.path.join(out, "policies", "*.json"))):
         data = read_json(path)
         if data.get("grid") == grid:
-            if data.get("train_wall_s") is None:  # kept before training times were recorded
+            if data.get("train_wall_s") is None:  # kept before training times and curves were recorded
                 data["train_wall_s"] = training_wall_s(data["ckpt"])
+            if data.get("training") is None:
+                data["training"] = training_curves(data["ckpt"], data.get("gamma"), data["seed_list"])
             found.append(dict(data, metrics={k: np.asarray(v) for k, v in data["metrics"].items()}))
     return found
 
@@ -428,6 +464,25 @@ def x_star_figure(optimum: dict, plt=None):
     return table_figure(optimum, plt or _pyplot())
 
 
+def training_figure(results: list[dict], plt=None):
+    """x_T of the periodic evaluations during training (median and IQR over
+    seeds) per policy: on each policy's own training laser, so a randomised
+    policy's curve is its mean over the distribution, not a grid cell."""
+    plt = plt or _pyplot()
+    with_curves = [r for r in results if r.get("training")]
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
+    for r in sorted(with_curves, key=lambda r: r["policy"]):
+        t = r["training"]
+        steps, x = np.asarray(t["env_steps"]), np.asarray(t["x_T"])
+        q25, med, q75 = np.percentile(x, [25, 50, 75], axis=0)
+        line, = ax.plot(steps, med, label=f"{r['policy']} ({r['obs']}, {r['train_xi']})", lw=1.5)
+        ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set(xlabel="environment steps", ylabel="x$_T$ of the evaluation episodes (median, IQR over seeds)",
+           title="Training curves, each on its own training laser (nominal, or xi drawn per episode)")
+    ax.legend(fontsize=8, loc="lower right")
+    return fig
+
+
 def _fmt(v, digits=3):
     return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
@@ -554,10 +609,17 @@ def report_md(rows, results, optimum, b_grid, gdd_grid, episodes, figures, comma
         L += ["## Figures", "", *[f"- `{os.path.relpath(p, os.path.dirname(figures[0]) + '/..')}`" for p in figures],
               ""]
     L += ["## Runs", "", "Wall times on the machine that ran them (training: the sweep group's, summed over resumes).",
-          "", "| policy | checkpoint | env | training wall (s) | evaluation wall (s) |", "|---|---|---|---|---|"]
+          "Training x_T: the sweep's last periodic evaluation, on the policy's own training laser (median over "
+          "seeds; in brackets the median of the 5 evaluations before the last 5, to show whether it still rose).",
+          "", "| policy | checkpoint | env | training x_T at the end | training wall (s) | evaluation wall (s) |",
+          "|---|---|---|---|---|---|"]
     for r in results:
-        train = r.get("train_wall_s")
-        L.append(f"| {r['policy']} | `{r['ckpt']}` | {r['env_id']} {r['env_kwargs'] or {}} | "
+        train, curves = r.get("train_wall_s"), r.get("training")
+        end = "-"
+        if curves:
+            x = np.median(np.asarray(curves["x_T"]), axis=0)
+            end = f"{x[-1]:.3f}" + (f" ({np.median(x[-10:-5]):.3f})" if len(x) >= 10 else "")
+        L.append(f"| {r['policy']} | `{r['ckpt']}` | {r['env_id']} {r['env_kwargs'] or {}} | {end} | "
                  f"{'-' if train is None else f'{train:,.0f}'} | {r['wall_s']:.1f} |")
     L.append("")
     return "\n".join(L)
@@ -581,6 +643,12 @@ def write_results(out: str, results: list[dict], optimum: dict, b_grid, gdd_grid
                 _png(fig, path)
                 plt.close(fig)
                 paths.append(path)
+        if any(r.get("training") for r in results):
+            fig = training_figure(results, plt)
+            path = os.path.join(out, "figures", "training.png")
+            _png(fig, path)
+            plt.close(fig)
+            paths.append(path)
         fig = x_star_figure(optimum, plt)
         path = os.path.join(out, "figures", "x_star.png")
         _png(fig, path)
