@@ -575,7 +575,9 @@ def report_md(rows, results, optimum, b_grid, gdd_grid, episodes, figures, comma
     table, stats = policy_table(rows, b_grid, gdd_grid)
     above = [r for r in rows if r["x_T_over_x_star"] is not None and r["x_T_over_x_star"] > 1.0]
     L = ["# Robust control over the laser grid (issue #13)", "",
-         f"Regenerate: `{command}`", "",
+         "Regenerate: `bash experiments/robust_grid.sh` (trains and evaluates each variant not yet kept in "
+         "`policies/`, resumable; `VARIANTS=...` picks some). The evaluations as they ran: "
+         f"`{command}`", "",
          f"Each policy runs {episodes} deterministic episodes from rho_0 in every cell of B in "
          f"{{{', '.join(f'{b:g}' for b in b_grid)}}} rad x compressor GDD in "
          f"{{{', '.join(f'{g:g}' for g in gdd_grid)}}} ps^2 (compressor TOD and FOD nominal), the laser fixed to "
