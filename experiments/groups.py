@@ -60,24 +60,30 @@ def make_groups(spec: Spec) -> list[Group]:
     gamma lands first)."""
     groups = []
     for block in blocks(spec):
-        split = [(g,) for g in block.gammas] if spec.group_by_gamma else [block.gammas]
-        groups += _block_groups(block, split)
+        groups += _block_groups(block)
     return sorted(groups, key=lambda g: g.rows[0][0]) if spec.group_by_gamma else groups
 
 
-def _block_groups(spec: Spec, split) -> list[Group]:
+def _split(spec: Spec, variant: dict | None) -> list[tuple]:
+    """The gammas of each group: a variant's own (where it sets them) or the
+    grid's, all in one group or one group each."""
+    gammas = tuple((variant or {}).get("gammas") or spec.gammas)
+    return [(g,) for g in gammas] if spec.group_by_gamma else [gammas]
+
+
+def _block_groups(spec: Spec) -> list[Group]:
     groups = []
-    for mdp, (c1, c2), variant, gammas, algo in itertools.product(
-            spec.mdps, spec.coefs, spec.variants or (None,), split, spec.algos):
+    for mdp, (c1, c2), variant in itertools.product(spec.mdps, spec.coefs, spec.variants or (None,)):
         v = variant or {}
-        cfg, notes = agent_config(spec, algo, variant)
-        groups.append(Group(
-            name=group_name(algo, mdp, c1, c2, v.get("name"), gammas[0] if spec.group_by_gamma else None),
-            algo=algo, mdp=mdp, c1=c1, c2=c2, env_id=env_id_of(mdp, v.get("obs", "knobs")),
-            env_kwargs=dict(spec.env, **v.get("env", {}), reward_coefficients=[c1, c2]), config=cfg,
-            rows=[(g, s) for g in gammas for s in spec.seeds], notes=notes,
-            variant=v.get("name"), obs=v.get("obs", "knobs"),
-        ))
+        for gammas, algo in itertools.product(_split(spec, variant), spec.algos):
+            cfg, notes = agent_config(spec, algo, variant)
+            groups.append(Group(
+                name=group_name(algo, mdp, c1, c2, v.get("name"), gammas[0] if spec.group_by_gamma else None),
+                algo=algo, mdp=mdp, c1=c1, c2=c2, env_id=env_id_of(mdp, v.get("obs", "knobs")),
+                env_kwargs=dict(spec.env, **v.get("env", {}), reward_coefficients=[c1, c2]), config=cfg,
+                rows=[(g, s) for g in gammas for s in spec.seeds], notes=notes,
+                variant=v.get("name"), obs=v.get("obs", "knobs"),
+            ))
     return groups
 
 
@@ -95,6 +101,8 @@ def describe(spec: Spec) -> str:
         lines.append(
             f"  {g.name}: {len(g.rows)} runs x {g.budget:,} env steps "
             f"({g.config.num_chunks} evaluations every {g.config.steps_per_chunk:,} steps, "
-            f"{g.config.eval_episodes} episodes)" + "".join(f"; {n}" for n in g.notes)
+            f"{g.config.eval_episodes} episodes)"
+            + ("" if {r[0] for r in g.rows} <= set(spec.gammas) else f"; gammas {sorted({r[0] for r in g.rows})}")
+            + "".join(f"; {n}" for n in g.notes)
         )
     return "\n".join(lines)

@@ -56,7 +56,9 @@ def robust_variants(frog_steps: int, frog_buffer: int) -> tuple:
     """The training variants of the robust-control study: {nominal, randomised
     laser} x {knobs, measured} observations, the asymmetric critic (it also
     sees xi) on randomised / measured, and the SHG-FROG trace (a conv encoder)
-    at ``frog_steps`` steps with a replay buffer of ``frog_buffer`` rows.
+    at ``frog_steps`` steps with a replay buffer of ``frog_buffer`` rows; and the
+    measured observation on the randomised laser at gamma 0.9 (a variant may set
+    its own gammas), screened on development seeds.
 
     The FROG budget is what this 2-core CPU allows: its conv SAC trains ~22
     env steps/s per seed with 5 seeds (the measured observation ~210), so
@@ -70,6 +72,9 @@ def robust_variants(frog_steps: int, frog_buffer: int) -> tuple:
         {"name": "nominal-measured", "obs": "measured", "env": {}},
         {"name": "randomised-measured", "obs": "measured", "env": RANDOMISED_LASER},
         {"name": "randomised-measured-asym", "obs": "measured", "env": RANDOMISED_LASER, "agent": asym},
+        # gamma 0.9 on development seeds 100, 101 at 200k steps: mean x_T / x* over the 30 cells
+        # 0.423 against 0.293 at gamma 0.7 (results/robust/screening.md)
+        {"name": "randomised-measured-gamma0.9", "obs": "measured", "env": RANDOMISED_LASER, "gammas": (0.9,)},
         {"name": "nominal-frog", "obs": "frog", "env": {}, "agent": frog, "steps": frog_steps},
         {"name": "randomised-frog", "obs": "frog", "env": RANDOMISED_LASER, "agent": frog, "steps": frog_steps},
     )
@@ -245,12 +250,13 @@ def _axis(name: str, values) -> tuple:
     return values
 
 
-VARIANT_KEYS = {"name", "obs", "env", "agent", "steps"}
+VARIANT_KEYS = {"name", "obs", "env", "agent", "steps", "gammas"}
 
 
-def _variants(variants, chosen, steps_given: bool):
+def _variants(variants, chosen, steps_given: bool, gammas_given: bool = False):
     """The preset's variants (normalised), only the ``chosen`` names if given;
-    a --steps given on the command line replaces every variant's own budget."""
+    a --steps (--gammas) given on the command line replaces every variant's own
+    budget (discount factors)."""
     if variants is None:
         if chosen:
             raise ValueError("this preset has no variants (--variants)")
@@ -266,6 +272,14 @@ def _variants(variants, chosen, steps_given: bool):
         out.append({"name": str(v["name"]), "obs": v.get("obs", "knobs"), "env": dict(v.get("env") or {}),
                     "agent": {a: dict(f) for a, f in (v.get("agent") or {}).items()},
                     "steps": None if steps_given else v.get("steps")})
+        if v.get("gammas") is not None and not gammas_given:  # only where set: older sweep folders lack it
+            try:
+                if isinstance(v["gammas"], str):
+                    raise TypeError
+                gammas = tuple(float(g) for g in v["gammas"])
+            except (TypeError, ValueError):
+                raise ValueError(f"variant {v['name']}: gammas must be a list of numbers, got {v['gammas']!r}") from None
+            out[-1]["gammas"] = _axis(f"variant {v['name']}: gammas", gammas)
     names = [v["name"] for v in out]
     _axis("variants", names)
     if chosen:
@@ -290,7 +304,8 @@ def resolve(preset: str, *, variants=None, **overrides) -> Spec:
         raise ValueError(f"unknown preset {preset!r}; expected one of {list(PRESETS)}")
     own = {k: v for k, v in PRESETS[preset].items() if k not in ("doc", "out", "variants", "extra")}
     base = _merge(own, overrides)
-    chosen_variants = _variants(PRESETS[preset].get("variants"), variants, overrides.get("steps") is not None)
+    chosen_variants = _variants(PRESETS[preset].get("variants"), variants, overrides.get("steps") is not None,
+                                overrides.get("gammas") is not None)
     for algo, fields in base["agent"].items():
         known = config_fields(algo)  # unknown algorithms raise, naming the known ones
         for name in fields:
@@ -340,7 +355,7 @@ def resolve(preset: str, *, variants=None, **overrides) -> Spec:
     for block in blocks(spec):  # every Config is built and validated now, not hours in
         for algo, variant in itertools.product(block.algos, spec.variants or (None,)):
             cfg, _ = agent_config(block, algo, variant)
-            for gamma in block.gammas:
+            for gamma in (variant or {}).get("gammas") or block.gammas:
                 try:
                     cfg.replace(gamma=gamma).validate()
                 except (TypeError, ValueError) as e:

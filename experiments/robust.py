@@ -67,8 +67,9 @@ OBS_LABELS = {"knobs": "knobs (the paper's observation)", "measured": "knobs + m
 class Policy:
     """One trained policy: some seeds of one checkpoint (one gamma of a sweep group)."""
 
-    def __init__(self, label, ckpt, rows=None, gamma=None, group=None):
+    def __init__(self, label, ckpt, rows=None, gamma=None, group=None, seeds=None):
         self.label, self.ckpt, self.rows, self.gamma, self.group = label, ckpt, rows, gamma, group
+        self.seeds = seeds  # the training seeds of ``rows`` (the sweep group's), None: unknown
 
     def __repr__(self):
         return f"Policy({self.label!r}, {self.ckpt!r}, rows={self.rows})"
@@ -95,7 +96,7 @@ def _policies_of_ckpt(ckpt: str) -> list[Policy]:
     for g in gammas:
         idx = [i for i, (gg, _) in enumerate(rows) if gg == g]
         label = name if len(gammas) == 1 else f"{name}_gamma{g:g}"
-        out.append(Policy(label, ckpt, rows=idx, gamma=g, group=name))
+        out.append(Policy(label, ckpt, rows=idx, gamma=g, group=name, seeds=[int(rows[i][1]) for i in idx]))
     return out
 
 
@@ -204,7 +205,7 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
     meta = loaded.meta
     idx = policy.rows if policy.rows is not None else list(range(int(meta["num_seeds"])))
     states = jax.tree.map(lambda x: x[np.asarray(idx)], states)
-    seeds = meta.get("seeds") or list(range(int(meta["num_seeds"])))
+    seed_list = policy.seeds or [(meta.get("seeds") or list(range(int(meta["num_seeds"]))))[i] for i in idx]
     cells, axes = cell_params(loaded.env_params, b_grid, gdd_grid)
     t0 = time.perf_counter()
     metrics = evaluate_grid(loaded.env, loaded.trainer.act, states, cells, axes, jax.random.key(seed), episodes)
@@ -212,11 +213,11 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
         "policy": policy.label, "group": policy.group, "gamma": policy.gamma, "ckpt": policy.ckpt,
         "algo": meta["algo"], "env_id": meta["env_id"], "env_kwargs": meta.get("env_kwargs"),
         "obs": obs_of(meta["env_id"]), "train_xi": train_xi_of(meta.get("env_kwargs")),
-        "seed_list": [seeds[i] for i in idx], "steps": int(meta.get("env_steps", 0)),
+        "seed_list": seed_list, "steps": int(meta.get("env_steps", 0)),
         "complete": int(meta.get("chunk", 0)) == int(meta.get("num_chunks", -1)),
         "spectrum": {k: (meta.get("env_kwargs") or {}).get(k) for k in ("spectrum_path", "gain_path", "parity")},
         "metrics": metrics, "wall_s": time.perf_counter() - t0, "train_wall_s": training_wall_s(policy.ckpt),
-        "training": training_curves(policy.ckpt, policy.gamma, [seeds[i] for i in idx]),
+        "training": training_curves(policy.ckpt, policy.gamma, seed_list),
     }
 
 

@@ -103,7 +103,7 @@ def test_summary_schema_report_and_figures(setting, tmp_path):
 def test_policies_are_found_per_group_and_gamma(tmp_path):
     sweep = tmp_path / "sweep"
     for name, rows in (("sac_mdp2_c1-1_nominal-knobs", [[0.7, 0], [0.7, 1]]),
-                       ("sac_mdp2_c1-1_two", [[0.7, 0], [0.9, 0]])):
+                       ("sac_mdp2_c1-1_two", [[0.7, 100], [0.9, 101]])):
         (sweep / "groups" / name / "ckpt" / "3").mkdir(parents=True)
         (sweep / "groups" / name / "group.json").write_text(json.dumps({"rows": rows}))
     (sweep / "groups" / "unstarted" / "ckpt").mkdir(parents=True)
@@ -111,6 +111,7 @@ def test_policies_are_found_per_group_and_gamma(tmp_path):
     assert [(p.label, p.rows) for p in found] == [
         ("sac_mdp2_c1-1_nominal-knobs", [0, 1]), ("sac_mdp2_c1-1_two_gamma0.7", [0]),
         ("sac_mdp2_c1-1_two_gamma0.9", [1])]
+    assert [p.seeds for p in found] == [[0, 1], [100], [101]]  # the group's training seeds, not batch positions
     assert [p.label for p in robust.discover([str(sweep / "groups" / "sac_mdp2_c1-1_two" / "ckpt")])][0].endswith(
         "gamma0.7")
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
@@ -136,10 +137,12 @@ def test_robust_presets_resolve_to_their_groups():
     groups = sweep.make_groups(presets.resolve("robust"))
     by = {g.variant: g for g in groups}
     assert list(by) == ["nominal-knobs", "randomised-knobs", "nominal-measured", "randomised-measured",
-                        "randomised-measured-asym", "nominal-frog", "randomised-frog"]
+                        "randomised-measured-asym", "randomised-measured-gamma0.9", "nominal-frog",
+                        "randomised-frog"]
     assert {g.env_id for g in groups} == {"TempoRL-MDP2", "TempoRL-MDP2-Measured", "TempoRL-MDP2-FROG"}
     for g in groups:
-        assert g.algo == "sac" and g.rows == [(0.7, s) for s in range(5)] and g.name == f"sac_mdp2_c1-1_{g.variant}"
+        gamma = 0.9 if g.variant.endswith("-gamma0.9") else 0.7  # a variant's own gammas
+        assert g.algo == "sac" and g.rows == [(gamma, s) for s in range(5)] and g.name == f"sac_mdp2_c1-1_{g.variant}"
         assert g.config.hidden == (64, 64) and g.config.gradient_steps == 6 and g.config.batch_size == 128
         randomised = g.variant.startswith("randomised")
         assert robust.train_xi_of(g.env_kwargs) == ("randomised" if randomised else "nominal")
@@ -154,6 +157,19 @@ def test_robust_presets_resolve_to_their_groups():
     few = sweep.make_groups(presets.resolve("robust-quick", variants=("nominal-knobs", "randomised-frog"),
                                             steps=1_200))
     assert [g.variant for g in few] == ["nominal-knobs", "randomised-frog"] and {g.budget for g in few} == {1_200}
+    # --gammas replaces a variant's own gammas, as --steps its budget; with --group-by-gamma the group names its gamma
+    (g9,) = sweep.make_groups(presets.resolve("robust", variants=("randomised-measured-gamma0.9",), gammas=(0.7, 0.8)))
+    assert g9.rows == [(g, s) for g in (0.7, 0.8) for s in range(5)]
+    (g9,) = sweep.make_groups(presets.resolve("robust", variants=("randomised-measured-gamma0.9",), group_by_gamma=True))
+    assert g9.name == "sac_mdp2_c1-1_randomised-measured-gamma0.9_gamma0.9" and g9.rows[0] == (0.9, 0)
+    for bad, match in (((0.9, 0.9), "duplicates"), ((1.5,), "gamma"), ("x", "gammas")):
+        presets.PRESETS["robust-bad"] = dict(presets.PRESETS["robust"], variants=(
+            {"name": "v", "obs": "knobs", "gammas": bad},))
+        try:
+            with pytest.raises(ValueError, match=match):
+                presets.resolve("robust-bad")
+        finally:
+            del presets.PRESETS["robust-bad"]
     with pytest.raises(ValueError, match="unknown variants"):
         presets.resolve("robust", variants=("nope",))
     with pytest.raises(ValueError, match="has no variants"):
