@@ -17,7 +17,7 @@ PY=${PY:-.venv/bin/python}
 OUT=${OUT:-results/robust}
 mkdir -p runs
 kept() { [ -f "$OUT/policies/$1.json" ]; }
-for v in ${VARIANTS:-nominal-knobs randomised-measured randomised-knobs nominal-measured randomised-measured-asym nominal-frog randomised-frog}; do
+for v in ${VARIANTS:-nominal-knobs randomised-measured randomised-knobs nominal-measured randomised-measured-gamma0.9 randomised-measured-asym nominal-frog randomised-frog}; do
   if kept "sac_mdp2_c1-1_$v"; then echo "[robust] $v: evaluated earlier, skipped"; continue; fi
   # nominal-knobs is the gamma 0.7 SAC group of results/paper-mdp2 (the same settings) where its checkpoint is here
   sac07=results/paper-mdp2/groups/sac_mdp2_c1-1_gamma0.7
