@@ -439,7 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--set", action="append", default=[], metavar="ALGO.FIELD=VALUE",
                    help="an agent Config field (ALGO may be 'all'); repeatable")
     g.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
-                   help="an environment parameter (b_integral, init_variance, ...); repeatable")
+                   help="an environment parameter (b_integral, init_variance, ...) or keyword of the measured "
+                   "observations (history=4, measure_at_reset=true); repeatable")
     g.add_argument("--group-by-gamma", action="store_true",
                    help="one jitted program per gamma, not one for all: the same runs in groups that each "
                    "finish sooner (a CPU landing the paper grid a group at a time); part of the folder's config")

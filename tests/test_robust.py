@@ -228,3 +228,22 @@ def test_training_wall_time_comes_from_the_group_and_reaches_the_report(setting,
                          command="python -m experiments.robust")
     assert "| 0.700 | 1,234 | 0.0 |" in (tmp_path / "out" / "report.md").read_text()  # median of 0.8, 0.6
     assert (tmp_path / "out" / "figures" / "training.png").stat().st_size > 10_000
+
+
+def test_the_laser_envs_own_keywords_pass_through_the_sweep():
+    """--env history=..., measure_at_reset=... reach the environment's constructor
+    (they are not parameters), bad values and a stray observation are refused."""
+    import temporl_jax
+    from experiments import presets, sweep
+
+    spec = presets.resolve("robust", variants=("randomised-measured",), env={"measure_at_reset": True, "history": 2})
+    (g,) = sweep.make_groups(spec)
+    assert g.env_kwargs["measure_at_reset"] is True and g.env_kwargs["history"] == 2
+    env, _ = temporl_jax.make(g.env_id, **g.env_kwargs)
+    assert env.measure_at_reset and env.history == 2 and env.observation == "measured"
+    for bad, match in (({"measure_at_reset": "yes"}, "measure_at_reset must be true or false"),
+                       ({"history": 0}, "history must be a positive integer"),
+                       ({"observation": "frog"}, "comes with the environment id"),
+                       ({"histroy": 2}, "histroy")):
+        with pytest.raises(ValueError, match=match):
+            presets.resolve("robust", variants=("randomised-measured",), env=bad)
