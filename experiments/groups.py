@@ -98,11 +98,12 @@ def describe(spec: Spec) -> str:
     lines += [f"  and {list(b['algos'])} x c {[list(c) for c in b['coefs']]} x gammas {list(b['gammas'])}"
               for b in spec.extra or ()]
     for g in groups:
+        own = sorted({gamma for gamma, _ in g.rows})  # a variant's own gammas are named on its line
         lines.append(
             f"  {g.name}: {len(g.rows)} runs x {g.budget:,} env steps "
             f"({g.config.num_chunks} evaluations every {g.config.steps_per_chunk:,} steps, "
             f"{g.config.eval_episodes} episodes)"
-            + ("" if {r[0] for r in g.rows} <= set(spec.gammas) else f"; gammas {sorted({r[0] for r in g.rows})}")
+            + ("" if set(own) <= set(spec.gammas) else f"; gammas {own}")
             + "".join(f"; {n}" for n in g.notes)
         )
     return "\n".join(lines)

@@ -439,25 +439,24 @@ def check_env(spec: Spec, variant: dict | None = None):
     (with ``variant``: the spec's env updated by the variant's)."""
     import temporl_jax
     from temporl_jax.envs import LaserEnvParams, make_params
-    from temporl_jax.envs.laser import _LaserEnv
+    from temporl_jax.envs.laser import OBSERVATION_OPTIONS, check_observation_options
 
     env = dict(spec.env, **(variant or {}).get("env", {}))
     own = {k for k, p in inspect.signature(temporl_jax.make).parameters.items() if p.kind is p.KEYWORD_ONLY}
     for k in ("reward_coefficients", "c1", "c2"):
         if k in env:
             raise ValueError(f"env.{k}: set reward coefficients with --coefs, not --env")
-    # the laser environment's own keywords (make passes them on to its constructor)
-    ctor = {k for k, p in inspect.signature(_LaserEnv.__init__).parameters.items() if p.kind is p.KEYWORD_ONLY} - own
     if "observation" in env:
         raise ValueError("env.observation: the observation comes with the environment id (a variant's obs), "
                          "not --env")
-    if "measure_at_reset" in env and not isinstance(env["measure_at_reset"], bool):
-        raise ValueError(f"env.measure_at_reset must be true or false, got {env['measure_at_reset']!r}")
-    if "history" in env and (isinstance(env["history"], bool) or not isinstance(env["history"], int)
-                             or env["history"] < 1):
-        raise ValueError(f"env.history must be a positive integer (measurements kept), got {env['history']!r}")
+    # the laser env's own keywords (make passes them on to its constructor), checked as it checks them
+    options = {k: v for k, v in env.items() if k in OBSERVATION_OPTIONS}
+    try:
+        check_observation_options(**options)
+    except ValueError as e:
+        raise ValueError(f"env.{e}") from None
     make_kw = {k: v for k, v in env.items() if k in own}
-    params = {k: v for k, v in env.items() if k not in own and k not in ctor}
+    params = {k: v for k, v in env.items() if k not in own and k not in options}
     for k in ("parity", "full_info"):
         if k in make_kw and not isinstance(make_kw[k], bool):
             raise ValueError(f"env.{k} must be true or false, got {make_kw[k]!r}")

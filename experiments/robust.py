@@ -240,15 +240,11 @@ def training_curves(ckpt: str, gamma, seeds) -> dict | None:
     where the group has no CSV for some seed (not a sweep's checkpoint)."""
     import csv
 
-    from temporl_jax.files import read_json, run_csv_name
+    from temporl_jax.files import run_csv_name
 
+    if gamma is None:  # not a sweep group's policy (discover() gives those their gamma)
+        return None
     group = os.path.dirname(os.path.normpath(ckpt))
-    if gamma is None:
-        layout = os.path.join(group, "group.json")
-        gammas = {g for g, _ in read_json(layout)["rows"]} if os.path.exists(layout) else set()
-        if len(gammas) != 1:
-            return None
-        (gamma,) = gammas
     curves = {"env_steps": None, "x_T": [], "fwhm_T": []}
     for s in seeds:
         path = os.path.join(group, "runs", run_csv_name(gamma, s))
@@ -639,24 +635,18 @@ def write_results(out: str, results: list[dict], optimum: dict, b_grid, gdd_grid
     paths = []
     if figures and rows:
         plt = _pyplot()
+
+        def save(fig, name):
+            paths.append(os.path.join(out, "figures", name))
+            _png(fig, paths[-1])
+            plt.close(fig)
+
         for obs in OBS_SUFFIX:
             if any(r["obs"] == obs for r in rows):
-                fig = heatmap_figure(rows, obs, b_grid, gdd_grid, plt)
-                path = os.path.join(out, "figures", f"heatmap_{obs}.png")
-                _png(fig, path)
-                plt.close(fig)
-                paths.append(path)
+                save(heatmap_figure(rows, obs, b_grid, gdd_grid, plt), f"heatmap_{obs}.png")
         if any(r.get("training") for r in results):
-            fig = training_figure(results, plt)
-            path = os.path.join(out, "figures", "training.png")
-            _png(fig, path)
-            plt.close(fig)
-            paths.append(path)
-        fig = x_star_figure(optimum, plt)
-        path = os.path.join(out, "figures", "x_star.png")
-        _png(fig, path)
-        plt.close(fig)
-        paths.append(path)
+            save(training_figure(results, plt), "training.png")
+        save(x_star_figure(optimum, plt), "x_star.png")
     write_atomic(os.path.join(out, "report.md"),
                  report_md(rows, results, optimum, b_grid, gdd_grid, episodes, paths, command))
     return rows

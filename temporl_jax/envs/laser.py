@@ -204,6 +204,19 @@ def measurement(m, model: PulseModel):
     return jnp.stack([u, v]).astype(jnp.float32)
 
 
+OBSERVATION_OPTIONS = ("observation", "history", "measure_at_reset")  # constructor keywords, not params
+
+
+def check_observation_options(observation: str = "knobs", history: int = 4, measure_at_reset: bool = False):
+    """Raise ValueError naming a bad observation option of the laser envs."""
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+    if isinstance(history, bool) or not isinstance(history, int) or history < 1:
+        raise ValueError(f"history must be a positive integer (measurements kept), got {history!r}")
+    if not isinstance(measure_at_reset, bool):
+        raise ValueError(f"measure_at_reset must be true or false (a bool), got {measure_at_reset!r}")
+
+
 class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
     needs_l1 = True
     needs_fwhm = True
@@ -211,12 +224,7 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
     def __init__(self, spectrum: Spectrum | None = None, *, full_info: bool = True, observation: str = "knobs",
                  history: int = 4, measure_at_reset: bool = False, **param_overrides):
         super().__init__()
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
-        if isinstance(history, bool) or not isinstance(history, int) or history < 1:
-            raise ValueError(f"history must be a positive integer (measurements kept), got {history!r}")
-        if not isinstance(measure_at_reset, bool):
-            raise ValueError(f"measure_at_reset must be True or False, got {measure_at_reset!r}")
+        check_observation_options(observation=observation, history=history, measure_at_reset=measure_at_reset)
         self.spectrum = default_spectrum() if spectrum is None else spectrum
         self.full_info = bool(full_info)  # False: compute only what the reward needs
         self.observation = observation
