@@ -13,6 +13,13 @@ rests on, and says "not checkable yet" where the folder lacks the rows:
   report's test-time rollouts, kept in ``test_time.json``);
 - "three hours of simulation" per run: our wall time per group, per run and
   for the folder.
+
+Then what the issue asks beyond the paper: the reward as the paper writes it
+(MDP-1 at c = (0.1, 1) and (0, 1)) against the c = (1, 1) the published runs
+used, on the terminal metrics (returns of different rewards are not on one
+scale); SAC's terminal L1 on MDP-1 at gamma 0.7 within 3.5 (the model's L1* is
+3.22, the paper's best 6.01); and each algorithm's best-gamma row against the
+paper's best row for it.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ PAPER_RUN_S = 3 * 3600.0  # "three hours of simulation" per training run
 # The discrepancy as the paper shows it: PPO's return within 10 % of TRPO's
 # while its terminal L1 is at least twice TRPO's.
 RETURN_CLOSE, L1_FAR = 0.9, 2.0
+SAC_L1_GOAL = 3.5  # MDP-1, gamma 0.7: within ~9 % of the model's L1* = 3.22 (the paper's best: 6.01)
 
 
 def _metric(mdp: int):
@@ -134,6 +142,74 @@ def wall_lines(rows: list[dict], cfg: dict) -> list[str]:
             f"{PAPER_RUN_S / min(per_run):.1f}x less than the paper's"]
 
 
+def _finished(rows, metric):
+    return [r for r in rows if r.get(f"{metric}_median") is not None and math.isfinite(r[f"{metric}_median"])]
+
+
+def _written_in_grid(cfg: dict) -> bool:
+    """Whether the folder's grid has MDP-1 at coefficients other than (1, 1) (its own or an extra block's)."""
+    spec = cfg.get("spec", {})
+    blocks = [spec, *(spec.get("extra") or [])]
+    return 1 in spec.get("mdps", []) and any(
+        tuple(map(float, c)) != (1.0, 1.0) for b in blocks for c in b.get("coefs", []))
+
+
+def written_reward_lines(rows: list[dict]) -> list[str]:
+    """MDP-1 at the coefficients as written beside c = (1, 1), same algorithm and gamma."""
+    out = []
+    mdp1 = _finished([r for r in rows if r["mdp"] == 1 and not r.get("variant")], "l1_T")
+    ref = {(r["algo"], r["gamma"]): r for r in mdp1 if (r["c1"], r["c2"]) == (1.0, 1.0)}
+    for r in sorted((r for r in mdp1 if (r["c1"], r["c2"]) != (1.0, 1.0)),
+                    key=lambda r: (r["algo"], r["gamma"], -r["c1"], -r["c2"])):
+        base = ref.get((r["algo"], r["gamma"]))
+        name = f"{ALGO_NAMES.get(r['algo'], r['algo'])} γ {_fmt(r['gamma'])}, c = ({_fmt(r['c1'])}, {_fmt(r['c2'])})"
+        ours = f"L1_T {r['l1_T_median']:.4g}" + (f", x_T {r['x_T_median']:.4g}" if r.get("x_T_median") else "")
+        if base is None:
+            out.append(f"- {name}: {ours}; c = (1, 1) at the same γ not finished yet, nothing to compare")
+            continue
+        ratio = r["l1_T_median"] / base["l1_T_median"]
+        verdict = "lower (better)" if ratio < 1 else "higher (worse)"
+        out.append(f"- {name}: {ours}; at c = (1, 1): L1_T {base['l1_T_median']:.4g}"
+                   + (f", x_T {base['x_T_median']:.4g}" if base.get("x_T_median") else "")
+                   + f"; the written reward's terminal L1 is {ratio:.2f}x, **{verdict}**")
+    return out or ["- the reward as written: not checkable yet (no finished MDP-1 row at c != (1, 1))"]
+
+
+def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
+    """The goals beyond the paper: SAC's L1_T on MDP-1 at gamma 0.7, and every
+    algorithm's best-gamma row against the paper's best row (MDP-1: L1_T,
+    lower is better; MDP-2: x_T, higher is better), at c = (1, 1), no variants."""
+    out = []
+    plain = [r for r in rows if (r["c1"], r["c2"]) == (1.0, 1.0) and not r.get("variant")]
+    sac = [r for r in _finished(plain, "l1_T") if r["mdp"] == 1 and r["algo"] == "sac" and abs(r["gamma"] - 0.7) < 1e-9]
+    if any(r["mdp"] == 1 for r in plain):
+        if sac:
+            v = sac[0]["l1_T_median"]
+            out.append(f"- MDP-1 SAC γ 0.7 L1_T <= {SAC_L1_GOAL:g} (model L1* = {paper.X_STAR_L1}, paper "
+                       f"{paper.MDP1[0.7]['sac']['l1_T'].median:.4g}): {v:.4g}, **{'met' if v <= SAC_L1_GOAL else 'not met'}**")
+        else:
+            out.append(f"- MDP-1 SAC γ 0.7 L1_T <= {SAC_L1_GOAL:g}: not checkable yet (the group has not finished)")
+    for mdp, table in ((1, paper.MDP1), (2, paper.MDP2)):
+        metric, lower = _metric(mdp)
+        pick = min if lower else max
+        for algo in ("ppo", "trpo", "sac"):
+            pub = [(g, t[algo][metric].median) for g, t in sorted(table.items()) if algo in t and metric in t[algo]]
+            ours = _finished([r for r in plain if r["mdp"] == mdp and r["algo"] == algo], metric)
+            if not pub or not ours:
+                continue
+            pg, pv = pick(pub, key=lambda v: v[1])
+            best = pick(ours, key=lambda r: r[f"{metric}_median"])
+            v = best[f"{metric}_median"]
+            beat = v < pv if lower else v > pv
+            seen = ", ".join(_fmt(g) for g in sorted(r["gamma"] for r in ours))
+            grid = (cfg or {}).get("spec", {}).get("gammas") or [g for g, _ in pub]
+            of_all = {r["gamma"] for r in ours} >= {float(g) for g in grid}
+            out.append(f"- MDP-{mdp} {ALGO_NAMES[algo]}: our best row {metric.replace('l1', 'L1')} {v:.4g} (γ {_fmt(best['gamma'])}, of "
+                       f"γ {seen}{'' if of_all else ' finished so far'}) against the paper's best {pv:.4g} "
+                       f"(γ {_fmt(pg)}): **{'better' if beat else 'not better'}**")
+    return out or ["- goals beyond the paper: not checkable (no c = (1, 1) rows)"]
+
+
 def claims_markdown(rows: list[dict], cfg: dict, test_time: dict) -> list[str]:
     """The report's section on the paper's claims."""
     return ["## The paper's claims, checked", "",
@@ -142,4 +218,8 @@ def claims_markdown(rows: list[dict], cfg: dict, test_time: dict) -> list[str]:
             "PPO's return looks fine while its terminal loss does not (MDP-1, c = (1, 1)):", "",
             *ppo_discrepancy_lines(rows), "",
             "Quasi transform-limited within 10 interactions:", "", *quasi_tl_lines(test_time), "",
-            "Compute:", "", *wall_lines(rows, cfg), ""]
+            "Compute:", "", *wall_lines(rows, cfg), "",
+            *((["The reward as the paper writes it (MDP-1), beside the c = (1, 1) its runs used (terminal "
+                "metrics: returns of different rewards are not on one scale):", "", *written_reward_lines(rows), ""])
+              if _written_in_grid(cfg) else []),
+            "Goals beyond the paper:", "", *goal_lines(rows, cfg), ""]

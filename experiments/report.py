@@ -488,7 +488,9 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
         f"# Sweep `{spec['preset']}`",
         "",
         f"Algorithms {', '.join(ALGO_NAMES.get(a, a) for a in spec['algos'])}; MDPs {spec['mdps']}; "
-        f"γ {spec['gammas']}; c {[tuple(c) for c in spec['coefs']]}; seeds {spec['seeds']}. "
+        f"γ {spec['gammas']}; c {[tuple(c) for c in spec['coefs']]}; seeds {spec['seeds']}"
+        + "".join(f"; plus {', '.join(ALGO_NAMES.get(a, a) for a in b['algos'])} at c "
+                  f"{[tuple(c) for c in b['coefs']]}, γ {list(b['gammas'])}" for b in spec.get("extra") or []) + ". "
         f"Created {cfg.get('created', '?')}; report {time.strftime('%Y-%m-%dT%H:%M:%S')}.",
         "",
         "Each cell: median (IQR) over seeds of the final evaluation's means over "

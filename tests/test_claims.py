@@ -51,3 +51,40 @@ def test_wall_time_against_three_hours():
     (line,) = claims.wall_lines([_row("sac", 0.7, l1_T=3.0), _row("ppo", 0.7, l1_T=3.0)], {"environment": {
         "cpu_count": 2, "backend": "cpu"}})
     assert "2 groups, 10 runs" in line and "0.56 h" in line and "200-200 s" in line and "54.0-54.0x" in line
+
+
+def _written(c1, l1, algo="sac", gamma=0.7):
+    return {**_row(algo, gamma, l1_T=l1), "c1": c1, "group": f"{algo}_{gamma}_c{c1}"}
+
+
+def test_written_reward_against_c11_on_terminal_metrics():
+    cfg = {"spec": {"mdps": [1], "coefs": [[1.0, 1.0]], "extra": [{"algos": ["sac"], "coefs": [[0.1, 1.0]]}]}}
+    assert claims._written_in_grid(cfg)
+    assert not claims._written_in_grid({"spec": {"mdps": [1], "coefs": [[1.0, 1.0]], "extra": None}})
+    assert not claims._written_in_grid({"spec": {"mdps": [2], "coefs": [[0.1, 1.0]]}})  # MDP-1's reward only
+    rows = [_row("sac", 0.7, l1_T=4.0), _written(0.1, 6.0), _written(0.0, 3.0)]
+    lines = claims.written_reward_lines(rows)
+    assert len(lines) == 2 and "c = (0.1, 1)" in lines[0] and "c = (0, 1)" in lines[1]  # as written, in order
+    assert "1.50x, **higher (worse)**" in lines[0] and "0.75x, **lower (better)**" in lines[1]
+    assert "not finished yet" in claims.written_reward_lines([_written(0.1, 6.0)])[0]
+    assert "not checkable yet" in claims.written_reward_lines(rows[:1])[0]
+    (md,) = [m for m in claims.claims_markdown(rows, cfg, {}) if m.startswith("The reward as the paper writes")]
+    assert not any(m.startswith("The reward as") for m in claims.claims_markdown(rows, {"spec": {}}, {}))
+
+
+def test_goals_sac_l1_and_best_gamma_rows_against_the_papers_best():
+    cfg = {"spec": {"gammas": [0.7, 0.8, 0.9]}}
+    rows = [_row("sac", 0.7, l1_T=3.4), _row("ppo", 0.8, l1_T=12.0), _row("ppo", 0.9, l1_T=11.0),
+            _row("trpo", 0.7, l1_T=5.0), _row("trpo", 0.8, l1_T=7.0), _row("trpo", 0.9, l1_T=8.0),
+            _row("sac", 0.7, mdp=2, x_T=0.85), _written(0.1, 1.0)]  # a written-c row is not a goal row
+    text = {line.split(":")[0]: line for line in claims.goal_lines(rows, cfg)}
+    assert "3.4, **met**" in text["- MDP-1 SAC γ 0.7 L1_T <= 3.5 (model L1* = 3.224, paper 6.014)"]
+    # PPO's best 11 (gamma 0.9) against the paper's best 11.85 (gamma 0.8): better, though only two gammas in
+    assert "L1_T 11 (γ 0.9, of γ 0.8, 0.9 finished so far) against the paper's best 11.85 (γ 0.8): **better**" \
+        in text["- MDP-1 PPO"]
+    assert "(γ 0.7, of γ 0.7, 0.8, 0.9) against the paper's best 6.147 (γ 0.7): **better**" in text["- MDP-1 TRPO"]
+    assert "x_T 0.85" in text["- MDP-2 SAC"] and "0.8559" in text["- MDP-2 SAC"] and "**not better**" in text["- MDP-2 SAC"]
+    assert "L1_T 1 (" not in " ".join(text.values())  # the written-c row (L1_T 1) is no best row
+    missed = claims.goal_lines([_row("sac", 0.7, l1_T=3.6)], cfg)
+    assert "3.6, **not met**" in missed[0] and "L1_T 3.6 (γ 0.7, of γ 0.7 finished so far)" in missed[1]
+    assert "not checkable yet" in claims.goal_lines([_row("ppo", 0.7, l1_T=3.6)], cfg)[0]
