@@ -15,6 +15,9 @@ Writes into the folder:
 - ``figures/curves_mdp<m>_c<c1>-<c2>_gamma<g>.png``: training curves per
   algorithm (mean over seeds, exponentially smoothed with alpha = 0.18) of
   the evaluation return, terminal L1, FWHM_T and x_T.
+- ``figures/gamma_mdp<m>_c<c1>-<c2>.png``: the paper's gamma comparison,
+  each algorithm's curves at its finished gammas overlaid (return and x_T on
+  MDP-2, return and terminal L1 on MDP-1), once it has two.
 - ``figures/test_time_mdp<m>.png``: the best agent of each MDP (best median
   x_T on MDP-2, lowest median L1_T on MDP-1; its best seed), loaded from its
   checkpoint with ``runner.load_policy`` and rolled out in many episodes at
@@ -61,6 +64,13 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _steps_axis(ax):
+    """Environment steps in thousands: full numbers overlap at 200k and beyond."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1e3:.0f}k"))
 
 
 def _save(fig, path: str):
@@ -210,6 +220,7 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             axes[1, 0].axhline(paper.X_STAR_FWHM_PS, color="k", ls=":", lw=1, label="FWHM at x*")
         for ax in axes[1]:
             ax.set_xlabel("environment steps per run")
+            _steps_axis(ax)
         for ax in axes.flat:
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(loc="best", fontsize=8)
@@ -219,6 +230,57 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
         )
         fig.tight_layout()
         path = os.path.join(out, "figures", f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png")
+        _save(fig, path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
+    """The paper's gamma comparison: per (MDP, c), one row of panels per
+    algorithm with two or more finished gammas, its curves at each gamma
+    overlaid (mean over seeds, smoothed as above): the evaluation return and
+    the MDP's headline metric (x_T on MDP-2, terminal L1 on MDP-1)."""
+    plt = _pyplot()
+    groups = {g["name"]: g for g in cfg["groups"]}
+    plain = [r for r in rows if not r.get("variant")]
+    paths = []
+    for mdp, c1, c2 in sorted({(r["mdp"], r["c1"], r["c2"]) for r in plain}):
+        block = [r for r in plain if (r["mdp"], r["c1"], r["c2"]) == (mdp, c1, c2)]
+        algos = [a for a in ALGO_ORDER if len({r["gamma"] for r in block if r["algo"] == a}) >= 2]
+        if not algos:
+            continue
+        headline = "x_T" if mdp == 2 else "l1_T"
+        fig, axes = plt.subplots(len(algos), 2, figsize=(11, 3.4 * len(algos)), sharex=True, squeeze=False)
+        for i, algo in enumerate(algos):
+            these = sorted((r for r in block if r["algo"] == algo), key=lambda r: r["gamma"])
+            for j, r in enumerate(these):
+                steps, series = _series(out, groups[r["group"]], r["gamma"])
+                color = plt.cm.viridis(j / max(len(these) - 1, 1) * 0.85)
+                for m, ax in zip(("return", headline), axes[i]):
+                    if m not in series:
+                        continue
+                    mean = np.nanmean(series[m], axis=0)
+                    ax.plot(steps, mean, color=color, alpha=0.3, lw=0.8)
+                    ax.plot(steps, smooth(mean), color=color, lw=2, label=f"γ {_fmt(r['gamma'])} ({r['seeds']} seeds)")
+            for m, ax in zip(("return", headline), axes[i]):
+                ax.set_ylabel(METRICS[m][0])
+                ax.set_title(f"{ALGO_NAMES.get(algo, algo)}: " + ("evaluation return" if m == "return" else
+                             {"x_T": "terminal peak-intensity ratio", "l1_T": "terminal L1 to the TL target"}[m]))
+                ax.grid(alpha=0.3)
+                ax.legend(loc="best", fontsize=8)
+            if mdp == 2:
+                axes[i, 1].axhline(_x_star(block), color="k", ls=":", lw=1)
+            else:
+                axes[i, 1].axhline(paper.X_STAR_L1, color="k", ls=":", lw=1)
+                axes[i, 1].set_yscale("log")  # from ~100 at the start to L1* = 3.22
+        for ax in axes[-1]:
+            ax.set_xlabel("environment steps per run")
+            _steps_axis(ax)
+        fig.suptitle(f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}): each algorithm at every finished γ, mean over seeds "
+                     f"(thin: raw; thick: smoothed, α = {ALPHA}; dotted: the model's optimum)")
+        fig.tight_layout()
+        path = os.path.join(out, "figures", f"gamma_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}.png")
         _save(fig, path)
         plt.close(fig)
         paths.append(path)
@@ -516,7 +578,7 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
     quasi = _stored_quasi(out, cfg, rows)
     if figures and rows:
         md += ["## Figures", ""]
-        for p in plot_curves(out, cfg, rows):
+        for p in plot_curves(out, cfg, rows) + plot_gamma_curves(out, cfg, rows):
             md += [f"![{os.path.basename(p)}](figures/{os.path.basename(p)})", ""]
         if test_time:
             paths, tnotes, quasi = plot_test_time(out, cfg, rows, episodes=episodes, log=log)
