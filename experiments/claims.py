@@ -123,23 +123,37 @@ def quasi_tl_lines(test_time: dict) -> list[str]:
                    "agent's checkpoint is needed once)"]
 
 
+def machine_label(machine: dict | None, cfg: dict) -> str:
+    """Where a group trained: its done.json's ``machine`` (groups since 2026-12-17), else the
+    machine that created the folder (config.json's ``environment``), where every earlier group ran."""
+    if machine and machine.get("backend") not in (None, "cpu"):
+        n = machine.get("local_devices", 1) * machine.get("processes", 1)
+        return f"{n} x {machine.get('device_kind', machine['backend'])}" if n > 1 else \
+            str(machine.get("device_kind", machine["backend"]))
+    env = machine or cfg.get("environment", {})
+    return f"{env.get('cpu_count', '?')}-CPU {env.get('backend', '?')} machine"
+
+
 def wall_lines(rows: list[dict], cfg: dict) -> list[str]:
-    """Our wall time per group, per run and for the folder, beside the paper's ~3 h per run."""
+    """Our wall time per group, per run and for the folder, beside the paper's ~3 h per run:
+    one line per machine where the folder's groups trained on several."""
     groups = {}
     for r in rows:
         groups.setdefault(r["group"], r)
-    if not groups:
-        return []
-    env = cfg.get("environment", {})
-    total = sum(r["wall_s"] for r in groups.values())
-    runs = sum(r["group_runs"] for r in groups.values())
-    per_run = [r["wall_s"] / r["group_runs"] for r in groups.values()]
-    return [f"- \"three hours of simulation\" per run (paper, {PAPER_RUN_S / 3600:.0f} h = {PAPER_RUN_S:,.0f} s): "
-            f"here {len(groups)} groups, {runs} runs of ~{max(r['steps'] for r in groups.values()):,} steps, "
-            f"{total / 3600:.2f} h, the sum of the groups' wall times ({env.get('cpu_count', '?')}-CPU "
-            f"{env.get('backend', '?')} machine); per run (a group's wall over its runs, trained at once): "
-            f"{min(per_run):,.0f}-{max(per_run):,.0f} s, {PAPER_RUN_S / max(per_run):.1f}-"
-            f"{PAPER_RUN_S / min(per_run):.1f}x less than the paper's"]
+    by_machine = {}
+    for r in groups.values():
+        by_machine.setdefault(machine_label(r.get("machine"), cfg), []).append(r)
+    out = []
+    for label, rs in by_machine.items():
+        total = sum(r["wall_s"] for r in rs)
+        runs = sum(r["group_runs"] for r in rs)
+        per_run = [r["wall_s"] / r["group_runs"] for r in rs]
+        out.append(f"- \"three hours of simulation\" per run (paper, {PAPER_RUN_S / 3600:.0f} h = {PAPER_RUN_S:,.0f} s): "
+                   f"here {len(rs)} groups, {runs} runs of ~{max(r['steps'] for r in rs):,} steps, "
+                   f"{total / 3600:.2f} h, the sum of the groups' wall times ({label}); per run (a group's wall "
+                   f"over its runs, trained at once): {min(per_run):,.0f}-{max(per_run):,.0f} s, "
+                   f"{PAPER_RUN_S / max(per_run):.1f}-{PAPER_RUN_S / min(per_run):.1f}x less than the paper's")
+    return out
 
 
 def _finished(rows, metric):

@@ -508,19 +508,19 @@ def _diverged_section(rows: list[dict]) -> list[str]:
 
 
 def _runs_table(rows: list[dict], cfg: dict, out: str) -> str:
-    lines = ["| group | runs in one jit | env steps per run | wall (s) | env steps/s (all runs) | devices |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| group | runs in one jit | env steps per run | wall (s) | env steps/s (all runs) | devices | machine |",
+             "|---|---|---|---|---|---|---|"]
     for g in cfg["groups"]:
         path = os.path.join(out, "groups", g["name"], "done.json")
         if not os.path.exists(path):
-            lines.append(f"| {g['name']} | {len(g['rows'])} | unfinished | - | - | - |")
+            lines.append(f"| {g['name']} | {len(g['rows'])} | unfinished | - | - | - | - |")
             continue
         d = read_json(path)
         n = len(d["rows"])
         lines.append(
             f"| {g['name']} | {n} (+{d['padding']} padding) | {d['env_steps']:,} | {d['wall_s']:.0f} | "
             f"{n * d['env_steps'] / max(d['wall_s'], 1e-9):,.0f} | "
-            f"{d['devices_per_process']} x {d['processes']} process(es) |"
+            f"{d['devices_per_process']} x {d['processes']} process(es) | {claims.machine_label(d.get('machine'), cfg)} |"
         )
     return "\n".join(lines)
 
@@ -570,7 +570,8 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
         "",
         _runs_table(rows, cfg, out),
         "",
-        f"Machine: {env.get('processor', '?')}, {env.get('cpu_count', '?')} CPUs, {env.get('platform', '?')}; "
+        f"Machine that created the folder (and trained every group the machine column gives no other for): "
+        f"{env.get('processor', '?')}, {env.get('cpu_count', '?')} CPUs, {env.get('platform', '?')}; "
         f"jax {env.get('jax', '?')} ({env.get('backend', '?')}, devices {env.get('local_devices', '?')}).",
         "",
     ]

@@ -85,6 +85,7 @@ def summarize_group(result: dict, gdir: str) -> list[dict]:
             "group": result["name"], "group_runs": len(rows),
             # the group's figures: all its gammas and seeds train together in one jit
             "env_steps_per_s": len(rows) * result["env_steps"] / max(result["wall_s"], 1e-9),
+            **({"machine": result["machine"]} if "machine" in result else {}),  # groups since 2026-12-17
         }
         for m in sorted(result["final"]):
             if m in SUMMARY_METRICS or m.startswith("ood_"):

@@ -127,6 +127,9 @@ def _group_result(group: Group, layout: dict, res, metrics: dict, wall: float, n
         "env_steps": int(res.env_steps), "chunks": int(res.num_chunks), "wall_s": wall,
         "devices_per_process": n_dev, "processes": n_proc,
         "state_devices": len(jax.tree.leaves(res.states)[0].sharding.device_set),
+        # where this group trained: a folder's groups may come from different machines (a GPU's
+        # beside the CPU's), and its wall time means nothing without it
+        "machine": _machine_info(),
         "checkpoint": "ckpt",
         "final": {k: metrics[k][: len(layout["rows"]), -1].tolist() for k in sorted(metrics)},
         "diverged_at": diverged_at(metrics)[: len(layout["rows"])],  # chunk of the first non-finite metric
@@ -210,6 +213,14 @@ def _environment_info() -> dict:
         "backend": jax.default_backend(), "local_devices": [str(d) for d in jax.local_devices()],
         "process_count": jax.process_count(),
     }
+
+
+def _machine_info() -> dict:
+    import jax
+
+    dev = jax.local_devices()[0]
+    return {"backend": jax.default_backend(), "device_kind": dev.device_kind, "local_devices": jax.local_device_count(),
+            "processes": jax.process_count(), "cpu_count": os.cpu_count(), "jax": jax.__version__}
 
 
 def _resolved(spec: Spec, groups: list[Group]) -> dict:

@@ -88,3 +88,17 @@ def test_goals_sac_l1_and_best_gamma_rows_against_the_papers_best():
     missed = claims.goal_lines([_row("sac", 0.7, l1_T=3.6)], cfg)
     assert "3.6, **not met**" in missed[0] and "L1_T 3.6 (γ 0.7, of γ 0.7 finished so far)" in missed[1]
     assert "not checkable yet" in claims.goal_lines([_row("ppo", 0.7, l1_T=3.6)], cfg)[0]
+
+
+def test_wall_time_one_line_per_machine():
+    cfg = {"environment": {"cpu_count": 2, "backend": "cpu"}}
+    gpu = {"backend": "gpu", "device_kind": "NVIDIA H100 80GB HBM3", "local_devices": 1, "processes": 1}
+    rows = [_row("sac", 0.7, l1_T=3.0), {**_row("ppo", 0.8, l1_T=3.0), "wall_s": 100.0, "machine": gpu},
+            {**_row("trpo", 0.8, l1_T=3.0), "wall_s": 50.0, "machine": gpu}]
+    lines = claims.wall_lines(rows, cfg)
+    assert len(lines) == 2
+    assert "1 groups, 5 runs" in lines[0] and "(2-CPU cpu machine)" in lines[0] and "200-200 s" in lines[0]
+    assert "2 groups, 10 runs" in lines[1] and "(NVIDIA H100 80GB HBM3)" in lines[1] and "10-20 s" in lines[1]
+    assert claims.machine_label({**gpu, "local_devices": 4}, cfg) == "4 x NVIDIA H100 80GB HBM3"
+    # a group's own CPU machine wins over the folder's
+    assert claims.machine_label({"backend": "cpu", "cpu_count": 16}, cfg) == "16-CPU cpu machine"

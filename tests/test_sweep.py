@@ -157,6 +157,8 @@ def test_results_folder_has_every_file(reference):
         gdir = out / "groups" / g
         for f in ("group.json", "done.json", "ckpt/run.json"):
             assert (gdir / f).exists(), gdir / f
+        machine = json.loads((gdir / "done.json").read_text())["machine"]  # where the group trained
+        assert machine["backend"] == "cpu" and machine["cpu_count"] == os.cpu_count() and machine["local_devices"] >= 1
         for run in RUNS:
             series = read_csv(str(gdir / "runs" / run))
             np.testing.assert_array_equal(series["chunk"], [1, 2])
@@ -171,6 +173,7 @@ def test_results_folder_has_every_file(reference):
     nominal = next(t for t in table["rows"] if t["b_integral"] == 2.0 and t["compressor_gdd_ps2"] == -267.422)
     for r in rows:
         assert all(k in r for k in required), sorted(set(required) - set(r))
+        assert r["machine"]["backend"] == "cpu"
         assert r["seeds"] == 2 and r["steps"] >= 1200 and r["wall_s"] > 0
         assert np.isfinite(r["x_T_median"]) and r["x_T_iqr"] >= 0
         # training steps the lean MDP-2 (no L1), evaluation the full env
