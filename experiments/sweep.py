@@ -282,8 +282,9 @@ def _finished(groups: list[Group], out: str, multi) -> dict:
     return done
 
 
-def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log, live) -> dict:
-    """Train the unfinished groups in order; the summary is rewritten after each."""
+def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log, live, only=None) -> dict:
+    """Train the unfinished groups in order (of ``only``'s names, where given);
+    the summary is rewritten after each."""
     from tqdm import tqdm
 
     is_main = multi is None or multi.index == 0
@@ -303,6 +304,10 @@ def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log,
                 if is_main:
                     results[g.name] = read_json(os.path.join(gdir, "done.json"))
                     log(f"[sweep] {g.name}: finished earlier, skipped")
+                continue
+            if only is not None and g.name not in only:
+                if is_main:
+                    log(f"[sweep] {g.name}: not in --only, left for another run")
                 continue
             if is_main:
                 start = _latest_checkpoint(os.path.join(gdir, "ckpt"))
@@ -347,12 +352,27 @@ def _take_folder(out: str, multi, log) -> FolderLock | None:
     return lock
 
 
+def check_only(only, groups: list[Group]) -> frozenset | None:
+    """``--only``'s group names, each one of the grid's (else ValueError naming it and the grid's)."""
+    if only is None:
+        return None
+    names = [g.name for g in groups]
+    unknown = [n for n in only if n not in names]
+    if unknown or not only:
+        raise ValueError(f"--only: {unknown or 'no names'} not a group of this grid; its groups are {names}")
+    return frozenset(only)
+
+
 def run_sweep(spec: Spec, out: str, *, devices: int | None = None, progress: bool = True, report: bool = True,
-              checkpoint_every: int = 1, report_episodes: int = 64, log=print, live=("csv",)) -> list[dict]:
+              checkpoint_every: int = 1, report_episodes: int = 64, log=print, live=("csv",),
+              only=None) -> list[dict]:
     """Train every group of ``spec`` into ``out`` (skipping finished ones,
     resuming unfinished ones; ``out`` locked meanwhile), write summary.json
     and, unless report=False, the report. ``live``: log backends
-    (experiments/live_log.py). Returns the summary rows."""
+    (experiments/live_log.py); ``only``: group names, to train just these
+    (several processes, each its own ``out``, can then share a grid: a GPU
+    running groups side by side; experiments/device_grid.sh). Returns the
+    summary rows."""
     import jax
 
     multi = multiprocess.Processes() if jax.process_count() > 1 else None
@@ -363,6 +383,7 @@ def run_sweep(spec: Spec, out: str, *, devices: int | None = None, progress: boo
             raise ValueError(f"devices must be in [1, {len(local)}] (local devices), got {devices}")
         local = local[:devices]
     groups = make_groups(spec)
+    only = check_only(only, groups)
     live_log.check_backends(live)
     lock = _take_folder(out, multi, log)
     try:
@@ -370,7 +391,7 @@ def run_sweep(spec: Spec, out: str, *, devices: int | None = None, progress: boo
         done = _finished(groups, out, multi)
         if multi is not None and multi.index == 0:
             log(f"process 0 of {multi.count}: {len(local)} local device(s) each")
-        results = _train_all(groups, done, out, local, multi, progress, checkpoint_every, log, live)
+        results = _train_all(groups, done, out, local, multi, progress, checkpoint_every, log, live, only)
         rows = summary.write_summary(out, groups, results) if is_main else []
         if report and is_main:
             from experiments import report as report_mod
@@ -460,6 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "randomised-knobs, ..., see --dry-run)")
     r = p.add_argument_group("running")
     r.add_argument("--devices", metavar="N", type=_positive, help="use the first N local devices (default: all)")
+    r.add_argument("--only", nargs="+", metavar="GROUP",
+                   help="train only these groups of the grid (names as --dry-run lists them); the others are "
+                   "left as they are, for another run")
     r.add_argument("--checkpoint-every", metavar="N", type=_positive, default=1,
                    help="chunks between checkpoints (default 1)")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -503,6 +527,7 @@ def main(argv=None) -> int:
             parser.error(str(e))
     try:
         spec = resolve(args.preset, **overrides_from_args(args))
+        check_only(args.only, make_groups(spec))
     except ValueError as e:
         parser.error(str(e))
     if not args.process_id:
@@ -519,6 +544,7 @@ def main(argv=None) -> int:
         rows = run_sweep(
             spec, out, devices=args.devices, progress=not args.no_progress, report=not args.no_report,
             checkpoint_every=args.checkpoint_every, report_episodes=args.report_episodes, live=args.log,
+            only=args.only,
         )
     except KeyboardInterrupt:
         print(f"\n[sweep] interrupted; run the same command again (--out {out}) to resume")

@@ -208,6 +208,55 @@ def test_results_folder_has_every_file(reference):
         {str(p): oct(p.stat().st_mode & 0o777) for p in written}
 
 
+def test_only_leaves_the_other_groups_and_merge_joins_folders(reference, tmp_path):
+    """--only trains the named groups alone; experiments.merge brings finished
+    groups of other folders into one (refusing other settings), and its
+    summary is the one sweep's."""
+    import shutil
+
+    from experiments import merge
+
+    ref, _ = reference
+    part = tmp_path / "part"
+    shutil.copytree(ref, part)
+    (part / "groups" / GROUPS[1] / "done.json").unlink()
+    log = []
+    rows = sweep.run_sweep(_tiny_spec(), str(part), progress=False, report=False, log=log.append, only=[GROUPS[0]])
+    assert log == [f"[sweep] {GROUPS[0]}: finished earlier, skipped", f"[sweep] {GROUPS[1]}: not in --only, left for another run"]
+    assert not (part / "groups" / GROUPS[1] / "done.json").exists() and {r["group"] for r in rows} == {GROUPS[0]}
+    with pytest.raises(ValueError, match=r"--only: \['ppo'\] not a group of this grid; its groups are \['ppo_mdp2"):
+        sweep.run_sweep(_tiny_spec(), str(part), progress=False, report=False, only=["ppo"])
+
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(ref / "config.json", dest / "config.json")
+    log = []
+    merged = merge.merge([str(part), str(ref)], str(dest), log=log.append)
+    assert f"[merge] {GROUPS[0]}: from {part}" in log and f"[merge] {GROUPS[0]}: finished in {dest} already, kept" in log
+    assert f"[merge] {GROUPS[1]}: from {ref}" in log  # part has it unfinished: not taken from there
+    assert merged == json.loads((ref / "summary.json").read_text())
+    assert json.loads((dest / "summary.json").read_text()) == merged
+    for g in GROUPS:
+        assert (dest / "groups" / g / "done.json").read_bytes() == (ref / "groups" / g / "done.json").read_bytes()
+        assert not (dest / "groups" / g / "ckpt").exists()  # checkpoints only with --with-checkpoints
+        for run in RUNS:
+            assert (dest / "groups" / g / "runs" / run).read_text() == (ref / "groups" / g / "runs" / run).read_text()
+    assert not (dest / "sweep.lock").exists() and not list(dest.rglob("*.tmp-merge"))
+
+    other = tmp_path / "other"
+    shutil.copytree(part, other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["groups"][0]["config"]["learning_rate"] = 1.0
+    (other / "config.json").write_text(json.dumps(cfg))
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    shutil.copy(ref / "config.json", fresh / "config.json")
+    with pytest.raises(ValueError, match=rf"group {GROUPS[0]} was trained with other settings .* \['config'\]"):
+        merge.merge([str(other)], str(fresh))
+    with pytest.raises(SystemExit):
+        merge.main([str(tmp_path / "nowhere"), "--into", str(fresh)])
+
+
 def test_sharded_over_two_devices_equals_one_device(work, reference):
     """Same sweep on two forced CPU devices: the same numbers as the
     single-device run. Not bit for bit: XLA compiles a per-device batch of 1
@@ -254,6 +303,7 @@ def _cli_error(capsys, argv):
         (["--preset", "quick", "--coefs", "1"], "--coefs: expected pairs C1,C2 like 1,1 or 0,1; got '1'"),
         (["--preset", "quick", "--seeds", "two"], "--seeds: expected a count (e.g. 5) or a comma list"),
         (["--preset", "quick", "--seeds", "1,1"], "seeds has duplicates: [1, 1]"),
+        (["--preset", "quick", "--only", "nope"], "--only: ['nope'] not a group of this grid; its groups are"),
         (["--preset", "quick", "--steps", "0"], "sac: total_timesteps must be finite and > 0, got 0 (--steps)"),
         (["--preset", "quick", "--steps", "1e5"], "argument --steps: invalid int value: '1e5'"),
         (["--preset", "quick", "--steps", "100"], "total_timesteps must be >= eval_every = 3000, got 100 (--steps)"),
