@@ -221,7 +221,7 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
             out.append(f"- MDP-{mdp} {ALGO_NAMES[algo]}: our best row {metric.replace('l1', 'L1')} {v:.4g} (γ {_fmt(best['gamma'])}, of "
                        f"γ {seen}{'' if of_all else ' finished so far'}) against the paper's best {pv:.4g} "
                        f"(γ {_fmt(pg)}): **{'better' if beat else 'not better'}**")
-    return out or ["- goals beyond the paper: not checkable (no c = (1, 1) rows)"]
+    return out or ["- goals beyond the paper: not checkable (no c = (1, 1) rows without a variant, beside a paper row)"]
 
 
 def claims_markdown(rows: list[dict], cfg: dict, test_time: dict) -> list[str]:
