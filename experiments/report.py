@@ -77,6 +77,20 @@ def _save(fig, path: str):
     write_png(path, fig, dpi=110)
 
 
+def _finish(plt, fig, path: str, paths: list):
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    paths.append(path)
+
+
+def _plot_mean(ax, steps, runs, color, label: str):
+    """The mean over seeds of (seeds, chunks) ``runs``: thin raw, thick smoothed."""
+    mean = np.nanmean(runs, axis=0)
+    ax.plot(steps, mean, color=color, alpha=0.4, lw=0.8)
+    ax.plot(steps, smooth(mean), color=color, lw=2, label=label)
+
+
 # --------------------------------------------------------------------------
 # Tables
 # --------------------------------------------------------------------------
@@ -203,10 +217,8 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             for m, ax in panels:
                 if m not in series:
                     continue
-                mean = np.nanmean(series[m], axis=0)
                 color = f"C{i % 10}" if variants else COLORS.get(r["algo"])
-                ax.plot(steps, mean, color=color, alpha=0.4, lw=0.8)
-                ax.plot(steps, smooth(mean), color=color, lw=2, label=f"{_label(r)} ({r['seeds']} seeds)")
+                _plot_mean(ax, steps, series[m], color, f"{_label(r)} ({r['seeds']} seeds)")
         for m, ax in panels:
             label, _ = METRICS[m]
             ax.set_ylabel(label)
@@ -228,11 +240,8 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}), γ = {_fmt(gamma)}: training curves, mean over seeds "
             f"(thin: raw; thick: exponential smoothing α = {ALPHA})"
         )
-        fig.tight_layout()
-        path = os.path.join(out, "figures", f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png")
-        _save(fig, path)
-        plt.close(fig)
-        paths.append(path)
+        _finish(plt, fig, os.path.join(out, "figures", f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png"),
+                paths)
     return paths
 
 
@@ -260,9 +269,7 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
                 for m, ax in zip(("return", headline), axes[i]):
                     if m not in series:
                         continue
-                    mean = np.nanmean(series[m], axis=0)
-                    ax.plot(steps, mean, color=color, alpha=0.3, lw=0.8)
-                    ax.plot(steps, smooth(mean), color=color, lw=2, label=f"γ {_fmt(r['gamma'])} ({r['seeds']} seeds)")
+                    _plot_mean(ax, steps, series[m], color, f"γ {_fmt(r['gamma'])} ({r['seeds']} seeds)")
             for m, ax in zip(("return", headline), axes[i]):
                 ax.set_ylabel(METRICS[m][0])
                 ax.set_title(f"{ALGO_NAMES.get(algo, algo)}: " + ("evaluation return" if m == "return" else
@@ -279,11 +286,7 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             _steps_axis(ax)
         fig.suptitle(f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}): each algorithm at every finished γ, mean over seeds "
                      f"(thin: raw; thick: smoothed, α = {ALPHA}; dotted: the model's optimum)")
-        fig.tight_layout()
-        path = os.path.join(out, "figures", f"gamma_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}.png")
-        _save(fig, path)
-        plt.close(fig)
-        paths.append(path)
+        _finish(plt, fig, os.path.join(out, "figures", f"gamma_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}.png"), paths)
     return paths
 
 
