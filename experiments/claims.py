@@ -182,7 +182,11 @@ def written_reward_lines(rows: list[dict]) -> list[str]:
             out.append(f"- {name}: {ours}; c = (1, 1) at the same γ not finished yet, nothing to compare")
             continue
         ratio = r["l1_T_median"] / base["l1_T_median"]
-        verdict = "lower (better)" if ratio < 1 else "higher (worse)"
+        spread = max(r.get("l1_T_iqr") or 0.0, base.get("l1_T_iqr") or 0.0)
+        if abs(r["l1_T_median"] - base["l1_T_median"]) < spread:  # a median shift inside the seeds' scatter
+            verdict = f"no clear difference (within the seeds' IQR of {spread:.2g})"
+        else:
+            verdict = "lower (better)" if ratio < 1 else "higher (worse)"
         out.append(f"- {name}: {ours}; at c = (1, 1): L1_T {base['l1_T_median']:.4g}"
                    + (f", x_T {base['x_T_median']:.4g}" if base.get("x_T_median") else "")
                    + f"; the written reward's terminal L1 is {ratio:.2f}x, **{verdict}**")

@@ -67,6 +67,8 @@ def test_written_reward_against_c11_on_terminal_metrics():
     assert len(lines) == 2 and "c = (0.1, 1)" in lines[0] and "c = (0, 1)" in lines[1]  # as written, in order
     assert "1.50x, **higher (worse)**" in lines[0] and "0.75x, **lower (better)**" in lines[1]
     assert "not finished yet" in claims.written_reward_lines([_written(0.1, 6.0)])[0]
+    noisy = [{**rows[0], "l1_T_iqr": 0.3}, {**_written(0.1, 3.8), "l1_T_iqr": 1.2}]  # 0.2 apart, IQR 1.2
+    assert "0.95x, **no clear difference (within the seeds' IQR of 1.2)**" in claims.written_reward_lines(noisy)[0]
     assert "not checkable yet" in claims.written_reward_lines(rows[:1])[0]
     (md,) = [m for m in claims.claims_markdown(rows, cfg, {}) if m.startswith("The reward as the paper writes")]
     assert not any(m.startswith("The reward as") for m in claims.claims_markdown(rows, {"spec": {}}, {}))
