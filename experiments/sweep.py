@@ -24,10 +24,13 @@ the quick preset), every file written atomically (``temporl_jax.files``)::
         group.json                batch layout: (gamma, seed) of every batch row, padding
         ckpt/                     orbax checkpoints of the whole batch (the runner's layout)
         runs/gamma<g>_seed<s>.csv per-run metrics, a row per evaluation (rewritten every chunk)
-        done.json                 final metrics of every run; marks the group finished
+        done.json                 final metrics of every run, where it trained; marks the group finished
 
 Rerunning on the same ``--out`` resumes unfinished groups bit for bit; a run whose
 metrics turn non-finite is marked diverged and the sweep exits 3 naming it.
+``--only GROUP ...`` trains just those groups of the grid, so that several processes,
+each with its own ``--out``, can share one grid; ``python -m experiments.merge`` then
+brings their finished groups into one folder (``experiments/device_grid.sh``).
 """
 
 from __future__ import annotations
