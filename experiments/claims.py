@@ -207,6 +207,7 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
                        f"{paper.MDP1[0.7]['sac']['l1_T'].median:.4g}): {v:.4g}, **{'met' if v <= SAC_L1_GOAL else 'not met'}**")
         else:
             out.append(f"- MDP-1 SAC γ 0.7 L1_T <= {SAC_L1_GOAL:g}: not checkable yet (the group has not finished)")
+    grid = {float(g) for g in (cfg or {}).get("spec", {}).get("gammas") or ()}  # the folder's gammas, if known
     for mdp, table in ((1, paper.MDP1), (2, paper.MDP2)):
         metric, lower = _metric(mdp)
         pick = min if lower else max
@@ -220,8 +221,7 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
             v = best[f"{metric}_median"]
             beat = v < pv if lower else v > pv
             seen = ", ".join(_fmt(g) for g in sorted(r["gamma"] for r in ours))
-            grid = (cfg or {}).get("spec", {}).get("gammas") or [g for g, _ in pub]
-            of_all = {r["gamma"] for r in ours} >= {float(g) for g in grid}
+            of_all = {r["gamma"] for r in ours} >= (grid or {g for g, _ in pub})
             out.append(f"- MDP-{mdp} {ALGO_NAMES[algo]}: our best row {metric.replace('l1', 'L1')} {v:.4g} (γ {_fmt(best['gamma'])}, of "
                        f"γ {seen}{'' if of_all else ' finished so far'}) against the paper's best {pv:.4g} "
                        f"(γ {_fmt(pg)}): **{'better' if beat else 'not better'}**")
