@@ -5,7 +5,8 @@ rests on, and says "not checkable yet" where the folder lacks the rows:
 
 - smaller gamma does better (the paper's MDP-2 curves; its MDP-1 table):
   per (MDP, c, algorithm) the final median at each gamma (x_T on MDP-2, L1_T
-  on MDP-1), the best gamma and whether the order is monotone;
+  on MDP-1), the best gamma, whether the order is monotone, and whether the
+  best gamma's lead over the runner-up exceeds the seeds' IQR;
 - PPO's return hides its terminal loss on MDP-1 (the paper: return 46.93
   against TRPO's 48.88 at gamma 0.7 while its L1_T is 4.9x TRPO's);
 - "quasi transform-limited in less than 10 interactions": the steps until
@@ -69,6 +70,17 @@ def gamma_lines(rows: list[dict]) -> list[str]:
             verdict = f"**yes** for the best (γ {_fmt(best)}), not at every step"
         else:
             verdict = f"**no**, best at γ {_fmt(best)}"
+        # Five seeds scatter: the best gamma's lead over the runner-up counts
+        # only where it exceeds both rows' IQR (the written-reward rule).
+        by_gamma = {r["gamma"]: r for r in rs}
+        runner = sorted(vals, key=lambda v: v[1], reverse=not lower)[1]
+        lead = abs(by_gamma[best][f"{metric}_median"] - runner[1])
+        spread = max(by_gamma[best].get(f"{metric}_iqr") or 0.0, by_gamma[runner[0]].get(f"{metric}_iqr") or 0.0)
+        if lead < spread:
+            verdict += (f"; ahead of γ {_fmt(runner[0])} by {lead:.2g}, within the seeds' IQR of {spread:.2g}: "
+                        "**no clear difference**")
+        elif spread > 0:
+            verdict += f"; ahead of γ {_fmt(runner[0])} by {lead:.2g}, more than the seeds' IQR of {spread:.2g}"
         paper_note = ""
         if mdp == 1 and (c1, c2) == (1.0, 1.0):
             pub = [(g, paper.MDP1[g][algo]["l1_T"].median) for g in sorted(paper.MDP1) if algo in paper.MDP1[g]]

@@ -8,7 +8,8 @@ from experiments.report import _steps_to
 
 def _row(algo, gamma, mdp=1, **metrics):
     return {"algo": algo, "gamma": gamma, "mdp": mdp, "c1": 1.0, "c2": 1.0, "group": f"{algo}_{gamma}",
-            "group_runs": 5, "steps": 700_416, "wall_s": 1000.0, **{f"{k}_median": v for k, v in metrics.items()}}
+            "group_runs": 5, "steps": 700_416, "wall_s": 1000.0,
+            **{k if k.endswith("_iqr") else f"{k}_median": v for k, v in metrics.items()}}
 
 
 def test_smaller_gamma_verdicts():
@@ -24,6 +25,19 @@ def test_smaller_gamma_verdicts():
     assert "**yes** for the best (γ 0.7), not at every step" in text["- MDP-1, c = (1, 1), TRPO"]
     assert "**no**, best at γ 0.9" in text["- MDP-2, c = (1, 1), SAC"]  # x_T: higher is better
     assert claims.gamma_lines([_row("sac", 0.7, l1_T=3.0)])[0].endswith("(no algorithm has two finished gammas)")
+
+
+def test_smaller_gamma_lead_inside_the_seeds_scatter_is_no_clear_difference():
+    close = [_row("sac", 0.7, l1_T=3.60, l1_T_iqr=0.27), _row("sac", 0.8, l1_T=3.58, l1_T_iqr=0.29)]
+    (line,) = claims.gamma_lines(close)
+    assert "**no**, best at γ 0.8; ahead of γ 0.7 by 0.02, within the seeds' IQR of 0.29: **no clear difference**" in line
+    far = [_row("trpo", 0.7, l1_T=3.4, l1_T_iqr=0.14), _row("trpo", 0.8, l1_T=5.3, l1_T_iqr=0.5),
+           _row("trpo", 0.9, l1_T=9.0, l1_T_iqr=0.3)]
+    (line,) = claims.gamma_lines(far)
+    assert "at every step down in γ; ahead of γ 0.8 by 1.9, more than the seeds' IQR of 0.5" in line
+    assert "no clear difference" not in line
+    mdp2 = [_row("ppo", 0.7, mdp=2, x_T=0.85, x_T_iqr=0.03), _row("ppo", 0.8, mdp=2, x_T=0.80, x_T_iqr=0.01)]
+    assert "ahead of γ 0.8 by 0.05, more than the seeds' IQR of 0.03" in claims.gamma_lines(mdp2)[0]
 
 
 def test_ppo_discrepancy_needs_close_returns_and_far_losses():
