@@ -62,7 +62,9 @@ def gamma_lines(rows: list[dict]) -> list[str]:
         metric, lower = _metric(mdp)
         vals = [(r["gamma"], r[f"{metric}_median"]) for r in rs]
         better = (lambda a, b: a <= b) if lower else (lambda a, b: a >= b)
-        best = (min if lower else max)(vals, key=lambda v: v[1])[0]
+        # Best first; a stable sort keeps the smaller gamma ahead on a tie.
+        top, runner = sorted(rs, key=lambda r: r[f"{metric}_median"], reverse=not lower)[:2]
+        best = top["gamma"]
         monotone = all(better(vals[i][1], vals[i + 1][1]) for i in range(len(vals) - 1))
         if monotone:
             verdict = "**yes**, at every step down in γ"
@@ -72,15 +74,13 @@ def gamma_lines(rows: list[dict]) -> list[str]:
             verdict = f"**no**, best at γ {_fmt(best)}"
         # Five seeds scatter: the best gamma's lead over the runner-up counts
         # only where it exceeds both rows' IQR (the written-reward rule).
-        by_gamma = {r["gamma"]: r for r in rs}
-        runner = sorted(vals, key=lambda v: v[1], reverse=not lower)[1]
-        lead = abs(by_gamma[best][f"{metric}_median"] - runner[1])
-        spread = max(by_gamma[best].get(f"{metric}_iqr") or 0.0, by_gamma[runner[0]].get(f"{metric}_iqr") or 0.0)
+        lead = abs(top[f"{metric}_median"] - runner[f"{metric}_median"])
+        spread = max(top.get(f"{metric}_iqr") or 0.0, runner.get(f"{metric}_iqr") or 0.0)
         if lead < spread:
-            verdict += (f"; ahead of γ {_fmt(runner[0])} by {lead:.2g}, within the seeds' IQR of {spread:.2g}: "
+            verdict += (f"; ahead of γ {_fmt(runner['gamma'])} by {lead:.2g}, within the seeds' IQR of {spread:.2g}: "
                         "**no clear difference**")
         elif spread > 0:
-            verdict += f"; ahead of γ {_fmt(runner[0])} by {lead:.2g}, more than the seeds' IQR of {spread:.2g}"
+            verdict += f"; ahead of γ {_fmt(runner['gamma'])} by {lead:.2g}, more than the seeds' IQR of {spread:.2g}"
         paper_note = ""
         if mdp == 1 and (c1, c2) == (1.0, 1.0):
             pub = [(g, paper.MDP1[g][algo]["l1_T"].median) for g in sorted(paper.MDP1) if algo in paper.MDP1[g]]
