@@ -172,6 +172,12 @@ def _finished(rows, metric):
     return [r for r in rows if r.get(f"{metric}_median") is not None and math.isfinite(r[f"{metric}_median"])]
 
 
+def _mdp1_in_grid(cfg: dict) -> bool:
+    """Whether the folder's grid has MDP-1 (its own block or an extra one)."""
+    spec = cfg.get("spec", {})
+    return any(1 in b.get("mdps", []) for b in [spec, *(spec.get("extra") or [])])
+
+
 def _written_in_grid(cfg: dict) -> bool:
     """Whether the folder's grid has MDP-1 at coefficients other than (1, 1) (its own or an extra block's)."""
     spec = cfg.get("spec", {})
@@ -245,8 +251,9 @@ def claims_markdown(rows: list[dict], cfg: dict, test_time: dict) -> list[str]:
     return ["## The paper's claims, checked", "",
             "Smaller γ does better (final medians over seeds, x_T on MDP-2 where higher is better, L1_T on "
             "MDP-1 where lower is):", "", *gamma_lines(rows), "",
-            "PPO's return looks fine while its terminal loss does not (MDP-1, c = (1, 1)):", "",
-            *ppo_discrepancy_lines(rows), "",
+            # an MDP-1 claim: a folder whose grid has no MDP-1 (paper-mdp2) leaves it to that study's report
+            *((["PPO's return looks fine while its terminal loss does not (MDP-1, c = (1, 1)):", "",
+                *ppo_discrepancy_lines(rows), ""]) if _mdp1_in_grid(cfg) else []),
             "Quasi transform-limited within 10 interactions:", "", *quasi_tl_lines(test_time), "",
             "Compute:", "", *wall_lines(rows, cfg), "",
             *((["The reward as the paper writes it (MDP-1), beside the c = (1, 1) its runs used (terminal "

@@ -47,6 +47,10 @@ def test_ppo_discrepancy_needs_close_returns_and_far_losses():
     gone = [_row("ppo", 0.8, l1_T=7.0, **{"return": 48.0}), _row("trpo", 0.8, l1_T=6.0, **{"return": 48.5})]
     assert "**not reproduced**" in claims.ppo_discrepancy_lines(gone)[0]
     assert "not checkable" in claims.ppo_discrepancy_lines(seen[:1])[0]
+    # an MDP-1 claim: in the report only where the folder's grid has MDP-1
+    heading = "PPO's return looks fine while its terminal loss does not (MDP-1, c = (1, 1)):"
+    assert heading in claims.claims_markdown(seen, {"spec": {"mdps": [1]}}, {})
+    assert heading not in claims.claims_markdown(seen, {"spec": {"mdps": [2]}}, {})
 
 
 def test_steps_to_quasi_tl_counts_actions_and_never():
