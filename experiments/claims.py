@@ -173,16 +173,15 @@ def _finished(rows, metric):
 
 
 def _mdp1_in_grid(cfg: dict) -> bool:
-    """Whether the folder's grid has MDP-1 (its own block or an extra one)."""
-    spec = cfg.get("spec", {})
-    return any(1 in b.get("mdps", []) for b in [spec, *(spec.get("extra") or [])])
+    """Whether the folder's grid has MDP-1 (extra blocks take the grid's MDPs: presets.EXTRA_KEYS)."""
+    return 1 in cfg.get("spec", {}).get("mdps", [])
 
 
 def _written_in_grid(cfg: dict) -> bool:
     """Whether the folder's grid has MDP-1 at coefficients other than (1, 1) (its own or an extra block's)."""
     spec = cfg.get("spec", {})
     blocks = [spec, *(spec.get("extra") or [])]
-    return 1 in spec.get("mdps", []) and any(
+    return _mdp1_in_grid(cfg) and any(
         tuple(map(float, c)) != (1.0, 1.0) for b in blocks for c in b.get("coefs", []))
 
 
