@@ -29,14 +29,20 @@ import shutil
 from types import SimpleNamespace
 
 from experiments import summary
-from temporl_jax.files import FolderLock, read_json, remove_temporaries
+from temporl_jax.files import FolderLock, inside, plain_name, read_json, remove_temporaries
 
 
 def _group_entries(folder: str) -> dict:
+    """{name: entry} of a sweep folder's config.json; every name checked to be a
+    plain name (it becomes a path: a name such as ``../../x`` would lead a copy
+    or a delete outside the folder)."""
     path = os.path.join(folder, "config.json")
     if not os.path.exists(path):
         raise ValueError(f"{folder} has no config.json: not a sweep folder")
-    return {g["name"]: g for g in read_json(path)["groups"]}
+    groups = read_json(path).get("groups")
+    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
+        raise ValueError(f"{path}: 'groups' must be a list of group entries")
+    return {plain_name(g.get("name"), f"{path}: group name"): g for g in groups}
 
 
 def _copy_group(src: str, dst: str, with_checkpoints: bool):
@@ -65,7 +71,7 @@ def merge(sources: list[str], into: str, *, with_checkpoints: bool = False, log=
         for src in sources:
             have = _group_entries(src)
             for name, entry in have.items():
-                gsrc = os.path.join(src, "groups", name)
+                gsrc = inside(src, "groups", name, what=f"{src}: group")
                 if not os.path.exists(os.path.join(gsrc, "done.json")):
                     continue
                 if name not in want:
@@ -74,7 +80,7 @@ def merge(sources: list[str], into: str, *, with_checkpoints: bool = False, log=
                     diff = sorted(k for k in set(entry) | set(want[name]) if entry.get(k) != want[name].get(k))
                     raise ValueError(f"{src}: group {name} was trained with other settings than {into}'s "
                                      f"(differing in {diff}); not merged")
-                gdst = os.path.join(into, "groups", name)
+                gdst = inside(into, "groups", name, what=f"{into}: group")
                 if os.path.exists(os.path.join(gdst, "done.json")):
                     log(f"[merge] {name}: finished in {into} already, kept")
                     continue
@@ -82,8 +88,8 @@ def merge(sources: list[str], into: str, *, with_checkpoints: bool = False, log=
                 _copy_group(gsrc, gdst, with_checkpoints)
                 log(f"[merge] {name}: from {src}")
         groups = [SimpleNamespace(name=n) for n in want]  # config order, as the sweep writes it
-        results = {n: read_json(os.path.join(into, "groups", n, "done.json")) for n in want
-                   if os.path.exists(os.path.join(into, "groups", n, "done.json"))}
+        results = {n: read_json(os.path.join(inside(into, "groups", n), "done.json")) for n in want
+                   if os.path.exists(os.path.join(inside(into, "groups", n), "done.json"))}
         rows = summary.write_summary(into, groups, results)
         log(f"[merge] {os.path.join(into, 'summary.json')}: {len(rows)} rows from {len(results)} of {len(want)} groups")
         return rows

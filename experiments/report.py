@@ -40,7 +40,7 @@ from experiments import claims, paper
 from experiments.claims import QUASI_TL
 from experiments.summary import diverged_runs
 from temporl_jax.files import fmt_number as _fmt
-from temporl_jax.files import read_csv, read_json, run_csv_name, write_atomic, write_json, write_png
+from temporl_jax.files import inside, read_csv, read_json, run_csv_name, write_atomic, write_json, write_png
 
 ALPHA = 0.18  # exponential smoothing of the training curves
 PROFILE_STEPS = (0, 5, 10, 50)
@@ -196,7 +196,7 @@ def smooth(y, alpha: float = ALPHA):
 
 def _series(out: str, group: dict, gamma: float):
     """(env_steps, {metric: (seeds, chunks)}) of one gamma of one group."""
-    gdir = os.path.join(out, "groups", group["name"], "runs")
+    gdir = os.path.join(inside(out, "groups", group["name"]), "runs")
     runs = [read_csv(os.path.join(gdir, run_csv_name(g, s))) for g, s in group["rows"] if g == gamma]
     steps = runs[0]["env_steps"]
     return steps, {m: np.stack([r[m] for r in runs]) for m in METRICS if m in runs[0]}
@@ -302,7 +302,7 @@ def best_agent(out: str, cfg: dict, rows: list[dict], mdp: int):
     if not cands:
         return None
     row = (min if lower else max)(cands, key=lambda r: r[f"{metric}_median"])
-    done = read_json(os.path.join(out, "groups", row["group"], "done.json"))
+    done = read_json(os.path.join(inside(out, "groups", row["group"]), "done.json"))
     idx = [i for i, (g, _) in enumerate(done["rows"]) if g == row["gamma"]]
     finals = np.asarray([done["final"][metric][i] for i in idx], np.float64)
     finals = np.where(np.isfinite(finals), finals, np.inf if lower else -np.inf)  # never a diverged seed
@@ -400,7 +400,7 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
         if best is None:
             continue
         row, index, seed, done = best
-        ckpt = os.path.join(out, "groups", row["group"], "ckpt")
+        ckpt = os.path.join(inside(out, "groups", row["group"]), "ckpt")
         if not done.get("checkpoint") or not os.path.isdir(ckpt):
             kept = _kept_test_time(out, mdp, row)
             if kept:
@@ -514,7 +514,7 @@ def _runs_table(rows: list[dict], cfg: dict, out: str) -> str:
     lines = ["| group | runs in one jit | env steps per run | wall (s) | env steps/s (all runs) | devices | machine |",
              "|---|---|---|---|---|---|---|"]
     for g in cfg["groups"]:
-        path = os.path.join(out, "groups", g["name"], "done.json")
+        path = os.path.join(inside(out, "groups", g["name"]), "done.json")
         if not os.path.exists(path):
             lines.append(f"| {g['name']} | {len(g['rows'])} | unfinished | - | - | - | - |")
             continue

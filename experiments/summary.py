@@ -21,7 +21,7 @@ import os
 import numpy as np
 
 from experiments import paper
-from temporl_jax.files import diverged_at, fmt_number, read_csv, run_csv_name, write_json
+from temporl_jax.files import diverged_at, inside, fmt_number, read_csv, run_csv_name, write_json
 
 SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
 
@@ -114,7 +114,7 @@ def write_summary(out: str, groups: list, results: dict) -> list[dict]:
     rows = []
     for g in groups:
         if g.name in results:
-            rows.extend(summarize_group(results[g.name], os.path.join(out, "groups", g.name)))
+            rows.extend(summarize_group(results[g.name], inside(out, "groups", g.name)))
     write_json(os.path.join(out, "summary.json"), rows)
     return rows
 

@@ -25,6 +25,8 @@ __all__ = [
     "read_json",
     "json_default",
     "run_csv_name",
+    "plain_name",
+    "inside",
     "metrics_csv",
     "diverged_at",
     "read_csv",
@@ -109,6 +111,32 @@ def write_json(path: str, data, *, sort_keys: bool = False):
 def read_json(path: str):
     with open(path) as f:
         return json.load(f)
+
+
+def plain_name(name, what: str = "name") -> str:
+    """``name`` (read from a file: a group, run or policy name) if it is one
+    plain path component; else a ValueError naming it. Separators, ``.``,
+    ``..``, NUL, leading dots or blanks and names over 200 bytes are refused,
+    so such a name can never reach a path outside its folder."""
+    ok = (isinstance(name, str) and name and len(name.encode("utf-8", "replace")) <= 200
+          and not any(c in name for c in "/\\\0") and not name.startswith((".", " ")) and name == name.strip()
+          and all(c.isprintable() for c in name))
+    if not ok:
+        raise ValueError(f"{what} {name!r} is not a plain name (one path component: no separators, no leading "
+                         "dot or blank, no control characters, at most 200 bytes)")
+    return name
+
+
+def inside(folder: str, *names: str, what: str = "name") -> str:
+    """``os.path.join(folder, *names)`` after checking each name with
+    ``plain_name`` and that the path, links resolved, stays below ``folder``
+    (a link planted in the folder cannot lead a write or delete elsewhere)."""
+    path = os.path.join(folder, *(plain_name(n, what) for n in names))
+    root = os.path.realpath(folder)
+    real = os.path.realpath(path)
+    if os.path.commonpath([root, real]) != root or real == root:
+        raise ValueError(f"{what} {'/'.join(names)!r} leads outside {folder} (to {real})")
+    return path
 
 
 def run_csv_name(gamma: float, seed: int) -> str:

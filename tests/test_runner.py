@@ -419,3 +419,36 @@ def test_no_intact_checkpoint_is_a_clear_error(two_steps):
         runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
     with pytest.raises(checkpoint.CheckpointError, match=r"no intact checkpoint .*ckpt/4: checksum mismatch"):
         runner.load_run(d, step=4)  # a step asked for by number is not replaced by another
+
+
+def test_checkpoint_metadata_never_imports_a_module(two_steps, tmp_path, monkeypatch):
+    """A crafted checkpoint (its algo_module rewritten, checksums recomputed) used to make
+    load_run import any module on sys.path; now only the table's or registered ones load."""
+    marker = tmp_path / "imported"
+    (tmp_path / "evil_algo.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for step in (3, 4):
+        path = os.path.join(two_steps, str(step), "meta", "metadata")
+        meta = json.load(open(path))
+        meta["algo_module"] = "evil_algo"
+        json.dump(meta, open(path, "w"))
+        checkpoint.record_checksums(two_steps, step)
+        assert checkpoint.verify_checksums(two_steps, step) is None
+    from temporl_jax.agents import UnknownAlgorithmError
+
+    for load in (runner.load_run, runner.load_policy):
+        with pytest.raises(UnknownAlgorithmError, match=r"'evil_algo'.*never imported.*register_algorithm"):
+            load(two_steps)
+    assert not marker.exists()
+
+
+def test_only_the_table_and_registered_modules_load(full):
+    from temporl_jax import agents
+
+    assert agents.algorithm_of_checkpoint("temporl_jax.agents.sac").__name__ == "temporl_jax.agents.sac"
+    assert agents.algorithm_of_checkpoint(toy.__name__) is toy  # registered by runner.run
+    for bad in ("os", "temporl_jax.agents.runner", "", None, 3, "../sac"):
+        with pytest.raises(agents.UnknownAlgorithmError):
+            agents.algorithm_of_checkpoint(bad)
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        agents.get_algorithm("os")

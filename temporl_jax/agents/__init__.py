@@ -41,13 +41,55 @@ the sweep and the notebooks rely on it and nothing else:
       squashed to [-1, 1]) of a TrainState, for evaluation and checkpoints.
 """
 
-ALGORITHMS = ("ppo", "sac", "trpo")
+import importlib
+import types
+
+# The one table of algorithms: a new agent is its module plus one line here.
+# Checkpoints name their algorithm; loading one looks the name up in this
+# table (or among modules registered in code), never imports a name read
+# from a file.
+ALGORITHM_MODULES = {
+    "ppo": "temporl_jax.agents.ppo",
+    "sac": "temporl_jax.agents.sac",
+    "trpo": "temporl_jax.agents.trpo",
+}
+ALGORITHMS = tuple(ALGORITHM_MODULES)
+
+# Modules outside the table that the caller's own code handed to the runner
+# (``runner.run(module, ...)`` or ``register_algorithm``), by module name.
+_REGISTERED: dict[str, types.ModuleType] = {}
+
+
+class UnknownAlgorithmError(ValueError):
+    """A checkpoint names an algorithm module that is neither in the table nor registered."""
 
 
 def get_algorithm(name: str):
     """Return the module implementing ``name`` (one of ALGORITHMS)."""
-    import importlib
-
-    if name not in ALGORITHMS:
+    if not isinstance(name, str) or name not in ALGORITHM_MODULES:
         raise ValueError(f"unknown algorithm {name!r}; expected one of {ALGORITHMS}")
-    return importlib.import_module(f"temporl_jax.agents.{name}")
+    return importlib.import_module(ALGORITHM_MODULES[name])
+
+
+def register_algorithm(module: types.ModuleType) -> types.ModuleType:
+    """Let checkpoints of ``module`` (an algorithm module outside the table,
+    e.g. a test's toy agent) be loaded in this process."""
+    if not isinstance(module, types.ModuleType):
+        raise TypeError(f"register_algorithm takes a module, got {type(module).__name__}")
+    _REGISTERED[module.__name__] = module
+    return module
+
+
+def algorithm_of_checkpoint(module_name) -> types.ModuleType:
+    """The module a checkpoint's ``algo_module`` names: one of the table's or
+    a registered one. Anything else is refused: the name comes from a file."""
+    for name, path in ALGORITHM_MODULES.items():
+        if module_name == path:
+            return get_algorithm(name)
+    if isinstance(module_name, str) and module_name in _REGISTERED:
+        return _REGISTERED[module_name]
+    raise UnknownAlgorithmError(
+        f"the checkpoint names algorithm module {module_name!r}, which is neither one of "
+        f"{sorted(ALGORITHM_MODULES.values())} nor registered in this process; a name read from a file is "
+        "never imported: import the module yourself and pass it to "
+        "temporl_jax.agents.register_algorithm(module) first")

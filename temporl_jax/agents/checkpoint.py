@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from temporl_jax.agents import UnknownAlgorithmError
 from temporl_jax.files import read_json, write_json
 
 FORMAT_VERSION = 1
@@ -504,7 +505,7 @@ def restore_intact(mngr, directory: str, restore, *, step: int | None = None, wr
         if problem in (None, UNRECORDED):
             try:
                 result = restore(s)
-            except DifferentRunError:
+            except (DifferentRunError, UnknownAlgorithmError):  # not a broken step: the same in every step
                 raise
             except Exception as e:
                 if processes is not None:

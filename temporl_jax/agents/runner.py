@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from temporl_jax.agents import ALGORITHMS, get_algorithm
+from temporl_jax.agents import ALGORITHMS, algorithm_of_checkpoint, get_algorithm, register_algorithm
 from temporl_jax.agents import checkpoint as ckpt
 from temporl_jax.agents.checkpoint import config_from_dict, config_to_dict
 from temporl_jax.files import write_json
@@ -97,6 +97,7 @@ def resolve_algorithm(algo) -> tuple[types.ModuleType, str]:
     for attr in ("Config", "make_train"):
         if not hasattr(module, attr):
             raise TypeError(f"algorithm module {module.__name__!r} has no {attr!r} (see temporl_jax.agents)")
+    register_algorithm(module)  # the caller's code chose it: its checkpoints may be loaded back
     short = module.__name__.rsplit(".", 1)[-1]
     name = short if module.__name__ == f"temporl_jax.agents.{short}" else module.__name__
     return module, name
@@ -450,7 +451,7 @@ def load_run(path: str, *, step: int | None = None) -> LoadedRun:
 
     def restore(step):
         meta = ckpt.restore_meta(mngr, step)
-        module = importlib.import_module(meta["algo_module"])
+        module = algorithm_of_checkpoint(meta["algo_module"])
         config = config_from_dict(module.Config, meta["config"])
         compiled = _compiled(module, config, meta["env_id"], meta["env_kwargs"])
         keys = ckpt.wrap_keys(meta["key_data"], meta["key_impl"])
