@@ -50,7 +50,7 @@ quick: $(STAMP)
 
 # executes the notebooks (small budgets) and saves them with their outputs and figures
 notebooks: $(STAMP)
-	$(BIN)/python -m experiments.run_notebooks --small --inplace
+	$(BIN)/python -m experiments.tools.run_notebooks --small --inplace
 
 clean:
 	rm -rf $(VENV) .pytest_cache

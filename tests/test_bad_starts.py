@@ -1,10 +1,10 @@
-"""experiments.bad_starts: the first-step terminations of MDP-2 and their rescue."""
+"""experiments.studies.bad_starts: the first-step terminations of MDP-2 and their rescue."""
 
 import json
 
 import pytest
 
-from experiments import bad_starts
+from experiments.studies import bad_starts
 
 
 def test_bad_start_figures(tmp_path):

@@ -143,7 +143,7 @@ def tiny_policy(tmp_path_factory):
 def test_cli_quick_run_summary_report_resume_and_policy(tmp_path, tiny_policy, monkeypatch):
     import functools
 
-    from experiments import baselines as EB
+    from experiments.studies import baselines as EB
     from temporl_jax import optimum
 
     # a coarser optimum search than the real one (which takes ~20 s here)
@@ -209,7 +209,7 @@ def test_policy_rollout_matches_the_env(tiny_policy):
 
 
 def test_policy_specs_and_missing_policies(tmp_path, capsys):
-    from experiments import baselines as EB
+    from experiments.studies import baselines as EB
 
     (tmp_path / "group" / "ckpt").mkdir(parents=True)
     assert EB.parse_policy_specs([str(tmp_path / "group") + ":2", str(tmp_path / "x")]) == [
@@ -226,7 +226,7 @@ def test_report_only_quotes_the_sweeps_x_T_over_x_star(tmp_path, monkeypatch):
     import pathlib
     import shutil
 
-    from experiments import baselines as EB
+    from experiments.studies import baselines as EB
 
     root = pathlib.Path(__file__).resolve().parents[1]
     out = tmp_path / "bl"

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from experiments import bench
+from experiments.tools import bench
 
 
 @pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is not None, reason="stable-baselines3 installed")

@@ -1,9 +1,9 @@
-"""experiments/claims.py: the paper's qualitative claims read off summary rows."""
+"""experiments/reports/claims.py: the paper's qualitative claims read off summary rows."""
 
 import numpy as np
 
-from experiments import claims
-from experiments.report import _steps_to
+from experiments.reports import claims
+from experiments.reports.report import _steps_to
 
 
 def _row(algo, gamma, mdp=1, **metrics):

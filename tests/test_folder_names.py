@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from experiments import merge
+from experiments.engine import merge
 from temporl_jax.files import inside, plain_name
 
 HOSTILE = ["..", ".", "", "../victim", "../../../../victim", "/abs/victim", "a/b", "a\\b", "x\0y", ".hidden",

@@ -1,6 +1,6 @@
 """The sweep on two processes on localhost (jax.distributed, gloo CPU collectives).
 
-Runs ``experiments.multihost_demo``'s tiny PPO sweep twice at once: each
+Runs ``experiments.tools.multihost_demo``'s tiny PPO sweep twice at once: each
 process trains half of the batch on its own CPU device, the two write one
 checkpoint of the whole batch together, and process 0 gathers the halves
 (``multihost_utils.process_allgather``) and writes the results folder. The
@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from experiments import multihost_demo
+from experiments.tools import multihost_demo
 from temporl_jax.files import read_csv
 
 pytestmark = pytest.mark.slow

@@ -5,7 +5,7 @@ figures as PNG): every code cell ran, none failed, each notebook shows
 figures, and all of them together stay a few MB.
 
 The execution tests run every notebook in small-budget mode (TEMPORL_SMALL=1)
-in a fresh kernel, with experiments/run_notebooks.py's figure check (axis
+in a fresh kernel, with experiments/tools/run_notebooks.py's figure check (axis
 labels and titles). They take minutes, not seconds (a kernel start, the jax
 import and the compilations of a training run per notebook), so they are
 marked ``slow``; with ``-n 2`` they spread over both workers.
@@ -17,7 +17,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from experiments import run_notebooks as rn
+from experiments.tools import run_notebooks as rn
 
 NOTEBOOKS = ["01_pulse_physics", "02_environments", "03_train_and_evaluate", "04_paper_results", "05_baselines",
              "06_robust_control"]

@@ -95,7 +95,7 @@ def test_cli_json_schema(capsys, tmp_path):
 
 def test_committed_table_is_reproduced(model):
     """results/optimum/summary.json: recompute two cells with the default search."""
-    from experiments.optimum_table import lookup
+    from experiments.studies.optimum_table import lookup
 
     summary = json.loads((ROOT / "results" / "optimum" / "summary.json").read_text())
     assert len(summary["rows"]) == 30
@@ -120,7 +120,7 @@ def test_timed_search_equals_the_plain_call(model):
 def test_env_x_star_reads_the_table_or_computes_once(tmp_path, monkeypatch):
     """x* of an environment: the committed table's cell for the default MDP-2;
     elsewhere find_optimum once, then the cache; None without a laser."""
-    from experiments.optimum_table import env_x_star, lookup
+    from experiments.studies.optimum_table import env_x_star, lookup
 
     summary = json.loads((ROOT / "results" / "optimum" / "summary.json").read_text())
     got = env_x_star("TempoRL-MDP2", {"reward_coefficients": [1.0, 1.0]})

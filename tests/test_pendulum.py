@@ -33,7 +33,7 @@ import pytest
 
 import jax
 
-from experiments.bench import train_pendulum  # the settings, shared with bench --pendulum
+from experiments.tools.bench import train_pendulum  # the settings, shared with bench --pendulum
 from temporl_jax.agents import common
 
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from experiments import report
+from experiments.reports import report
 from temporl_jax.files import metrics_csv, run_csv_name
 
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import temporl_jax
-from experiments import robust
-from experiments.optimum_table import lookup
+from experiments.studies import robust
+from experiments.studies.optimum_table import lookup
 from temporl_jax.agents import common
 from temporl_jax.files import read_json
 
@@ -132,7 +132,7 @@ def test_cli_help_names_the_inputs(capsys):
 
 
 def test_robust_presets_resolve_to_their_groups():
-    from experiments import presets, sweep
+    from experiments.engine import presets, sweep
 
     groups = sweep.make_groups(presets.resolve("robust"))
     by = {g.variant: g for g in groups}
@@ -234,7 +234,7 @@ def test_the_laser_envs_own_keywords_pass_through_the_sweep():
     """--env history=..., measure_at_reset=... reach the environment's constructor
     (they are not parameters), bad values and a stray observation are refused."""
     import temporl_jax
-    from experiments import presets, sweep
+    from experiments.engine import presets, sweep
 
     spec = presets.resolve("robust", variants=("randomised-measured",), env={"measure_at_reset": True, "history": 2})
     (g,) = sweep.make_groups(spec)

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from experiments import presets, sweep
+from experiments.engine import presets, sweep
 from temporl_jax.files import read_csv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -214,7 +214,7 @@ def test_only_leaves_the_other_groups_and_merge_joins_folders(reference, tmp_pat
     summary is the one sweep's."""
     import shutil
 
-    from experiments import merge
+    from experiments.engine import merge
 
     ref, _ = reference
     part = tmp_path / "part"

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from experiments import presets, sweep
+from experiments.engine import presets, sweep
 from temporl_jax.files import read_csv
 
 TINY = dict(algos=("ppo",), gammas=(0.7, 0.9), seeds=(0,), steps=400, eval_every=200, eval_episodes=2,

@@ -17,7 +17,8 @@ import types
 import numpy as np
 import pytest
 
-from experiments import live_log, report, summary, sweep
+from experiments.engine import live_log, summary, sweep
+from experiments.reports import report
 from temporl_jax.agents import runner
 from temporl_jax.files import read_csv, write_json
 

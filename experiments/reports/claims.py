@@ -28,7 +28,7 @@ from __future__ import annotations
 import itertools
 import math
 
-from experiments import paper
+from experiments.engine import paper
 from temporl_jax.files import fmt_number as _fmt
 
 ALGO_NAMES = {"ppo": "PPO", "trpo": "TRPO", "sac": "SAC"}

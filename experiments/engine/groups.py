@@ -12,7 +12,7 @@ import dataclasses
 import itertools
 from typing import Any
 
-from experiments.presets import Spec, agent_config, blocks, env_id_of
+from experiments.engine.presets import Spec, agent_config, blocks, env_id_of
 from temporl_jax.files import fmt_number
 
 __all__ = ["Group", "group_name", "make_groups", "describe"]

@@ -14,8 +14,8 @@ measures, on the embedded default spectrum at B = 2:
 - with ``--checkpoint``: how often a trained deterministic policy saves the bad
   starts on its first step and over the whole 50-step episode.
 
-    python -m experiments.bad_starts --json bad_starts.json
-    python -m experiments.bad_starts --checkpoint results/.../groups/ppo_mdp2_c1-1_gamma0.7/ckpt --seed-index 0
+    python -m experiments.studies.bad_starts --json bad_starts.json
+    python -m experiments.studies.bad_starts --checkpoint results/.../groups/ppo_mdp2_c1-1_gamma0.7/ckpt --seed-index 0
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from temporl_jax.files import write_json
 
 def _parse(argv):
     p = argparse.ArgumentParser(
-        prog="python -m experiments.bad_starts",
+        prog="python -m experiments.studies.bad_starts",
         description="Measure the MDP-2 starts that terminate on the first step, which single "
         "actions save them, and (with --checkpoint) how often a trained policy does.",
     )

@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from experiments import paper
+from experiments.engine import paper
 from temporl_jax.files import diverged_at, inside, fmt_number, read_csv, run_csv_name, write_json
 
 SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
@@ -57,7 +57,7 @@ def group_x_star(result: dict, gdir: str, log=print) -> dict:
     the groups in ``<out>/x_star.json`` where it is computed; x_star None
     for a done.json without its environment, or an environment without a
     single optimum."""
-    from experiments.optimum_table import env_x_star
+    from experiments.studies.optimum_table import env_x_star
 
     if "env_id" not in result:
         return {"x_star": None, "source": "done.json names no environment"}

@@ -2,8 +2,8 @@
 # The robust-control study (issue #13) on a CPU, one training variant at a time:
 # run this same script again after any interruption until every variant is done.
 #
-#   nohup nice bash experiments/robust_grid.sh > runs/robust_grid.log 2>&1 &
-#   VARIANTS="nominal-measured" bash experiments/robust_grid.sh     # only these
+#   nohup nice bash experiments/tools/robust_grid.sh > runs/robust_grid.log 2>&1 &
+#   VARIANTS="nominal-measured" bash experiments/tools/robust_grid.sh     # only these
 #
 # Each variant trains into runs/robust-<variant> (checkpoints: ignored by git;
 # a rerun resumes them) and is then evaluated over the laser grid into
@@ -12,7 +12,7 @@
 # checkpoints are gone, and the report covers every policy kept. Vector
 # observations take ~45 min a variant here, the FROG ones ~2.5 h (200k steps).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 OUT=${OUT:-results/robust}
 mkdir -p runs

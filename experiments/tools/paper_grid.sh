@@ -2,7 +2,7 @@
 # The rest of the paper's study (issue #11), as background sweeps that resume:
 # run this same script again after any interruption until every group is done.
 #
-#   nohup nice bash experiments/paper_grid.sh > runs/paper_grid.log 2>&1 &
+#   nohup nice bash experiments/tools/paper_grid.sh > runs/paper_grid.log 2>&1 &
 #
 # Each sweep skips finished groups and resumes unfinished ones from their last
 # checkpoint (bit-identical to an uninterrupted run), so the order below is
@@ -12,7 +12,7 @@
 # even where the checkpoints of an unfinished one are lost. On a GPU leave it
 # out: one jit per (algorithm, c) with every gamma and seed in its batch.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 mkdir -p runs
 # MDP-1 at c = (1, 1), gamma 0.7 first, with SAC at the written coefficients.

@@ -1,9 +1,9 @@
 """Execute the guided-tour notebooks top to bottom (what CI and `make notebooks` run).
 
-    TEMPORL_SMALL=1 python -m experiments.run_notebooks           # all, small budgets
-    python -m experiments.run_notebooks --small --inplace         # what `make notebooks` does
-    python -m experiments.run_notebooks --small 01 03             # a subset, by name prefix
-    python -m experiments.run_notebooks --full --save /tmp/nb     # the real budgets, keep outputs
+    TEMPORL_SMALL=1 python -m experiments.tools.run_notebooks           # all, small budgets
+    python -m experiments.tools.run_notebooks --small --inplace         # what `make notebooks` does
+    python -m experiments.tools.run_notebooks --small 01 03             # a subset, by name prefix
+    python -m experiments.tools.run_notebooks --full --save /tmp/nb     # the real budgets, keep outputs
 
 The budget is the notebooks' own business: each reads ``TEMPORL_SMALL``
 (``--small`` / ``--full`` set it for the kernels). The kernel is this very
@@ -34,13 +34,13 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 NOTEBOOK_DIR = ROOT / "notebooks"
 KERNEL_NAME = "temporl-run-notebooks"
 
 # Prepended to every notebook before it runs (never saved into the repository).
 FIGURE_CHECK = r'''
-# Injected by experiments/run_notebooks.py: check every figure before it is drawn.
+# Injected by experiments/tools/run_notebooks.py: check every figure before it is drawn.
 import matplotlib.backend_bases as _temporl_mbb
 
 _temporl_figure_problems = []
@@ -85,7 +85,7 @@ _temporl_mbb.FigureCanvasBase.print_figure = _temporl_checked_print_figure
 '''
 
 FIGURE_ASSERT = r'''
-# Injected by experiments/run_notebooks.py.
+# Injected by experiments/tools/run_notebooks.py.
 assert not _temporl_figure_problems, "figures without labels or titles:\n  " + "\n  ".join(_temporl_figure_problems)
 print(f"figure check: {_temporl_figures_checked[0]} figures, all labelled")
 '''

@@ -37,7 +37,7 @@ PAPER_AGENTS: dict[str, dict] = {
     "sac": {"hidden": (64, 64), "gradient_steps": 6, "batch_size": 128},
     # More, shorter KL-bounded updates; observation normalisation lets the
     # policy learn the first-step rescue of the starts already past 20 ps
-    # (python -m experiments.bad_starts); lr 1e-3 is sb3-contrib's critic default.
+    # (python -m experiments.studies.bad_starts); lr 1e-3 is sb3-contrib's critic default.
     "trpo": {"n_steps": 512, "learning_rate": 1e-3, "normalize_obs": True, "hidden": (256, 256)},
     # SB3's linear lr schedule freezes the final policy; observation and
     # reward normalisation (the rescue; the -20 penalty against per-step

@@ -1,8 +1,8 @@
 """The sweep on two processes on this machine, as on two hosts.
 
-    python -m experiments.multihost_demo                       # tiny PPO sweep, 2 processes
-    python -m experiments.multihost_demo --compare             # ... and the same sweep in one process
-    python -m experiments.multihost_demo --out /tmp/mh -- --algos sac ppo --steps 3000
+    python -m experiments.tools.multihost_demo                       # tiny PPO sweep, 2 processes
+    python -m experiments.tools.multihost_demo --compare             # ... and the same sweep in one process
+    python -m experiments.tools.multihost_demo --out /tmp/mh -- --algos sac ppo --steps 3000
 
 Starts ``python -m experiments.sweep ... --coordinator localhost:PORT
 --num-processes 2 --process-id I`` twice. Each process calls
@@ -42,7 +42,7 @@ TINY = [
     "--eval-episodes", "2", "--set", "ppo.hidden=16,16", "--set", "ppo.n_steps=50",
     "--set", "ppo.batch_size=100", "--set", "ppo.n_epochs=2", "--no-progress",
 ]
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def free_port() -> int:
@@ -111,7 +111,7 @@ def compare(out_a, out_b, rtol=1e-4, atol=1e-6):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.multihost_demo", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m experiments.tools.multihost_demo", description=__doc__.split("\n\n")[0],
                                 epilog="arguments after -- go to experiments.sweep (default: a tiny PPO sweep)")
     p.add_argument("--out", default=os.path.join("results", "multihost-demo"), help="results folder")
     p.add_argument("--port", type=int, help="coordinator port (default: a free one)")

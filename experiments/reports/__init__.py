@@ -1,0 +1,1 @@
+"""Reports of sweep folders: tables, the paper's claims checked with numbers, figures."""
