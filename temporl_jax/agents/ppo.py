@@ -48,7 +48,9 @@ from flax import struct
 
 from temporl_jax.agents import common
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents.common import MLP, gaussian_log_prob, static_field
+from temporl_jax.agents import networks
+from temporl_jax.agents.common import gaussian_log_prob, static_field
+from temporl_jax.agents.networks import MLP
 
 
 @struct.dataclass
@@ -72,12 +74,12 @@ class Config(common.AgentConfig):
       normalize_reward  False     VecNormalize(norm_reward): reward / std(discounted return)
       encoder           "auto"    "mlp": the MLPs on the observation (flattened when it is
                                   not a vector); "conv": a small strided conv encoder
-                                  (``common.ConvEncoder``) in front of each MLP, for an image
+                                  (``networks.ConvEncoder``) in front of each MLP, for an image
                                   (H, W) such as the SHG-FROG trace; "auto": conv for 2-D and
                                   3-D observations, mlp otherwise (vector runs unchanged).
                                   With an image, normalize_obs keeps one mean / variance over
-                                  all pixels (``common.pooled_statistics``)
-      conv_channels     (16, 32)  output channels of the conv layers (``common.CONV_LAYERS``)
+                                  all pixels (``networks.pooled_statistics``)
+      conv_channels     (16, 32)  output channels of the conv layers (``networks.CONV_LAYERS``)
 
     Traced (``hparams()``, vmappable):
       learning_rate 3e-4 [learning_rate, constant]; anneal_lr False (True: SB3's linear
@@ -152,7 +154,7 @@ class Config(common.AgentConfig):
             intervals={"gamma": "(0, 1]", "gae_lambda": "[0, 1]"},
         )
         common.check_hidden(self.hidden)
-        common.check_encoder(self)
+        networks.check_encoder(self)
         if self.steps_per_iteration % self.batch_size:
             raise ValueError(
                 f"batch_size={self.batch_size} must divide the rollout size "
@@ -224,18 +226,18 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     # onto other bounds (Pendulum-v1's [-2, 2]); the laser MDPs' pass as they are
     env, eval_env = common.unit_action_env(env, env_params), common.unit_action_env(eval_env, env_params)
     _, act_dim = common.env_dims(env, env_params)
-    shape = common.obs_shape(env, env_params)
-    encoder = common.resolve_encoder(config.encoder, shape)
+    shape = networks.obs_shape(env, env_params)
+    encoder = networks.resolve_encoder(config.encoder, shape)
     num_envs, n_steps, rollout_size = config.num_envs, config.n_steps, config.steps_per_iteration
     if encoder == "mlp" and len(shape) == 1:  # the vector observation: today's networks, exactly
         actor = MLP(hidden=tuple(config.hidden), out=act_dim, activation="tanh", out_scale=0.01)
         critic = MLP(hidden=tuple(config.hidden), out=1, activation="tanh", out_scale=1.0)
         net_input = lambda x: x
     else:
-        actor, net_input = common.network(encoder, shape, config.conv_channels, config.hidden, act_dim,
-                                          "tanh", 0.01)
-        critic, _ = common.network(encoder, shape, config.conv_channels, config.hidden, 1, "tanh", 1.0)
-    rms_batch = lambda obs: common.rms_batch(obs, shape)
+        actor, net_input = networks.network(encoder, shape, config.conv_channels, config.hidden, act_dim,
+                                            "tanh", 0.01)
+        critic, _ = networks.network(encoder, shape, config.conv_channels, config.hidden, 1, "tanh", 1.0)
+    rms_batch = lambda obs: networks.rms_batch(obs, shape)
     env_reset, env_step = common.vector_env(env, env_params, num_envs)
 
     def make_optimizer(hp):

@@ -47,7 +47,7 @@ import optax
 from flax import struct
 
 from temporl_jax.agents import buffer as replay
-from temporl_jax.agents import common
+from temporl_jax.agents import common, networks
 from temporl_jax.agents.common import static_field
 
 _LOG2 = float(np.log(2.0))
@@ -86,7 +86,7 @@ class Config(common.AgentConfig):
                                   alpha = init_alpha fixed [ent_coef=float]
       encoder           "auto"    "mlp": the MLPs on the observation (flattened when it
                                   is not a vector); "conv": a small strided conv encoder
-                                  (``common.ConvEncoder``) for an image (H, W) such as the
+                                  (``networks.ConvEncoder``) for an image (H, W) such as the
                                   SHG-FROG trace, shared as in SAC-AE / DrQ: the twin
                                   critics' heads read its features and only the critic loss
                                   trains it; the actor reads the same features with their
@@ -94,7 +94,7 @@ class Config(common.AgentConfig):
                                   "auto": conv for 2-D and 3-D observations, mlp otherwise
                                   (vector runs unchanged). An image is stored in the replay
                                   buffer as float16 (half the memory; ~3 significant digits)
-      conv_channels     (16, 32)  output channels of the conv layers (``common.CONV_LAYERS``)
+      conv_channels     (16, 32)  output channels of the conv layers (``networks.CONV_LAYERS``)
       asymmetric_critic False     True: both critics (and their targets) also see the
                                   privileged laser parameters xi of the transition's episode
                                   (``temporl_jax.envs.privileged_xi``: B, compressor GDD,
@@ -187,7 +187,7 @@ class Config(common.AgentConfig):
         if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or not (g >= 1 or g == -1):
             raise ValueError(f"gradient_steps must be an int >= 1 or -1, got {g!r} ({type(g).__name__})")
         common.check_hidden(self.hidden)
-        common.check_encoder(self)
+        networks.check_encoder(self)
         if not self.log_std_min < self.log_std_max:
             raise ValueError(
                 f"log_std_min must be < log_std_max, got {self.log_std_min!r}, {self.log_std_max!r}"
@@ -272,7 +272,7 @@ def squashed_gaussian(mu, log_std, key):
 def _conv(config: Config, shape) -> tuple | None:
     """The conv channels of the networks for observations of ``shape``
     (None: the MLPs on the flattened observation)."""
-    return tuple(config.conv_channels) if common.resolve_encoder(config.encoder, shape) == "conv" else None
+    return tuple(config.conv_channels) if networks.resolve_encoder(config.encoder, shape) == "conv" else None
 
 
 def q_values(config: Config, critic_params, obs, action, xi=None, *, obs_shape=None):
@@ -285,10 +285,10 @@ def q_values(config: Config, critic_params, obs, action, xi=None, *, obs_shape=N
     conv = _conv(config, shape)
     net = QNetwork(tuple(config.hidden))
     if conv is not None:  # the shared encoder, then the twin heads
-        obs = common.ConvEncoder(conv, len(shape)).apply(critic_params["encoder"], obs.astype(jnp.float32))
+        obs = networks.ConvEncoder(conv, len(shape)).apply(critic_params["encoder"], obs.astype(jnp.float32))
         critic_params = critic_params["q"]
     else:
-        obs = common.flatten_obs(obs, shape)
+        obs = networks.flatten_obs(obs, shape)
     if xi is None:
         return jax.vmap(net.apply, in_axes=(0, None, None))(critic_params, obs, action)
     return jax.vmap(net.apply, in_axes=(0, None, None, None))(critic_params, obs, action, xi)
@@ -378,11 +378,11 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     if len(env.action_space(env_params).shape) != 1:
         raise ValueError("SAC expects a flat Box action space")
     _, act_dim = common.env_dims(env, env_params)
-    shape = common.obs_shape(env, env_params)
+    shape = networks.obs_shape(env, env_params)
     conv = _conv(config, shape)
     # what the networks read: a vector as it is, another shape flattened, an image
     # (conv) as it is; an image is stored in the replay buffer as float16
-    net_input = (lambda x: x) if conv is not None else (lambda x: common.flatten_obs(x, shape))
+    net_input = (lambda x: x) if conv is not None else (lambda x: networks.flatten_obs(x, shape))
     store_dtype = jnp.float16 if conv is not None else jnp.float32
     as_input = (lambda x: net_input(x.astype(jnp.float32))) if conv is not None else net_input
     asym = bool(config.asymmetric_critic)
@@ -402,7 +402,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     qnet = QNetwork(tuple(config.hidden))
     _q_twin = jax.vmap(qnet.apply)
     shared = conv is not None  # an image: one conv encoder, in the critic's params
-    encoder = common.ConvEncoder(conv, len(shape)) if shared else None
+    encoder = networks.ConvEncoder(conv, len(shape)) if shared else None
 
     def features(critic_params, x):
         """What the actor and the critics' heads read: the (vector) observation

@@ -46,7 +46,9 @@ from jax.flatten_util import ravel_pytree
 
 from temporl_jax.agents import common
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents.common import MLP, gaussian_log_prob, static_field
+from temporl_jax.agents import networks
+from temporl_jax.agents.common import gaussian_log_prob, static_field
+from temporl_jax.agents.networks import MLP
 
 # sb3-contrib's conjugate_gradient_solver stops once |r|^2 < 1e-10; here the
 # remaining iterations become no-ops instead (fixed trip count under vmap).
@@ -89,10 +91,10 @@ class Config(common.AgentConfig):
     treatments vmaps in one jit like any other hyperparameter.
     ``encoder`` ("auto") and ``conv_channels`` ((16, 32)): as PPO's: "mlp"
     is the MLPs on the (flattened) observation, "conv" a small strided conv
-    encoder (``common.ConvEncoder``) in front of actor and critic for an
+    encoder (``networks.ConvEncoder``) in front of actor and critic for an
     image observation (the SHG-FROG trace), "auto" conv for 2-D and 3-D
     observations; an image's ``normalize_obs`` statistics are pooled over
-    its pixels (``common.pooled_statistics``).
+    its pixels (``networks.pooled_statistics``).
     ``normalize_obs`` (False): SB3's ``VecNormalize(norm_obs=True)`` in front
     of both networks, running mean / variance in the train state (so in
     checkpoints), normalised values clipped to +-10. Centred inputs let a
@@ -155,7 +157,7 @@ class Config(common.AgentConfig):
                        "line_search_shrinking_factor": "(0, 1)"},
         )
         common.check_hidden(self.hidden)
-        common.check_encoder(self)
+        networks.check_encoder(self)
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"activation must be 'tanh' or 'relu', got {self.activation!r}")
         if self.steps_per_iteration % self.batch_size:
@@ -191,7 +193,7 @@ class GaussianActor(nn.Module):
     @nn.compact
     def __call__(self, obs):
         if self.conv_channels is not None:
-            obs = common.ConvEncoder(tuple(self.conv_channels), self.image_ndim)(obs)
+            obs = networks.ConvEncoder(tuple(self.conv_channels), self.image_ndim)(obs)
         mean = MLP(tuple(self.hidden), self.action_dim, self.activation, out_scale=0.01)(obs)
         log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
         return mean, jnp.broadcast_to(log_std, mean.shape)
@@ -321,21 +323,21 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     # any gymnax env with a Box action space: the policy acts in [-1, 1]^n, mapped
     # onto other bounds (Pendulum-v1's [-2, 2]); the laser MDPs' pass as they are
     env, eval_env = common.unit_action_env(env, env_params), common.unit_action_env(eval_env, env_params)
-    obs_shape = common.obs_shape(env, env_params)
+    obs_shape = networks.obs_shape(env, env_params)
     action_dim = env.action_space(env_params).shape[0]
-    encoder = common.resolve_encoder(config.encoder, obs_shape)
+    encoder = networks.resolve_encoder(config.encoder, obs_shape)
     if encoder == "conv":
         actor = GaussianActor(action_dim, tuple(config.hidden), config.activation, tuple(config.conv_channels),
                               len(obs_shape))
-        critic, _ = common.network("conv", obs_shape, config.conv_channels, config.hidden, 1, config.activation,
-                                   1.0)
+        critic, _ = networks.network("conv", obs_shape, config.conv_channels, config.hidden, 1,
+                                     config.activation, 1.0)
         net_input = lambda x: x
     else:  # a vector observation as it is (today's networks), anything else flattened
         actor = GaussianActor(action_dim, tuple(config.hidden), config.activation)
         critic = MLP(tuple(config.hidden), 1, config.activation, out_scale=1.0)
-        net_input = lambda x: common.flatten_obs(x, obs_shape)
+        net_input = lambda x: networks.flatten_obs(x, obs_shape)
     actor_apply = lambda params, obs: actor.apply(params, net_input(obs))
-    rms_batch = lambda obs: common.rms_batch(obs, obs_shape)
+    rms_batch = lambda obs: networks.rms_batch(obs, obs_shape)
     n_steps, rollout_size = config.n_steps, config.steps_per_iteration
     n_minibatches = rollout_size // config.batch_size
     env_reset, env_step = common.vector_env(env, env_params, config.num_envs)
