@@ -65,7 +65,10 @@ import optax
 from . import constants as K
 from .physics import LaserParams, PulseModel, denormalise, pulse_metrics
 
-__all__ = ["Optimum", "find_optimum", "timed_find_optimum", "laser_grid"]
+LASER_FIELDS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
+
+__all__ = ["Optimum", "find_optimum", "timed_find_optimum", "laser_grid", "XStar", "x_star_lookup",
+           "spectrum_fingerprint", "table_row", "LASER_FIELDS"]
 
 # The polish (3) and the L1 descent (4) start near their optimum: smaller steps.
 POLISH_LEARNING_RATE_FACTOR = 0.2
@@ -244,3 +247,185 @@ def laser_grid(b_integrals, compressor_gdds_ps2, base: LaserParams | None = None
         compressor_tod_ps3=jnp.full(b.shape, base.compressor_tod_ps3),
         compressor_fod_ps4=jnp.full(b.shape, base.compressor_fod_ps4),
     )
+
+
+# ------------------------------------------------------- x* with a table and a cache
+
+
+class XStar(NamedTuple):
+    """x* per laser setting (host numpy, float64 holding the search's float32
+    values), with the leading axes of the lasers asked for."""
+
+    x_star: np.ndarray
+    state: np.ndarray  # (..., 3) normalised knobs in [0, 1]^3
+    knobs_ps: np.ndarray  # (..., 3) GDD ps^2, TOD ps^3, FOD ps^4
+    fwhm_ps: np.ndarray
+    l1: np.ndarray  # L1 at the x* state (nan where the source does not hold it)
+    l1_min: np.ndarray  # L1* (nan where the source does not hold it)
+    source: np.ndarray  # str: "table", "cache" or "computed"
+
+
+def spectrum_fingerprint(model: PulseModel) -> str:
+    """What x* depends on in a PulseModel: its amplified spectrum and frequency
+    grid (16 hex digits of a SHA-1 of both as float32: x64 or not, the same)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for a in (model.amplitude, model.omega_ps):
+        h.update(np.ascontiguousarray(np.asarray(a, np.float32)).tobytes())
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=None)
+def _embedded_fingerprint() -> str:
+    from .physics import build_pulse_model
+    from .spectra import default_spectrum
+
+    return spectrum_fingerprint(build_pulse_model(default_spectrum()))
+
+
+def table_row(table: dict, laser: dict) -> dict | None:
+    """The row of an x* table (``experiments.optimum_table``'s summary.json
+    format: ``{"rows": [{"b_integral", "compressor_gdd_ps2", ..., "x_star",
+    "state", "fwhm_ps"}, ...]}``) for a laser given as a dict of
+    ``LASER_FIELDS``; None when the table does not hold it. B, TOD and FOD
+    match to 1e-6 relative, compressor GDD to 1e-4 ps^2 (float32 holds
+    -267.422 as -267.4219971; a row without TOD or FOD holds the nominal ones)."""
+    nominal = dict(zip(LASER_FIELDS[2:], K.COMPRESSOR_PS[1:]))
+    for r in table.get("rows", []):
+        if np.isclose(r["b_integral"], laser["b_integral"], rtol=1e-6, atol=0) \
+                and abs(r["compressor_gdd_ps2"] - laser["compressor_gdd_ps2"]) < 1e-4 \
+                and all(np.isclose(r.get(k, nominal[k]), laser[k], rtol=1e-6, atol=0) for k in LASER_FIELDS[2:]):
+            return r
+    return None
+
+
+def _table_fingerprint(table: dict) -> str | None:
+    """The spectrum a table was computed on: its ``spectrum_sha1`` where it
+    records one, the embedded spectrum's for a table of "embedded default",
+    else None (a table that cannot say which spectrum it holds is not used)."""
+    if table.get("spectrum_sha1"):
+        return str(table["spectrum_sha1"])
+    return _embedded_fingerprint() if table.get("spectrum") == "embedded default" else None
+
+
+def _read_cache(path: str) -> list:
+    """The entries of an x* cache file; ValueError naming the file when it is not one."""
+    import os
+
+    from .files import read_json
+
+    if not os.path.exists(path):
+        return []
+    try:
+        data = read_json(path)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"x* cache {path}: not readable JSON ({e}); delete it or give another cache path") from e
+    entries = data.get("entries") if isinstance(data, dict) else None
+    ok = isinstance(entries, list) and all(
+        isinstance(e, dict) and isinstance(e.get("key"), dict) and isinstance(e.get("result"), dict)
+        and isinstance(e["result"].get("x_star"), (int, float)) and len(e["result"].get("state") or []) == 3
+        for e in entries)
+    if not ok:
+        raise ValueError(f"x* cache {path}: expected {{'entries': [{{'key': {{...}}, 'result': {{'x_star', "
+                         f"'state', ...}}}}, ...]}}; delete it or give another cache path")
+    return entries
+
+
+def _cache_key(laser: dict, low, high, fingerprint: str, search: dict) -> dict:
+    key = {"laser": laser, "bounds_low_ps": low, "bounds_high_ps": high, "spectrum_sha1": fingerprint}
+    return dict(key, search=search) if search else key  # keys without "search": the default search
+
+
+def _flat_lasers(lasers) -> tuple[list[dict], tuple]:
+    leaves = [np.asarray(getattr(lasers, k), np.float64) for k in LASER_FIELDS]
+    batch = np.broadcast_shapes(*[v.shape for v in leaves])
+    flat = [np.broadcast_to(v, batch).reshape(-1) for v in leaves]
+    return [{k: float(v[i]) for k, v in zip(LASER_FIELDS, flat)} for i in range(flat[0].size)], batch
+
+
+def x_star_lookup(model: PulseModel, lasers: LaserParams | None = None, *, bounds_low_ps=K.BOUNDS_LOW_PS,
+                  bounds_high_ps=K.BOUNDS_HIGH_PS, table: dict | None = None, cache: str | None = None,
+                  search: dict | None = None, log=None) -> XStar:
+    """x*, its state and knobs, FWHM and L1 for every laser setting in ``lasers``.
+
+    Each setting comes from the first of: ``table`` (a dict in
+    ``experiments.optimum_table``'s summary.json format, read by the caller),
+    where it applies -- the table's spectrum is the model's (``spectrum_sha1``,
+    or "embedded default" and the model has the embedded spectrum's
+    fingerprint), the bounds are the defaults, ``search`` is the default and
+    the table has a row for the setting (``table_row``); ``cache`` (a JSON file
+    of earlier answers keyed by laser, bounds, spectrum fingerprint and
+    search); else ``find_optimum(model, missing, bounds..., **search)``, one call
+    for all the settings found nowhere, in the order given, whose answers are
+    added to ``cache`` (written atomically). ``lasers``: LaserParams with any
+    leading axes (default: the nominal laser). ``log(message)`` hears of each
+    computation. A cache file that is not one raises ValueError naming it."""
+    import time
+
+    from .files import write_json
+
+    search = dict(search or {})
+    unknown = set(search) - {"grid", "starts", "steps", "learning_rate", "l1_steps"}
+    if unknown:
+        raise TypeError(f"x_star_lookup: unknown search settings {sorted(unknown)}")
+    flat, batch = _flat_lasers(LaserParams() if lasers is None else lasers)
+    low = [float(v) for v in np.asarray(bounds_low_ps, np.float64).reshape(-1)]
+    high = [float(v) for v in np.asarray(bounds_high_ps, np.float64).reshape(-1)]
+    if len(low) != 3 or len(high) != 3:
+        raise ValueError(f"bounds must hold 3 knobs each, got {low} and {high}")
+    fingerprint = spectrum_fingerprint(model)
+    use_table = table is not None and not search and _table_fingerprint(table) == fingerprint \
+        and np.allclose(low, K.BOUNDS_LOW_PS, rtol=1e-6) and np.allclose(high, K.BOUNDS_HIGH_PS, rtol=1e-6)
+    entries = _read_cache(cache) if cache else []
+    known = {_key_text(e["key"]): e["result"] for e in entries}
+    found, missing = [None] * len(flat), []
+    for i, laser in enumerate(flat):
+        row = table_row(table, laser) if use_table else None
+        if row is not None:
+            found[i] = (row, "table")
+            continue
+        hit = known.get(_key_text(_cache_key(laser, low, high, fingerprint, search)))
+        if hit is not None:
+            found[i] = (hit, "cache")
+        else:
+            missing.append(i)
+    if missing:
+        todo = LaserParams(**{k: jnp.asarray([flat[i][k] for i in missing]) for k in LASER_FIELDS})
+        t0 = time.perf_counter()
+        opt = jax.device_get(find_optimum(model, todo, bounds_low_ps=jnp.asarray(low), bounds_high_ps=jnp.asarray(high),
+                                          **search))
+        wall = time.perf_counter() - t0
+        if log is not None:
+            log(f"x*: {len(missing)} laser setting(s) computed with find_optimum in {wall:.1f} s")
+        new = []
+        for j, i in enumerate(missing):
+            res = {"x_star": float(opt.x_star[j]), "state": [float(v) for v in opt.state[j]],
+                   "knobs_ps": [float(v) for v in opt.knobs_ps[j]], "fwhm_ps": float(opt.fwhm_ps[j]),
+                   "l1": float(opt.l1[j]), "l1_min": float(opt.l1_min[j]), "laser": flat[i],
+                   "spectrum": fingerprint, "wall_s": wall / len(missing)}
+            found[i] = (res, "computed")
+            new.append({"key": _cache_key(flat[i], low, high, fingerprint, search), "result": res})
+        if cache:
+            write_json(cache, {"entries": entries + new})
+    return _assemble(found, batch, low, high)
+
+
+def _key_text(key: dict) -> str:
+    import json
+
+    return json.dumps(key, sort_keys=True)
+
+
+def _assemble(found, batch, low, high) -> XStar:
+    def col(name, width=None):
+        nan = [np.nan] * width if width else np.nan
+        v = np.asarray([r.get(name, nan) if r.get(name) is not None else nan for r, _ in found], np.float64)
+        return v.reshape(batch + ((width,) if width else ()))
+
+    state = col("state", 3)
+    knobs = np.asarray([r["knobs_ps"] if r.get("knobs_ps") is not None
+                        else np.asarray(low) + np.asarray(r["state"]) * (np.asarray(high) - np.asarray(low))
+                        for r, _ in found], np.float64).reshape(batch + (3,))
+    return XStar(x_star=col("x_star"), state=state, knobs_ps=knobs, fwhm_ps=col("fwhm_ps"), l1=col("l1"),
+                 l1_min=col("l1_min"), source=np.asarray([s for _, s in found], dtype=object).reshape(batch))

@@ -95,8 +95,6 @@ def test_cli_json_schema(capsys, tmp_path):
 
 def test_committed_table_is_reproduced(model):
     """results/optimum/summary.json: recompute two cells with the default search."""
-    from experiments.studies.optimum_table import lookup
-
     summary = json.loads((ROOT / "results" / "optimum" / "summary.json").read_text())
     assert len(summary["rows"]) == 30
     cells = [(2.0, -267.422), (3.5, -247.0)]
@@ -104,7 +102,8 @@ def test_committed_table_is_reproduced(model):
                            compressor_gdd_ps2=jnp.asarray([g for _, g in cells]))
     opt = O.find_optimum(model, lasers)
     for i, (b, g) in enumerate(cells):
-        assert abs(float(opt.x_star[i]) - lookup(summary, b, g)["x_star"]) < 1e-3
+        row = O.table_row(summary, dict(zip(O.LASER_FIELDS, (b, g, *K.COMPRESSOR_PS[1:]))))
+        assert abs(float(opt.x_star[i]) - row["x_star"]) < 1e-3
 
 
 def test_timed_search_equals_the_plain_call(model):
@@ -117,25 +116,107 @@ def test_timed_search_equals_the_plain_call(model):
         O.timed_find_optimum(model, lasers, gird=7)
 
 
-def test_env_x_star_reads_the_table_or_computes_once(tmp_path, monkeypatch):
-    """x* of an environment: the committed table's cell for the default MDP-2;
-    elsewhere find_optimum once, then the cache; None without a laser."""
-    from experiments.studies.optimum_table import env_x_star, lookup
+# ------------------------------------------------------------------ x_star_lookup
 
-    summary = json.loads((ROOT / "results" / "optimum" / "summary.json").read_text())
-    got = env_x_star("TempoRL-MDP2", {"reward_coefficients": [1.0, 1.0]})
-    assert got["x_star"] == lookup(summary, 2.0, -267.422)["x_star"]
-    assert got["source"] == "results/optimum/summary.json"
-    calls = []
 
+COMMITTED = ROOT / "results" / "optimum" / "summary.json"
+
+
+def _fake_optimum(calls):
+    """find_optimum's stand-in: x* = 0.5 + B / 10, recording every batch it is given."""
     def fake(model, laser, **kw):
-        calls.append(float(laser.b_integral))
-        return O.Optimum(*(jnp.asarray(v) for v in (0.9, [0.5] * 3, [0.0] * 3, 1.5, 3.0, 3.0, [0.5] * 3)))
+        b = np.asarray(laser.b_integral, np.float64)
+        calls.append((b.tolist(), kw))
+        n = b.shape[0]
+        v = lambda x, w=None: jnp.asarray(np.full((n,) + ((w,) if w else ()), x, np.float32))
+        return O.Optimum(jnp.asarray(0.5 + b / 10, jnp.float32), v(0.5, 3), v(1.0, 3), v(1.5), v(3.0), v(2.9),
+                         v(0.4, 3))
+    return fake
 
-    monkeypatch.setattr(O, "find_optimum", fake)
-    cache = tmp_path / "x_star.json"
-    for _ in range(2):  # off the table's grid: computed the first time, read from the cache the second
-        got = env_x_star("TempoRL-MDP2", {"b_integral": 1.25}, cache=str(cache), log=lambda m: None)
-        assert got["x_star"] == pytest.approx(0.9) and got["laser"]["b_integral"] == 1.25
-    assert calls == [1.25] and got["source"] == str(cache)
-    assert env_x_star("PointProbe")["x_star"] is None
+
+def test_lookup_reads_the_table_then_the_cache_then_computes(model, tmp_path, monkeypatch):
+    summary = json.loads(COMMITTED.read_text())
+    calls = []
+    monkeypatch.setattr(O, "find_optimum", _fake_optimum(calls))
+    cache = str(tmp_path / "sub" / "x_star.json")
+    lasers = P.LaserParams(b_integral=jnp.asarray([[2.0, 1.25], [3.5, 1.75]]),
+                           compressor_gdd_ps2=jnp.asarray([[-267.422, -267.422], [-247.0, -250.0]]))
+    got = O.x_star_lookup(model, lasers, table=summary, cache=cache, log=lambda m: None)
+    assert got.x_star.shape == (2, 2) and got.state.shape == (2, 2, 3) and got.source.shape == (2, 2)
+    assert got.source.tolist() == [["table", "computed"], ["table", "computed"]]
+    row = O.table_row(summary, dict(zip(O.LASER_FIELDS, (3.5, -247.0, *K.COMPRESSOR_PS[1:]))))
+    assert got.x_star[1, 0] == row["x_star"] and got.state[1, 0].tolist() == row["state"]
+    assert got.fwhm_ps[1, 0] == row["fwhm_ps"] and got.knobs_ps[1, 0].tolist() == row["knobs_ps"]
+    assert [c[0] for c in calls] == [[1.25, 1.75]]  # one call for the two missing settings, in order
+    np.testing.assert_allclose(got.x_star[:, 1], [0.625, 0.675], rtol=1e-6)
+    again = O.x_star_lookup(model, lasers, table=summary, cache=cache)
+    assert len(calls) == 1 and again.source.tolist() == [["table", "cache"], ["table", "cache"]]
+    for a, b in zip(got[:-1], again[:-1]):
+        np.testing.assert_array_equal(a, b)
+    # other bounds, search or spectrum: neither the table nor the cache applies
+    O.x_star_lookup(model, P.LaserParams(), table=summary, cache=cache, search=dict(grid=7))
+    assert calls[-1] == ([2.0], {"bounds_low_ps": calls[-1][1]["bounds_low_ps"],
+                                 "bounds_high_ps": calls[-1][1]["bounds_high_ps"], "grid": 7})
+    other = model.replace(amplitude=model.amplitude * 1.01)
+    assert O.x_star_lookup(other, P.LaserParams(), table=summary).source.tolist() == "computed"
+    low = np.asarray(K.BOUNDS_LOW_PS) * 1.01
+    assert O.x_star_lookup(model, P.LaserParams(), table=summary, bounds_low_ps=low).source == "computed"
+    assert len(calls) == 4
+
+
+def test_lookup_refuses_a_bad_cache_file(model, tmp_path):
+    bad = tmp_path / "x_star.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match=f"x\\* cache {bad}: not readable JSON"):
+        O.x_star_lookup(model, cache=str(bad))
+    bad.write_text(json.dumps({"entries": [{"key": {}, "result": {"x_star": "high"}}]}))
+    with pytest.raises(ValueError, match=f"x\\* cache {bad}: expected"):
+        O.x_star_lookup(model, cache=str(bad))
+    with pytest.raises(TypeError, match="unknown search settings"):
+        O.x_star_lookup(model, search={"gird": 7})
+
+
+# Parity with the three copies in experiments/ (issue 25): the same numbers on
+# the same inputs. Delete these with the copies once the studies call x_star_lookup.
+
+
+def test_lookup_equals_env_x_star_and_the_baselines_optimum(tmp_path):
+    import temporl_jax
+    from experiments.studies.baselines import optimum
+    from experiments.studies.optimum_table import env_x_star
+
+    _, params = temporl_jax.make("TempoRL-MDP2")
+    table = json.loads(COMMITTED.read_text())
+    env = env_x_star("TempoRL-MDP2", table=str(COMMITTED), log=lambda m: None)
+    lib = O.x_star_lookup(params.model, params.laser, table=table)
+    assert lib.source == "table" and float(lib.x_star) == env["x_star"] and lib.state.tolist() == env["state"]
+    assert float(lib.fwhm_ps) == env["fwhm_ps"]
+    kw = {"b_integral": 1.25}  # off the table: both compute it with the default search
+    _, params = temporl_jax.make("TempoRL-MDP2", **kw)
+    env = env_x_star("TempoRL-MDP2", kw, table=str(COMMITTED), log=lambda m: None)
+    base = optimum(str(tmp_path), params.model, params, "embedded default", lambda m: None)
+    lib = O.x_star_lookup(params.model, params.laser, table=table, cache=str(tmp_path / "c.json"))
+    assert lib.source == "computed"
+    assert float(lib.x_star) == env["x_star"] == base["x_star"]
+    assert lib.state.tolist() == env["state"] == base["state"] and lib.knobs_ps.tolist() == base["knobs_ps"]
+    assert float(lib.fwhm_ps) == env["fwhm_ps"] == base["fwhm_ps"] and float(lib.l1) == base["l1"]
+
+
+def test_lookup_equals_robust_optimum_on_grid(model, tmp_path):
+    from experiments.studies.robust import optimum_on_grid
+
+    b, g = [1.0, 3.5], [-287.0, -267.422, -247.0]
+    committed = optimum_on_grid(b, g, committed=str(COMMITTED), log=lambda m: None)
+    lib = O.x_star_lookup(model, O.laser_grid(b, g), table=json.loads(COMMITTED.read_text()))
+    assert set(lib.source.ravel()) == {"table"}
+    search = dict(grid=5, starts=2, steps=20)
+    computed = optimum_on_grid(b, g, committed=None, cache=str(tmp_path / "grid.json"), search=search,
+                               log=lambda m: None)
+    fresh = O.x_star_lookup(model, O.laser_grid(b, g), search=search)
+    assert set(fresh.source.ravel()) == {"computed"}
+    for summary, got in ((committed, lib), (computed, fresh)):
+        for i, bb in enumerate(b):
+            for j, gg in enumerate(g):
+                row = O.table_row(summary, dict(zip(O.LASER_FIELDS, (bb, gg, *K.COMPRESSOR_PS[1:]))))
+                assert got.x_star[i, j] == row["x_star"] and got.state[i, j].tolist() == row["state"]
+                assert got.fwhm_ps[i, j] == row["fwhm_ps"] and got.l1_min[i, j] == row["l1_min"]
