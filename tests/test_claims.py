@@ -8,7 +8,7 @@ from experiments.reports.report import _steps_to
 
 def _row(algo, gamma, mdp=1, **metrics):
     return {"algo": algo, "gamma": gamma, "mdp": mdp, "c1": 1.0, "c2": 1.0, "group": f"{algo}_{gamma}",
-            "group_runs": 5, "steps": 700_416, "wall_s": 1000.0,
+            "group_runs": 5, "steps": 700_416, "wall_s": 1000.0, "machine": {"cpu_count": 2, "backend": "cpu"},
             **{k if k.endswith("_iqr") else f"{k}_median": v for k, v in metrics.items()}}
 
 
@@ -119,6 +119,5 @@ def test_wall_time_one_line_per_machine():
     assert len(lines) == 2
     assert "1 groups, 5 runs" in lines[0] and "(2-CPU cpu machine)" in lines[0] and "200-200 s" in lines[0]
     assert "2 groups, 10 runs" in lines[1] and "(NVIDIA H100 80GB HBM3)" in lines[1] and "10-20 s" in lines[1]
-    assert claims.machine_label({**gpu, "local_devices": 4}, cfg) == "4 x NVIDIA H100 80GB HBM3"
-    # a group's own CPU machine wins over the folder's
-    assert claims.machine_label({"backend": "cpu", "cpu_count": 16}, cfg) == "16-CPU cpu machine"
+    assert claims.machine_label({**gpu, "local_devices": 4}) == "4 x NVIDIA H100 80GB HBM3"
+    assert claims.machine_label({"backend": "cpu", "cpu_count": 16}) == "16-CPU cpu machine"

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from temporl_jax import files
-from temporl_jax.files import FolderLock, FolderLocked, diverged_at, metrics_csv, read_csv, write_atomic
+from temporl_jax.files import write_atomic
+from experiments.engine import folder
+from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, read_csv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -78,7 +80,7 @@ def test_lock_holds_pid_and_host_and_refuses_a_second_holder(tmp_path):
 
 
 def test_lock_held_by_another_live_process(tmp_path):
-    code = ("import sys, time; from temporl_jax.files import FolderLock; FolderLock(sys.argv[1]).acquire(); "
+    code = ("import sys, time; from experiments.engine.folder import FolderLock; FolderLock(sys.argv[1]).acquire(); "
             "print('locked', flush=True); time.sleep(60)")
     p = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
     try:
@@ -98,7 +100,7 @@ def test_stale_locks_are_detected(tmp_path):
     host = socket.gethostname()
     # pid reused by another process (this one): another start time
     path.write_text(json.dumps({"pid": os.getpid(), "host": host, "pid_start": -5, "since": "x", "command": "c"}))
-    if files._process_start(os.getpid()) is not None:
+    if folder._process_start(os.getpid()) is not None:
         assert "no longer runs" in FolderLock(str(tmp_path)).acquire()
         path.unlink()
     for junk in ({"pid": 0, "host": host}, {"pid": "12", "host": host}):

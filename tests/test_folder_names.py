@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from experiments.engine import merge
+from experiments.engine import folder, merge
 from temporl_jax.files import inside, plain_name
 
 HOSTILE = ["..", ".", "", "../victim", "../../../../victim", "/abs/victim", "a/b", "a\\b", "x\0y", ".hidden",
@@ -24,12 +24,12 @@ def _folder(path, names, done=()):
     os.makedirs(path, exist_ok=True)
     groups = [{"name": n, "algo": "sac"} for n in names]
     with open(os.path.join(path, "config.json"), "w") as f:
-        json.dump({"groups": groups}, f)
+        json.dump({"groups": groups, "format_version": folder.FORMAT_VERSION}, f)
     for n in done:  # a finished group, written where its name leads (the attacker's layout)
         g = os.path.join(path, "groups", n)
         os.makedirs(g, exist_ok=True)
         with open(os.path.join(g, "done.json"), "w") as f:
-            json.dump({"rows": []}, f)
+            json.dump({"rows": [], "format_version": folder.FORMAT_VERSION}, f)
 
 
 def test_traversing_group_name_is_refused_and_nothing_outside_changes(tmp_path):

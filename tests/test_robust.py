@@ -204,24 +204,29 @@ def test_evaluations_are_kept_for_later_reports(setting, tmp_path):
 def test_training_wall_time_comes_from_the_group_and_reaches_the_report(setting, tmp_path):
     group = tmp_path / "groups" / "sac_mdp2_c1-1_nominal-knobs"
     (group / "ckpt").mkdir(parents=True)
-    assert robust.training_wall_s(str(group / "ckpt")) is None  # unfinished: no done.json yet
-    (group / "done.json").write_text(json.dumps({"wall_s": 1234.5}))
-    assert robust.training_wall_s(str(group / "ckpt") + "/") == 1234.5
-    assert robust.training_curves(str(group / "ckpt"), 0.7, [0, 1]) is None  # no run CSVs
+    from experiments.engine import folder
+
+    assert folder.training_of(str(group / "ckpt"), 0.7, [0, 1]) == (None, None)  # unfinished: no done.json yet
+    (group / "done.json").write_text(json.dumps({"wall_s": 1234.5, "format_version": folder.FORMAT_VERSION}))
+    assert folder.training_of(str(group / "ckpt") + "/", 0.7, [0, 1]) == (1234.5, None)  # no run CSVs
     (group / "runs").mkdir()
     for seed, xs in ((0, (0.1, 0.5, 0.8)), (1, (0.2, 0.4, 0.6))):
         rows = "".join(f"{i + 1},{10 * (i + 1)},{x},{2.0 - x}\n" for i, x in enumerate(xs))
         (group / "runs" / f"gamma0.7_seed{seed}.csv").write_text("chunk,env_steps,x_T,fwhm_T\n" + rows)
-    curves = robust.training_curves(str(group / "ckpt"), 0.7, [0, 1])
-    assert curves["env_steps"] == [10, 20, 30] and curves["x_T"] == [[0.1, 0.5, 0.8], [0.2, 0.4, 0.6]]
+    wall, curves = folder.training_of(str(group / "ckpt"), 0.7, [0, 1])
+    assert wall == 1234.5 and curves["env_steps"] == [10, 20, 30] and curves["x_T"] == [[0.1, 0.5, 0.8], [0.2, 0.4, 0.6]]
     np.testing.assert_allclose(curves["fwhm_T"][1], [1.8, 1.6, 1.4])
-    assert robust.training_curves(str(group / "ckpt"), 0.7, [0, 2]) is None  # a seed without its CSV
+    assert folder.training_of(str(group / "ckpt"), 0.7, [0, 2])[1] is None  # a seed without its CSV
+    (group / "done.json").write_text(json.dumps({"wall_s": 1234.5}))  # an older folder: refused, named
+    with pytest.raises(folder.FormatError, match=r"done.json: format_version None, this code reads"):
+        folder.training_of(str(group / "ckpt"), 0.7, [0, 1])
     result = {"policy": "oracle", "group": "oracle", "gamma": 0.7, "ckpt": str(group / "ckpt"), "algo": "oracle",
               "env_id": "TempoRL-MDP2", "env_kwargs": {}, "obs": "knobs", "train_xi": "nominal",
               "seed_list": [0, 1], "steps": 0, "complete": True, "spectrum": {}, "wall_s": 0.0,
+              "train_wall_s": wall, "training": curves,
               "metrics": {k: np.asarray(v) for k, v in setting["metrics"].items()}}
     grid = {"b_integral": list(B), "compressor_gdd_ps2": list(GDD), "episodes": EPISODES, "seed": 0}
-    robust.store_result(str(tmp_path / "out"), result, grid)  # kept without a training time
+    robust.store_result(str(tmp_path / "out"), result, grid)
     (back,) = robust.stored_results(str(tmp_path / "out"), grid)
     assert back["train_wall_s"] == 1234.5 and back["training"] == curves
     robust.write_results(str(tmp_path / "out"), [back], setting["optimum"], B, GDD, episodes=EPISODES,

@@ -29,7 +29,8 @@ import os
 
 import numpy as np
 
-from temporl_jax.files import metrics_csv, run_csv_name, write_atomic
+from temporl_jax.files import write_atomic
+from experiments.engine.folder import metrics_csv, run_csv_name
 
 BACKENDS = ("csv", "tensorboard", "wandb")
 _MODULES = {"tensorboard": "tensorboardX", "wandb": "wandb"}

@@ -28,21 +28,19 @@ import os
 import shutil
 from types import SimpleNamespace
 
-from experiments.engine import summary
-from temporl_jax.files import FolderLock, inside, plain_name, read_json, remove_temporaries
+from experiments.engine import folder, summary
+from experiments.engine.folder import FolderLock
+from temporl_jax.files import remove_temporaries
 
 
-def _group_entries(folder: str) -> dict:
-    """{name: entry} of a sweep folder's config.json; every name checked to be a
-    plain name (it becomes a path: a name such as ``../../x`` would lead a copy
-    or a delete outside the folder)."""
-    path = os.path.join(folder, "config.json")
-    if not os.path.exists(path):
-        raise ValueError(f"{folder} has no config.json: not a sweep folder")
-    groups = read_json(path).get("groups")
-    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
-        raise ValueError(f"{path}: 'groups' must be a list of group entries")
-    return {plain_name(g.get("name"), f"{path}: group name"): g for g in groups}
+def _group_entries(out: str) -> dict:
+    """{name: entry} of a sweep folder's config.json (``folder.read_config``
+    checks every name: it becomes a path, and ``../../x`` would lead a copy or
+    a delete outside the folder)."""
+    try:
+        return {g["name"]: g for g in folder.read_config(out)["groups"]}
+    except FileNotFoundError as e:
+        raise ValueError(str(e)) from None
 
 
 def _copy_group(src: str, dst: str, with_checkpoints: bool):
@@ -50,7 +48,7 @@ def _copy_group(src: str, dst: str, with_checkpoints: bool):
     (done.json, which marks a group finished, is only ever in a complete copy)."""
     tmp = dst + ".tmp-merge"
     shutil.rmtree(tmp, ignore_errors=True)
-    ignore = None if with_checkpoints else shutil.ignore_patterns("ckpt")
+    ignore = None if with_checkpoints else shutil.ignore_patterns(folder.CKPT)
     shutil.copytree(src, tmp, ignore=ignore)
     if os.path.exists(dst):  # an unfinished group of the destination's own: replaced by the finished one
         shutil.rmtree(dst)
@@ -64,15 +62,15 @@ def merge(sources: list[str], into: str, *, with_checkpoints: bool = False, log=
     lock.acquire()
     try:
         remove_temporaries(into)
-        groups_dir = os.path.join(into, "groups")
+        groups_dir = os.path.join(into, folder.GROUPS)
         for name in os.listdir(groups_dir) if os.path.isdir(groups_dir) else ():
             if name.endswith(".tmp-merge"):  # of a merge interrupted mid-copy
                 shutil.rmtree(os.path.join(groups_dir, name))
         for src in sources:
             have = _group_entries(src)
             for name, entry in have.items():
-                gsrc = inside(src, "groups", name, what=f"{src}: group")
-                if not os.path.exists(os.path.join(gsrc, "done.json")):
+                gsrc = folder.group_dir(src, name)
+                if not folder.is_finished(src, name):
                     continue
                 if name not in want:
                     raise ValueError(f"{src}: group {name} is not a group of {into} (its groups: {sorted(want)})")
@@ -80,16 +78,15 @@ def merge(sources: list[str], into: str, *, with_checkpoints: bool = False, log=
                     diff = sorted(k for k in set(entry) | set(want[name]) if entry.get(k) != want[name].get(k))
                     raise ValueError(f"{src}: group {name} was trained with other settings than {into}'s "
                                      f"(differing in {diff}); not merged")
-                gdst = inside(into, "groups", name, what=f"{into}: group")
-                if os.path.exists(os.path.join(gdst, "done.json")):
+                gdst = folder.group_dir(into, name)
+                if folder.is_finished(into, name):
                     log(f"[merge] {name}: finished in {into} already, kept")
                     continue
                 os.makedirs(os.path.dirname(gdst), exist_ok=True)
                 _copy_group(gsrc, gdst, with_checkpoints)
                 log(f"[merge] {name}: from {src}")
         groups = [SimpleNamespace(name=n) for n in want]  # config order, as the sweep writes it
-        results = {n: read_json(os.path.join(inside(into, "groups", n), "done.json")) for n in want
-                   if os.path.exists(os.path.join(inside(into, "groups", n), "done.json"))}
+        results = {n: folder.read_done(folder.group_dir(into, n)) for n in want if folder.is_finished(into, n)}
         rows = summary.write_summary(into, groups, results)
         log(f"[merge] {os.path.join(into, 'summary.json')}: {len(rows)} rows from {len(results)} of {len(want)} groups")
         return rows

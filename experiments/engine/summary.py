@@ -9,7 +9,7 @@ from in ``x_star_source``) with ``x_T_over_x_star_median`` / ``_iqr``, the
 final x_T as a fraction of it (``experiments.optimum_table.env_x_star``: the
 committed results/optimum table where it has the laser, else computed once
 and kept in ``<out>/x_star.json``). A run
-whose metrics became NaN or infinite (``files.diverged_at``) is counted in
+whose metrics became NaN or infinite (``folder.diverged_at``) is counted in
 ``seeds_diverged`` (seed and chunk) and left out of the medians, which are
 over the ``seeds_finite`` others; ``seeds`` counts them all.
 """
@@ -20,8 +20,9 @@ import os
 
 import numpy as np
 
-from experiments.engine import paper
-from temporl_jax.files import diverged_at, inside, fmt_number, read_csv, run_csv_name, write_json
+from experiments.engine import folder, paper
+from experiments.engine.folder import read_csv, run_csv_name
+from temporl_jax.files import fmt_number, write_json
 
 SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
 
@@ -33,23 +34,6 @@ def median_iqr(values):
         return None, None
     q25, q50, q75 = np.percentile(v, [25, 50, 75])
     return float(q50), float(q75 - q25)
-
-
-def group_diverged(result: dict, gdir: str) -> list:
-    """done.json's ``diverged_at`` (chunk or None per run); done.json files
-    written before it existed: from the run CSVs (without them, a run whose
-    final metrics are not finite counts as diverged in its last chunk)."""
-    if "diverged_at" in result:
-        return list(result["diverged_at"])
-    out = []
-    for i, (g, s) in enumerate(result["rows"]):
-        path = os.path.join(gdir, "runs", run_csv_name(g, s))
-        if os.path.exists(path):
-            out.append(diverged_at({k: v[None] for k, v in read_csv(path).items()})[0])
-        else:
-            final = np.asarray([v[i] for v in result["final"].values()], np.float64)
-            out.append(None if np.all(np.isfinite(final)) else int(result.get("chunks", 0)))
-    return out
 
 
 def group_x_star(result: dict, gdir: str, log=print) -> dict:
@@ -69,7 +53,7 @@ def group_x_star(result: dict, gdir: str, log=print) -> dict:
 def summarize_group(result: dict, gdir: str) -> list[dict]:
     """One summary row per gamma of a finished group (its done.json)."""
     rows = result["rows"]
-    diverged = group_diverged(result, gdir)
+    diverged = list(result["diverged_at"])
     optimum = group_x_star(result, gdir)
     out = []
     for gamma in sorted({g for g, _ in rows}):
@@ -85,7 +69,7 @@ def summarize_group(result: dict, gdir: str) -> list[dict]:
             "group": result["name"], "group_runs": len(rows),
             # the group's figures: all its gammas and seeds train together in one jit
             "env_steps_per_s": len(rows) * result["env_steps"] / max(result["wall_s"], 1e-9),
-            **({"machine": result["machine"]} if "machine" in result else {}),  # groups since 2026-12-17
+            "machine": result["machine"],
         }
         for m in sorted(result["final"]):
             if m in SUMMARY_METRICS or m.startswith("ood_"):
@@ -114,8 +98,8 @@ def write_summary(out: str, groups: list, results: dict) -> list[dict]:
     rows = []
     for g in groups:
         if g.name in results:
-            rows.extend(summarize_group(results[g.name], inside(out, "groups", g.name)))
-    write_json(os.path.join(out, "summary.json"), rows)
+            rows.extend(summarize_group(results[g.name], folder.group_dir(out, g.name)))
+    write_json(os.path.join(out, folder.SUMMARY), rows)
     return rows
 
 

@@ -46,28 +46,19 @@ from typing import Sequence
 import numpy as np
 
 import temporl_jax
-from experiments.engine import live_log, multiprocess, summary
+from experiments.engine import folder, live_log, multiprocess, summary
 from experiments.engine.groups import Group, describe, group_name, make_groups  # noqa: F401 (group_name: the sweep's API)
 from experiments.engine.presets import (ALGOS, MDP_IDS, PRESETS, Spec, default_out, parse_pair, parse_seeds, resolve,
                                  text_overrides)
-from temporl_jax.files import (FolderLock, FolderLocked, diverged_at, json_default, metrics_csv,
-                               read_json, remove_temporaries, run_csv_name, write_atomic, write_json)
+from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
+from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, run_csv_name
 
 __all__ = ["Group", "Spec", "make_groups", "resolve", "run_sweep", "train_group", "main"]
 
-FORMAT_VERSION = 1
 EXIT_DIVERGED = 3  # the sweep's exit status when a run diverged
 
 
 # --- Training one group ---
-
-
-def _latest_checkpoint(ckpt_dir: str) -> int:
-    """Chunks done in an orbax directory (finished step folders are plain integers)."""
-    if not os.path.isdir(ckpt_dir):
-        return 0
-    steps = [int(d) for d in os.listdir(ckpt_dir) if d.isdigit()]
-    return max(steps, default=0)
 
 
 def _largest_divisor_at_most(n: int, k: int) -> int:
@@ -78,7 +69,7 @@ def _batch_layout(group: Group, gdir: str, n_shards: int, is_main: bool, multi) 
     """The (gamma, seed) of every batch row, padded to a multiple of the
     number of shards; fixed at the group's first run (group.json) so that a
     resume with another device count keeps the checkpoint's batch."""
-    path = os.path.join(gdir, "group.json")
+    path = os.path.join(gdir, folder.LAYOUT)
     rows = [list(r) for r in group.rows]
     if multi is not None:
         # Every process looks for group.json before process 0 may write it;
@@ -133,7 +124,7 @@ def _group_result(group: Group, layout: dict, res, metrics: dict, wall: float, n
         # where this group trained: a folder's groups may come from different machines (a GPU's
         # beside the CPU's), and its wall time means nothing without it
         "machine": _machine_info(),
-        "checkpoint": "ckpt",
+        "checkpoint": folder.CKPT,
         "final": {k: metrics[k][: len(layout["rows"]), -1].tolist() for k in sorted(metrics)},
         "diverged_at": diverged_at(metrics)[: len(layout["rows"])],  # chunk of the first non-finite metric
         "notes": group.notes,
@@ -183,7 +174,7 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
     try:
         res = runner.run(
             group.algo, group.config, (group.env_id, group.env_kwargs), keys, hparams=hp, progress=progress,
-            checkpoint_dir=os.path.join(gdir, "ckpt"), checkpoint_every=checkpoint_every, processes=multi,
+            checkpoint_dir=os.path.join(gdir, folder.CKPT), checkpoint_every=checkpoint_every, processes=multi,
             on_chunk=on_chunk,
         )
     finally:
@@ -197,8 +188,8 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
     result = _group_result(group, layout, res, metrics, wall, n_dev, n_proc)
     if is_main:
         for i, (g, s) in enumerate(layout["rows"]):
-            write_atomic(os.path.join(gdir, "runs", run_csv_name(g, s)), metrics_csv(metrics, i))
-        write_json(os.path.join(gdir, "done.json"), result)  # last: marks the group finished
+            write_atomic(os.path.join(gdir, folder.RUNS, run_csv_name(g, s)), metrics_csv(metrics, i))
+        folder.write_done(gdir, result)
     if multi is not None:
         multi.sync(f"done {group.name}")
     return result
@@ -259,10 +250,9 @@ def _sweep_differences(old: dict, new: dict) -> list[str]:
 
 
 def _check_or_write_config(spec: Spec, groups: list[Group], out: str, is_main: bool):
-    path = os.path.join(out, "config.json")
     resolved = _resolved(spec, groups)
-    if os.path.exists(path):
-        old = read_json(path)
+    if os.path.exists(os.path.join(out, folder.CONFIG)):
+        old = folder.read_config(out)
         diff = _sweep_differences(old, resolved)
         if diff:
             raise ValueError(
@@ -270,15 +260,15 @@ def _check_or_write_config(spec: Spec, groups: list[Group], out: str, is_main: b
                 f"differing in {diff}); use another --out or delete the folder"
             )
         return old
-    data = dict(resolved, format_version=FORMAT_VERSION, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
+    data = dict(resolved, format_version=folder.FORMAT_VERSION, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
                 environment=_environment_info())
     if is_main:
-        write_json(path, data)
+        folder.write_config(out, data)
     return data
 
 
 def _finished(groups: list[Group], out: str, multi) -> dict:
-    done = {g.name: os.path.exists(os.path.join(out, "groups", g.name, "done.json")) for g in groups}
+    done = {g.name: folder.is_finished(out, g.name) for g in groups}
     if multi is not None:  # process 0's view of the folder decides (no shared FS needed to agree)
         flags = multi.broadcast(np.asarray([done[g.name] for g in groups], np.int32))
         done = {g.name: bool(f) for g, f in zip(groups, flags)}
@@ -302,10 +292,10 @@ def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log,
     results = {}
     try:
         for g in groups:
-            gdir = os.path.join(out, "groups", g.name)
+            gdir = folder.group_dir(out, g.name)
             if done[g.name]:
                 if is_main:
-                    results[g.name] = read_json(os.path.join(gdir, "done.json"))
+                    results[g.name] = folder.read_done(gdir)
                     log(f"[sweep] {g.name}: finished earlier, skipped")
                 continue
             if only is not None and g.name not in only:
@@ -313,7 +303,7 @@ def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log,
                     log(f"[sweep] {g.name}: not in --only, left for another run")
                 continue
             if is_main:
-                start = _latest_checkpoint(os.path.join(gdir, "ckpt"))
+                start = folder.latest_checkpoint(os.path.join(gdir, folder.CKPT))
                 what = f"resuming from chunk {start}" if start else "training"
                 log(f"[sweep] {g.name}: {what} ({len(g.rows)} runs x {g.budget:,} steps)")
             results[g.name] = train_group(g, gdir, devices=local, progress=progress and is_main,

@@ -135,15 +135,14 @@ def quasi_tl_lines(test_time: dict) -> list[str]:
                    "agent's checkpoint is needed once)"]
 
 
-def machine_label(machine: dict | None, cfg: dict) -> str:
-    """Where a group trained: its done.json's ``machine`` (groups since 2026-12-17), else the
-    machine that created the folder (config.json's ``environment``), where every earlier group ran."""
+def machine_label(machine: dict) -> str:
+    """Where a group trained: its done.json's ``machine`` (a migrated folder's older groups
+    carry the machine that created the folder, where they ran)."""
     if machine and machine.get("backend") not in (None, "cpu"):
         n = machine.get("local_devices", 1) * machine.get("processes", 1)
         return f"{n} x {machine.get('device_kind', machine['backend'])}" if n > 1 else \
             str(machine.get("device_kind", machine["backend"]))
-    env = machine or cfg.get("environment", {})
-    return f"{env.get('cpu_count', '?')}-CPU {env.get('backend', '?')} machine"
+    return f"{machine.get('cpu_count', '?')}-CPU {machine.get('backend', '?')} machine"
 
 
 def wall_lines(rows: list[dict], cfg: dict) -> list[str]:
@@ -154,7 +153,7 @@ def wall_lines(rows: list[dict], cfg: dict) -> list[str]:
         groups.setdefault(r["group"], r)
     by_machine = {}
     for r in groups.values():
-        by_machine.setdefault(machine_label(r.get("machine"), cfg), []).append(r)
+        by_machine.setdefault(machine_label(r["machine"]), []).append(r)
     out = []
     for label, rs in by_machine.items():
         total = sum(r["wall_s"] for r in rs)

@@ -36,12 +36,14 @@ import time
 
 import numpy as np
 
-from experiments.reports import claims
+from experiments.reports import claims, figures
 from experiments.engine import paper
 from experiments.reports.claims import QUASI_TL
 from experiments.engine.summary import diverged_runs
 from temporl_jax.files import fmt_number as _fmt
-from temporl_jax.files import inside, read_csv, read_json, run_csv_name, write_atomic, write_json, write_png
+from temporl_jax.files import read_json, write_atomic, write_json
+from experiments.engine import folder
+from experiments.engine.folder import read_csv, run_csv_name
 
 ALPHA = 0.18  # exponential smoothing of the training curves
 PROFILE_STEPS = (0, 5, 10, 50)
@@ -58,31 +60,8 @@ METRICS = {
 }
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _steps_axis(ax):
-    """Environment steps in thousands: full numbers overlap at 200k and beyond."""
-    from matplotlib.ticker import FuncFormatter
-
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1e3:.0f}k"))
-
-
-def _save(fig, path: str):
-    write_png(path, fig, dpi=110)
-
-
 def _finish(plt, fig, path: str, paths: list):
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(figures.save(fig, path, dpi=110, layout=True))
 
 
 def _plot_mean(ax, steps, runs, color, label: str):
@@ -197,14 +176,14 @@ def smooth(y, alpha: float = ALPHA):
 
 def _series(out: str, group: dict, gamma: float):
     """(env_steps, {metric: (seeds, chunks)}) of one gamma of one group."""
-    gdir = os.path.join(inside(out, "groups", group["name"]), "runs")
+    gdir = os.path.join(folder.group_dir(out, group["name"]), folder.RUNS)
     runs = [read_csv(os.path.join(gdir, run_csv_name(g, s))) for g, s in group["rows"] if g == gamma]
     steps = runs[0]["env_steps"]
     return steps, {m: np.stack([r[m] for r in runs]) for m in METRICS if m in runs[0]}
 
 
 def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
-    plt = _pyplot()
+    plt = figures.pyplot()
     groups = {g["name"]: g for g in cfg["groups"]}
     paths = []
     blocks = sorted({(r["mdp"], r["c1"], r["c2"], r["gamma"]) for r in rows})
@@ -233,7 +212,7 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             axes[1, 0].axhline(paper.X_STAR_FWHM_PS, color="k", ls=":", lw=1, label="FWHM at x*")
         for ax in axes[1]:
             ax.set_xlabel("environment steps per run")
-            _steps_axis(ax)
+            figures.steps_axis(ax)
         for ax in axes.flat:
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(loc="best", fontsize=8)
@@ -251,7 +230,7 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
     algorithm with two or more finished gammas, its curves at each gamma
     overlaid (mean over seeds, smoothed as above): the evaluation return and
     the MDP's headline metric (x_T on MDP-2, terminal L1 on MDP-1)."""
-    plt = _pyplot()
+    plt = figures.pyplot()
     groups = {g["name"]: g for g in cfg["groups"]}
     plain = [r for r in rows if not r.get("variant")]
     paths = []
@@ -284,7 +263,7 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
                 axes[i, 1].set_yscale("log")  # from ~100 at the start to L1* = 3.22
         for ax in axes[-1]:
             ax.set_xlabel("environment steps per run")
-            _steps_axis(ax)
+            figures.steps_axis(ax)
         fig.suptitle(f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}): each algorithm at every finished γ, mean over seeds "
                      f"(thin: raw; thick: smoothed, α = {ALPHA}; dotted: the model's optimum)")
         _finish(plt, fig, os.path.join(out, "figures", f"gamma_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}.png"), paths)
@@ -294,21 +273,6 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
 # --------------------------------------------------------------------------
 # Test-time profiles of the best agent
 # --------------------------------------------------------------------------
-
-
-def best_agent(out: str, cfg: dict, rows: list[dict], mdp: int):
-    """(summary row, batch index, seed) of the best agent on ``mdp``, or None."""
-    metric, lower = ("x_T", False) if mdp == 2 else ("l1_T", True)
-    cands = [r for r in rows if r["mdp"] == mdp and r.get(f"{metric}_median") is not None]
-    if not cands:
-        return None
-    row = (min if lower else max)(cands, key=lambda r: r[f"{metric}_median"])
-    done = read_json(os.path.join(inside(out, "groups", row["group"]), "done.json"))
-    idx = [i for i, (g, _) in enumerate(done["rows"]) if g == row["gamma"]]
-    finals = np.asarray([done["final"][metric][i] for i in idx], np.float64)
-    finals = np.where(np.isfinite(finals), finals, np.inf if lower else -np.inf)  # never a diverged seed
-    i = idx[int(np.argmin(finals) if lower else np.argmax(finals))]
-    return row, i, done["rows"][i][1], done
 
 
 def profile_rollouts(env, params_list, act, state, key, episodes: int, steps=PROFILE_STEPS, window=WINDOW_PS):
@@ -391,17 +355,17 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
     from temporl_jax.envs import ood_params
     from temporl_jax.physics import transform_limited_profile
 
-    plt = _pyplot()
+    plt = figures.pyplot()
     paths, notes = [], []
     stored_path = os.path.join(out, "test_time.json")
     stored = read_json(stored_path) if os.path.exists(stored_path) else {}
     quasi = {}  # MDP -> the best agent's steps to quasi-TL (claims.quasi_tl_lines)
     for mdp in sorted({r["mdp"] for r in rows}, reverse=True):
-        best = best_agent(out, cfg, rows, mdp)
+        best = folder.best_agent(out, rows, mdp)
         if best is None:
             continue
         row, index, seed, done = best
-        ckpt = os.path.join(inside(out, "groups", row["group"]), "ckpt")
+        ckpt = folder.ckpt_dir(out, row["group"])
         if not done.get("checkpoint") or not os.path.isdir(ckpt):
             kept = _kept_test_time(out, mdp, row)
             if kept:
@@ -454,11 +418,7 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
             f"c = ({_fmt(row['c1'])}, {_fmt(row['c2'])}), seed {seed}, {row['steps']:,} steps: "
             f"temporal profiles over {episodes} deterministic episodes"
         )
-        fig.tight_layout()
-        path = os.path.join(out, "figures", f"test_time_mdp{mdp}.png")
-        _save(fig, path)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(figures.save(fig, os.path.join(out, "figures", f"test_time_mdp{mdp}.png"), dpi=110, layout=True))
         final = {"Σ": (res[1][-1], res[2][-1]), "Σ_test": (res_ood[1][-1], res_ood[2][-1])}
         notes.append(
             f"MDP-{mdp} best agent: {row['group']}, γ {_fmt(row['gamma'])}, seed {seed}; after "
@@ -515,16 +475,16 @@ def _runs_table(rows: list[dict], cfg: dict, out: str) -> str:
     lines = ["| group | runs in one jit | env steps per run | wall (s) | env steps/s (all runs) | devices | machine |",
              "|---|---|---|---|---|---|---|"]
     for g in cfg["groups"]:
-        path = os.path.join(inside(out, "groups", g["name"]), "done.json")
+        path = folder.done_path(out, g["name"])
         if not os.path.exists(path):
             lines.append(f"| {g['name']} | {len(g['rows'])} | unfinished | - | - | - | - |")
             continue
-        d = read_json(path)
+        d = folder.read_done(os.path.dirname(path))
         n = len(d["rows"])
         lines.append(
             f"| {g['name']} | {n} (+{d['padding']} padding) | {d['env_steps']:,} | {d['wall_s']:.0f} | "
             f"{n * d['env_steps'] / max(d['wall_s'], 1e-9):,.0f} | "
-            f"{d['devices_per_process']} x {d['processes']} process(es) | {claims.machine_label(d.get('machine'), cfg)} |"
+            f"{d['devices_per_process']} x {d['processes']} process(es) | {claims.machine_label(d['machine'])} |"
         )
     return "\n".join(lines)
 
@@ -539,15 +499,15 @@ def _stored_quasi(out: str, cfg: dict, rows: list[dict]) -> dict:
         return {}
     found = {}
     for key, q in read_json(path).items():
-        best = best_agent(out, cfg, rows, int(key))
+        best = folder.best_agent(out, rows, int(key))
         if best is not None and (best[0]["group"], best[0]["gamma"]) == (q["group"], q["gamma"]):
             found[int(key)] = q
     return found
 
 
 def write_report(out: str, *, figures: bool = True, test_time: bool = True, episodes: int = 64, log=print) -> str:
-    cfg = read_json(os.path.join(out, "config.json"))
-    rows = read_json(os.path.join(out, "summary.json"))
+    cfg = folder.read_config(out)
+    rows = folder.read_summary(out)
     spec = cfg["spec"]
     env = cfg.get("environment", {})
     md = [

@@ -43,7 +43,9 @@ import sys
 import time
 import zlib
 
+from experiments.engine.folder import FORMAT_VERSION
 from experiments.engine.presets import positive_int
+from experiments.reports import figures
 
 BASELINES_VERSION = 1  # bump when a method's behaviour changes: stored units are recomputed
 START_SETS = ("rho0", "ood")
@@ -203,9 +205,9 @@ def _stored(path, spec):
         return None
     try:
         data = read_json(path)
-    except (OSError, ValueError):
+    except (OSError, ValueError):  # a unit a kill cut short: computed again
         return None
-    return data if data.get("spec") == spec else None
+    return data if data.get("spec") == spec and data.get("format_version") == FORMAT_VERSION else None
 
 
 def run_unit(method, variant, budget, start_set, starts, *, problem, x_star, low, high, seed):
@@ -333,7 +335,7 @@ def main(argv=None):
                 res = run_unit(m, v, b, s, starts[s], problem=problem, x_star=x_star, low=low, high=high,
                                seed=args.seed)
                 data = {"spec": spec, "label": LABELS[m], **M.clean(res)}
-                write_json(path, data)
+                write_json(path, dict(data, format_version=FORMAT_VERSION))
             results.append(data)
             bar.update(args.starts * b)
         for path, seed in policies:
@@ -352,7 +354,7 @@ def main(argv=None):
                                           low=low, high=high)
                     data = {"spec": spec, "label": f"RL {res['algo'] or ''} ({label})".replace("  ", " "),
                             "seeds": seeds, **M.clean(res)}
-                    write_json(upath, data)
+                    write_json(upath, dict(data, format_version=FORMAT_VERSION))
                 policy_results.append(data)
                 bar.update(args.starts * max_budget)
     finally:
@@ -621,15 +623,6 @@ def report_md(summary: dict, figures: list[str]) -> str:
 # ----------------------------------------------------------------------------- figures
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _hist_axes(ax, edges, counts, title, xlabel):
     import numpy as np
 
@@ -645,8 +638,8 @@ def _hist_axes(ax, edges, counts, title, xlabel):
     ax.axvline(10, color="k", lw=0.6, ls=":")
 
 
-def step_figure(path, hist, title):
-    plt = _pyplot()
+def step_figure(hist, title):
+    plt = figures.pyplot()
     from temporl_jax.baselines.metrics import KNOBS
 
     names = {"gdd": "GDD", "tod": "TOD", "fod": "FOD"}
@@ -658,15 +651,13 @@ def step_figure(path, hist, title):
                    "change (% of knob range)")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    return fig
 
 
-def curves_figure(path, results, policy_results, x_star, start_set, budget):
+def curves_figure(results, policy_results, x_star, start_set, budget):
     import numpy as np
 
-    plt = _pyplot()
+    plt = figures.pyplot()
     from temporl_jax.baselines import LABELS, METHODS
 
     colors = dict(zip(METHODS, ("tab:red", "tab:blue", "tab:orange", "tab:gray", "tab:green", "tab:purple")))
@@ -698,21 +689,15 @@ def curves_figure(path, results, policy_results, x_star, start_set, budget):
             ax.set(title=f"{variant}: {kind} x", xlabel="shots", ylabel=f"{kind} x (median, IQR band)")
     axes[0, 0].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"x against shots, {START_SET_LABELS.get(start_set, start_set)}, budget {budget}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    return fig
 
 
 def make_figures(out, results, policy_results, x_star, figure_budget) -> list[str]:
     """Write the figures; returns their paths relative to ``out``."""
-    fdir = os.path.join(out, "figures")
-    os.makedirs(fdir, exist_ok=True)
     made = []
 
     def save(name, fn, *a):
-        tmp = os.path.join(fdir, f".tmp-{name}")
-        fn(tmp + ".png", *a)
-        os.replace(tmp + ".png", os.path.join(fdir, name))
+        figures.save(fn(*a), os.path.join(out, "figures", name), dpi=80, tight=False, layout=True)
         made.append(os.path.join("figures", name))
 
     for d in results:

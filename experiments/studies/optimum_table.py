@@ -219,16 +219,9 @@ def x_star_figure(summary: dict, plt):
 
 
 def figure(summary: dict, path: str):
-    import matplotlib
+    from experiments.reports import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from temporl_jax.files import write_png
-
-    fig = x_star_figure(summary, plt)
-    write_png(path, fig, dpi=110, tight=False)
-    plt.close(fig)
+    figures.save(x_star_figure(summary, figures.pyplot()), path, dpi=110, tight=False)
 
 
 def main(argv=None) -> int:

@@ -48,8 +48,13 @@ import time
 
 import numpy as np
 
-from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID
+from experiments.engine import folder
+from experiments.engine.folder import Policy, discover
 from experiments.engine.presets import OBS_SUFFIX, positive_int
+from experiments.engine.summary import median_iqr
+from experiments.reports import figures
+from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID
+from temporl_jax.files import inside
 
 __all__ = ["Policy", "discover", "train_xi_of", "obs_of", "cell_params", "evaluate_grid", "evaluate_policy",
            "optimum_on_grid", "summary_rows", "store_result", "stored_results", "write_results", "main"]
@@ -59,69 +64,6 @@ GOAL = 0.98  # best randomised-trained policy: x_T >= 0.98 x*(xi) in every cell 
 DEFAULT_OPTIMUM = os.path.join("results", "optimum", "summary.json")
 OBS_LABELS = {"knobs": "knobs (the paper's observation)", "measured": "knobs + measured FWHM and peak intensity",
               "frog": "SHG-FROG trace (conv encoder)"}
-
-
-# ----------------------------------------------------------------------------- policies
-
-
-class Policy:
-    """One trained policy: some seeds of one checkpoint (one gamma of a sweep group)."""
-
-    def __init__(self, label, ckpt, rows=None, gamma=None, group=None, seeds=None):
-        self.label, self.ckpt, self.rows, self.gamma, self.group = label, ckpt, rows, gamma, group
-        self.seeds = seeds  # the training seeds of ``rows`` (the sweep group's), None: unknown
-
-    def __repr__(self):
-        return f"Policy({self.label!r}, {self.ckpt!r}, rows={self.rows})"
-
-
-def _has_step(d: str) -> bool:
-    return os.path.isdir(d) and any(n.isdigit() for n in os.listdir(d))
-
-
-def _policies_of_ckpt(ckpt: str) -> list[Policy]:
-    """The policies of one checkpoint folder: per gamma of its sweep group
-    (group.json beside it), else all its seeds as one."""
-    from temporl_jax.files import read_json
-
-    ckpt = os.path.normpath(ckpt)
-    parent = os.path.dirname(ckpt)
-    name = os.path.basename(parent) if os.path.basename(ckpt) == "ckpt" else os.path.basename(ckpt)
-    layout = os.path.join(parent, "group.json")
-    if os.path.basename(ckpt) != "ckpt" or not os.path.exists(layout):
-        return [Policy(name, ckpt, group=name)]
-    rows = [tuple(r) for r in read_json(layout)["rows"]]  # the real runs, first in the batch (then padding)
-    gammas = sorted({g for g, _ in rows})
-    out = []
-    for g in gammas:
-        idx = [i for i, (gg, _) in enumerate(rows) if gg == g]
-        label = name if len(gammas) == 1 else f"{name}_gamma{g:g}"
-        out.append(Policy(label, ckpt, rows=idx, gamma=g, group=name, seeds=[int(rows[i][1]) for i in idx]))
-    return out
-
-
-def discover(paths) -> list[Policy]:
-    """The policies in ``paths``: sweep folders (every ``groups/*/ckpt``),
-    group folders (their ``ckpt``) or checkpoint folders."""
-    found = []
-    for p in paths:
-        p = os.path.normpath(p)
-        if os.path.isdir(os.path.join(p, "groups")):
-            cks = sorted(d for d in glob.glob(os.path.join(p, "groups", "*", "ckpt")) if _has_step(d))
-        elif _has_step(os.path.join(p, "ckpt")):
-            cks = [os.path.join(p, "ckpt")]
-        elif _has_step(p):
-            cks = [p]
-        else:
-            raise FileNotFoundError(f"{p}: no checkpoint (expected a sweep folder with groups/*/ckpt, a group "
-                                    "folder with ckpt/, or a checkpoint folder)")
-        for c in cks:
-            found.extend(_policies_of_ckpt(c))
-    labels = [q.label for q in found]
-    dup = sorted({x for x in labels if labels.count(x) > 1})
-    if dup:
-        raise ValueError(f"two policies are both called {dup}: give folders with different names")
-    return found
 
 
 def train_xi_of(env_kwargs: dict | None) -> str:
@@ -209,6 +151,7 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
     cells, axes = cell_params(loaded.env_params, b_grid, gdd_grid)
     t0 = time.perf_counter()
     metrics = evaluate_grid(loaded.env, loaded.trainer.act, states, cells, axes, jax.random.key(seed), episodes)
+    train_wall, curves = folder.training_of(policy.ckpt, policy.gamma, seed_list)
     return {
         "policy": policy.label, "group": policy.group, "gamma": policy.gamma, "ckpt": policy.ckpt,
         "algo": meta["algo"], "env_id": meta["env_id"], "env_kwargs": meta.get("env_kwargs"),
@@ -216,49 +159,8 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
         "seed_list": seed_list, "steps": int(meta.get("env_steps", 0)),
         "complete": int(meta.get("chunk", 0)) == int(meta.get("num_chunks", -1)),
         "spectrum": {k: (meta.get("env_kwargs") or {}).get(k) for k in ("spectrum_path", "gain_path", "parity")},
-        "metrics": metrics, "wall_s": time.perf_counter() - t0, "train_wall_s": training_wall_s(policy.ckpt),
-        "training": training_curves(policy.ckpt, policy.gamma, seed_list),
+        "metrics": metrics, "wall_s": time.perf_counter() - t0, "train_wall_s": train_wall, "training": curves,
     }
-
-
-def training_wall_s(ckpt: str) -> float | None:
-    """The training wall time of the sweep group that wrote ``ckpt`` (its
-    done.json, summed over resumes), None where there is none."""
-    from temporl_jax.files import read_json
-
-    done = os.path.join(os.path.dirname(os.path.normpath(ckpt)), "done.json")
-    if not os.path.exists(done):
-        return None
-    wall = read_json(done).get("wall_s")
-    return float(wall) if wall is not None else None
-
-
-def training_curves(ckpt: str, gamma, seeds) -> dict | None:
-    """The policy's training curves from its sweep group's run CSVs beside
-    ``ckpt`` (x_T and FWHM_T of the periodic evaluations, on the training
-    laser): {"env_steps": [...], "x_T": [[...] per seed], "fwhm_T": ...}, None
-    where the group has no CSV for some seed (not a sweep's checkpoint)."""
-    import csv
-
-    from temporl_jax.files import run_csv_name
-
-    if gamma is None:  # not a sweep group's policy (discover() gives those their gamma)
-        return None
-    group = os.path.dirname(os.path.normpath(ckpt))
-    curves = {"env_steps": None, "x_T": [], "fwhm_T": []}
-    for s in seeds:
-        path = os.path.join(group, "runs", run_csv_name(gamma, s))
-        if not os.path.exists(path):
-            return None
-        with open(path, newline="") as f:
-            table = list(csv.DictReader(f))
-        steps = [int(float(r["env_steps"])) for r in table]
-        if curves["env_steps"] is not None and steps != curves["env_steps"]:
-            return None
-        curves["env_steps"] = steps
-        for k in ("x_T", "fwhm_T"):
-            curves[k].append([float(r[k]) for r in table])
-    return curves
 
 
 def store_result(out: str, result: dict, grid: dict):
@@ -266,22 +168,17 @@ def store_result(out: str, result: dict, grid: dict):
     checkpoint (git keeps none) may be gone when a later call reports it."""
     from temporl_jax.files import write_json
 
-    data = dict(result, grid=grid, metrics={k: np.asarray(v).tolist() for k, v in result["metrics"].items()})
-    write_json(os.path.join(out, "policies", f"{result['policy']}.json"), data)
+    data = dict(result, grid=grid, metrics={k: np.asarray(v).tolist() for k, v in result["metrics"].items()},
+                format_version=folder.FORMAT_VERSION)
+    write_json(inside(out, "policies", f"{result['policy']}.json", what="policy label"), data)
 
 
 def stored_results(out: str, grid: dict) -> list[dict]:
     """The evaluations kept in ``out/policies`` on the same grid, episodes and seed."""
-    from temporl_jax.files import read_json
-
     found = []
     for path in sorted(glob.glob(os.path.join(out, "policies", "*.json"))):
-        data = read_json(path)
+        data = folder.read_versioned(path, "robust evaluation")
         if data.get("grid") == grid:
-            if data.get("train_wall_s") is None:  # kept before training times and curves were recorded
-                data["train_wall_s"] = training_wall_s(data["ckpt"])
-            if data.get("training") is None:
-                data["training"] = training_curves(data["ckpt"], data.get("gamma"), data["seed_list"])
             found.append(dict(data, metrics={k: np.asarray(v) for k, v in data["metrics"].items()}))
     return found
 
@@ -351,15 +248,6 @@ def optimum_on_grid(b_grid, gdd_grid, *, spectrum=None, committed: str | None = 
 # ----------------------------------------------------------------------------- rows
 
 
-def _median_iqr(v):
-    v = np.asarray(v, np.float64)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return None, None
-    q25, q50, q75 = np.percentile(v, [25, 50, 75])
-    return float(q50), float(q75 - q25)
-
-
 def summary_rows(result: dict, b_grid, gdd_grid, optimum: dict) -> list[dict]:
     """One summary.json row per cell of one evaluated policy."""
     from experiments.studies.optimum_table import lookup
@@ -368,8 +256,8 @@ def summary_rows(result: dict, b_grid, gdd_grid, optimum: dict) -> list[dict]:
     m = result["metrics"]
     for c, (b, g) in enumerate((b, g) for b in b_grid for g in gdd_grid):
         x_star = lookup(optimum, float(b), float(g))["x_star"]
-        x_med, x_iqr = _median_iqr(m["x_T"][:, c])
-        f_med, f_iqr = _median_iqr(m["fwhm_T"][:, c])
+        x_med, x_iqr = median_iqr(m["x_T"][:, c])
+        f_med, f_iqr = median_iqr(m["fwhm_T"][:, c])
         rows.append({
             "policy": result["policy"], "train_xi": result["train_xi"], "obs": result["obs"],
             "algo": result["algo"], "b_integral": float(b), "compressor_gdd_ps2": float(g),
@@ -385,23 +273,6 @@ def summary_rows(result: dict, b_grid, gdd_grid, optimum: dict) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- figures and report
-
-
-def _pyplot():
-    """pyplot, on the Agg backend unless pyplot is in use already (a notebook keeps its inline backend)."""
-    import matplotlib
-
-    if "matplotlib.pyplot" not in sys.modules:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _png(fig, path: str):
-    from temporl_jax.files import write_png
-
-    write_png(path, fig)
 
 
 def ratio_grid(rows: list[dict], policy: str, b_grid, gdd_grid) -> np.ndarray:
@@ -427,7 +298,7 @@ def _policy_order(rows: list[dict]) -> list[dict]:
 
 def heatmap_figure(rows: list[dict], obs: str, b_grid, gdd_grid, plt=None):
     """x_T / x*(xi) of every policy observing ``obs``, side by side, one shared colour scale."""
-    plt = plt or _pyplot()
+    plt = plt or figures.pyplot()
     pols = [p for p in _policy_order(rows) if p["obs"] == obs]
     grids = [ratio_grid(rows, p["policy"], b_grid, gdd_grid) for p in pols]
     lo = float(np.nanmin([np.nanmin(g) for g in grids])) if grids else 0.0
@@ -458,14 +329,14 @@ def x_star_figure(optimum: dict, plt=None):
     """x*(xi) over the grid and the GDD knob at x* (experiments.optimum_table's figure)."""
     from experiments.studies.optimum_table import x_star_figure as table_figure
 
-    return table_figure(optimum, plt or _pyplot())
+    return table_figure(optimum, plt or figures.pyplot())
 
 
 def training_figure(results: list[dict], plt=None):
     """x_T of the periodic evaluations during training (median and IQR over
     seeds) per policy: on each policy's own training laser, so a randomised
     policy's curve is its mean over the distribution, not a grid cell."""
-    plt = plt or _pyplot()
+    plt = plt or figures.pyplot()
     with_curves = [r for r in results if r.get("training")]
     fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
     for r in sorted(with_curves, key=lambda r: r["policy"]):
@@ -634,12 +505,10 @@ def write_results(out: str, results: list[dict], optimum: dict, b_grid, gdd_grid
     write_json(os.path.join(out, "optimum.json"), optimum)
     paths = []
     if figures and rows:
-        plt = _pyplot()
+        plt = figures.pyplot()
 
         def save(fig, name):
-            paths.append(os.path.join(out, "figures", name))
-            _png(fig, paths[-1])
-            plt.close(fig)
+            paths.append(figures.save(fig, os.path.join(out, "figures", name)))
 
         for obs in OBS_SUFFIX:
             if any(r["obs"] == obs for r in rows):

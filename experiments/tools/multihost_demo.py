@@ -98,7 +98,7 @@ def compare(out_a, out_b, rtol=1e-4, atol=1e-6):
     """Max relative difference per metric between two sweep folders' run CSVs."""
     import glob
 
-    from temporl_jax.files import read_csv
+    from experiments.engine.folder import read_csv
 
     worst = {}
     for path in sorted(glob.glob(os.path.join(out_a, "groups", "*", "runs", "*.csv"))):

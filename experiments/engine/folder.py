@@ -1,0 +1,396 @@
+"""A sweep's results folder: its layout, its files and their format version.
+
+Every path of a sweep folder is made here, and every name read from one of
+its files is checked to be a plain name on the way (``files.inside``)::
+
+    config.json                  the resolved sweep, versions, format_version
+    sweep.lock                   the running sweep's pid and host (``FolderLock``)
+    summary.json, report.md      one row per (algo, mdp, c, gamma); the report
+    x_star.json                  x*(xi) of each group's laser (a cache)
+    figures/                     the report's figures
+    groups/<name>/group.json     batch layout: (gamma, seed) of every row, padding
+    groups/<name>/runs/*.csv     per-run metrics, a row per evaluation
+    groups/<name>/ckpt/          orbax checkpoints of the whole batch
+    groups/<name>/done.json      final metrics of every run; marks the group finished
+
+``FORMAT_VERSION`` is written into config.json and done.json and checked by
+every reader (``read_config``, ``read_done``): a folder of another version
+is refused with the version it has and the one expected. Also here: the run
+CSV format, the folder lock, discovery of trained policies in folders, and
+the best agent of a finished grid.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import socket
+import sys
+import time
+
+import numpy as np
+
+from temporl_jax.files import fmt_number, inside, read_json, write_json
+
+FORMAT_VERSION = 2  # 1: before the version was read; 2: the compatibility branches gone (folders migrated)
+
+CONFIG, SUMMARY, REPORT, LOCK, X_STAR = "config.json", "summary.json", "report.md", "sweep.lock", "x_star.json"
+GROUPS, LAYOUT, RUNS, CKPT, DONE, FIGURES = "groups", "group.json", "runs", "ckpt", "done.json", "figures"
+
+
+class FormatError(ValueError):
+    """A results file of another format version, or not the JSON expected; names the file."""
+
+
+def read_versioned(path: str, what: str) -> dict:
+    """A JSON object of this format version; FormatError naming ``path`` otherwise."""
+    try:
+        data = read_json(path)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as e:
+        raise FormatError(f"{path}: not a readable {what} ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise FormatError(f"{path}: a {what} is a JSON object, got {type(data).__name__}")
+    version = data.get("format_version")
+    if version != FORMAT_VERSION:
+        raise FormatError(f"{path}: format_version {version!r}, this code reads {FORMAT_VERSION} "
+                          "(python -m experiments.tools.migrate FOLDER brings an older folder up to date)")
+    return data
+
+
+def group_dir(out: str, name: str) -> str:
+    return inside(out, GROUPS, name, what=f"{out}: group")
+
+
+def done_path(out: str, name: str) -> str:
+    return os.path.join(group_dir(out, name), DONE)
+
+
+def ckpt_dir(out: str, name: str) -> str:
+    return os.path.join(group_dir(out, name), CKPT)
+
+
+def run_csv(out: str, name: str, gamma: float, seed: int) -> str:
+    return os.path.join(group_dir(out, name), RUNS, run_csv_name(gamma, seed))
+
+
+def is_finished(out: str, name: str) -> bool:
+    return os.path.exists(done_path(out, name))
+
+
+def read_config(out: str) -> dict:
+    path = os.path.join(out, CONFIG)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{out} has no {CONFIG}: not a sweep folder (python -m experiments.sweep writes it)")
+    cfg = read_versioned(path, "sweep config")
+    groups = cfg.get("groups")
+    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
+        raise FormatError(f"{path}: 'groups' must be a list of group entries")
+    for g in groups:
+        inside(out, GROUPS, g.get("name"), what=f"{path}: group name")
+    return cfg
+
+
+def write_config(out: str, data: dict):
+    write_json(os.path.join(out, CONFIG), dict(data, format_version=FORMAT_VERSION))
+
+
+def read_done(gdir: str) -> dict:
+    """A finished group's done.json (``gdir``: ``group_dir(out, name)``)."""
+    return read_versioned(os.path.join(gdir, DONE), "finished group (done.json)")
+
+
+def write_done(gdir: str, result: dict):
+    """done.json, written last: it marks the group finished."""
+    write_json(os.path.join(gdir, DONE), dict(result, format_version=FORMAT_VERSION))
+
+
+def read_summary(out: str) -> list:
+    path = os.path.join(out, SUMMARY)
+    try:
+        rows = read_json(path)
+    except ValueError as e:
+        raise FormatError(f"{path}: not readable JSON ({e})") from None
+    if not isinstance(rows, list):
+        raise FormatError(f"{path}: a summary is a list of rows, got {type(rows).__name__}")
+    return rows
+
+
+def latest_checkpoint(ckpt: str) -> int:
+    """Chunks done in an orbax directory (finished step folders are plain integers)."""
+    if not os.path.isdir(ckpt):
+        return 0
+    return max((int(d) for d in os.listdir(ckpt) if d.isdigit()), default=0)
+
+
+def has_checkpoint(ckpt: str) -> bool:
+    return os.path.isdir(ckpt) and any(n.isdigit() for n in os.listdir(ckpt))
+
+
+# --------------------------------------------------------------------------
+# Run CSVs
+# --------------------------------------------------------------------------
+
+
+def run_csv_name(gamma: float, seed: int) -> str:
+    return f"gamma{fmt_number(float(gamma))}_seed{int(seed)}.csv"
+
+
+def diverged_at(metrics: dict) -> list:
+    """Per run (row of the (runs, chunks) arrays): the 1-based chunk at which
+    a metric first became NaN or infinite, or None where all stayed finite."""
+    bad = None
+    for v in metrics.values():
+        v = np.asarray(v)
+        if v.dtype.kind == "f":
+            bad = ~np.isfinite(v) if bad is None else bad | ~np.isfinite(v)
+    if bad is None:
+        return [None] * len(np.asarray(next(iter(metrics.values()))))
+    return [int(np.argmax(r)) + 1 if r.any() else None for r in bad]
+
+
+def metrics_csv(metrics: dict, row: int) -> str:
+    """One run's time series: a row per evaluation, ``chunk`` and
+    ``env_steps`` first, then every metric in alphabetical order; a run
+    that diverged (``diverged_at``) has a last column ``diverged``, 0 before
+    that chunk and 1 from it on. ``metrics`` maps names to arrays shaped
+    (runs, chunks)."""
+    names = ["env_steps"] + sorted(k for k in metrics if k != "env_steps")
+    n = metrics["env_steps"].shape[1]
+    at = diverged_at({k: np.asarray(v)[row: row + 1] for k, v in metrics.items()})[0]
+    lines = [",".join(["chunk"] + names + (["diverged"] if at else []))]
+    for t in range(n):
+        vals = [str(t + 1)]
+        for k in names:
+            v = np.asarray(metrics[k][row, t])
+            vals.append(str(int(v)) if v.dtype.kind in "iub" else repr(float(v)))
+        lines.append(",".join(vals + ([str(int(t + 1 >= at))] if at else [])))
+    return "\n".join(lines) + "\n"
+
+
+def read_csv(path: str) -> dict:
+    """A run CSV as {column: float64 array}; FormatError naming the file and line otherwise."""
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+        data = []
+        for n, line in enumerate(f, 2):
+            if line.strip():
+                values = line.strip().split(",")
+                try:
+                    if len(values) != len(header):
+                        raise ValueError(f"{len(values)} values for {len(header)} columns")
+                    data.append([float(x) for x in values])
+                except ValueError as e:
+                    raise FormatError(f"{path}, line {n}: not a run CSV row ({e})") from None
+    arr = np.asarray(data, dtype=np.float64).reshape(-1, len(header))
+    return {h: arr[:, i] for i, h in enumerate(header)}
+
+
+# --------------------------------------------------------------------------
+# An exclusive lock on a results folder
+# --------------------------------------------------------------------------
+
+
+class FolderLocked(ValueError):
+    """The folder is in use by another process (it is named, with its pid and host)."""
+
+
+def _process_start(pid: int):
+    """Start time of a process in clock ticks since boot (Linux), else None:
+    tells a live lock holder from a new process that reuses its pid."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class FolderLock:
+    """``<folder>/<name>``, created exclusively, holding the owner's pid, host,
+    start time and command. ``acquire`` raises FolderLocked while another
+    live process holds it; a lock left by a process of this host that no
+    longer runs is stale and taken over (``acquire`` returns a note saying
+    so). A lock from another host cannot be checked from here: it holds
+    until deleted."""
+
+    def __init__(self, folder: str, name: str = LOCK):
+        self.path = os.path.join(os.path.abspath(folder), name)
+        self.held = False
+
+    def _holder(self):
+        try:
+            return read_json(self.path)
+        except (OSError, ValueError):
+            return None
+
+    def _stale(self, holder) -> bool:
+        if holder is None:  # being written, or garbage: stale once it is old
+            try:
+                return time.time() - os.path.getmtime(self.path) > 60
+            except OSError:
+                return True
+        if holder.get("host") != socket.gethostname():
+            return False
+        pid = holder.get("pid")
+        if not isinstance(pid, int) or pid <= 0:  # (kill(0) and kill(-1) would signal groups)
+            return True
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except (PermissionError, OverflowError):  # alive, another user's
+            return False
+        start = _process_start(pid)
+        return holder.get("pid_start") is not None and start is not None and start != holder["pid_start"]
+
+    def acquire(self) -> str | None:
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "pid_start": _process_start(os.getpid()),
+              "since": time.strftime("%Y-%m-%dT%H:%M:%S"), "command": " ".join(sys.argv)}
+        note = None
+        for _ in range(5):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+            except FileExistsError:
+                holder = self._holder()
+                if not self._stale(holder):
+                    h = holder or {}
+                    raise FolderLocked(
+                        f"{os.path.dirname(self.path)} is in use by another sweep (pid {h.get('pid', '?')} on "
+                        f"{h.get('host', '?')} since {h.get('since', '?')}: {h.get('command', '?')!r}); wait for "
+                        f"it or use another --out. If that process is gone, delete {self.path}") from None
+                aside = f"{self.path}.stale-{os.getpid()}"
+                try:  # one taker wins the rename; the others find the new lock
+                    os.rename(self.path, aside)
+                    os.remove(aside)
+                except FileNotFoundError:
+                    continue
+                h = holder or {}
+                note = (f"took over {self.path}, left by pid {h.get('pid', '?')} on {h.get('host', '?')} "
+                        f"(since {h.get('since', '?')}), which no longer runs")
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+                f.flush()
+                os.fsync(f.fileno())
+            self.held = True
+            return note
+        raise FolderLocked(f"could not take {self.path}: other processes keep taking it")
+
+    def release(self):
+        """Remove the lock if it is still this process's."""
+        if self.held and (self._holder() or {}).get("pid") == os.getpid():
+            os.remove(self.path)
+        self.held = False
+
+    def __enter__(self):
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+# --------------------------------------------------------------------------
+# Trained policies in folders, and the best agent of a grid
+# --------------------------------------------------------------------------
+
+
+class Policy:
+    """One trained policy: some seeds of one checkpoint (one gamma of a sweep group)."""
+
+    def __init__(self, label, ckpt, rows=None, gamma=None, group=None, seeds=None):
+        self.label, self.ckpt, self.rows, self.gamma, self.group = label, ckpt, rows, gamma, group
+        self.seeds = seeds  # the training seeds of ``rows`` (the sweep group's), None: unknown
+
+    def __repr__(self):
+        return f"Policy({self.label!r}, {self.ckpt!r}, rows={self.rows})"
+
+
+def _policies_of_ckpt(ckpt: str) -> list[Policy]:
+    """The policies of one checkpoint folder: per gamma of its sweep group
+    (group.json beside it), else all its seeds as one."""
+    ckpt = os.path.normpath(ckpt)
+    parent = os.path.dirname(ckpt)
+    name = os.path.basename(parent) if os.path.basename(ckpt) == CKPT else os.path.basename(ckpt)
+    layout = os.path.join(parent, LAYOUT)
+    if os.path.basename(ckpt) != CKPT or not os.path.exists(layout):
+        return [Policy(name, ckpt, group=name)]
+    rows = [tuple(r) for r in read_json(layout)["rows"]]  # the real runs, first in the batch (then padding)
+    gammas = sorted({g for g, _ in rows})
+    out = []
+    for g in gammas:
+        idx = [i for i, (gg, _) in enumerate(rows) if gg == g]
+        label = name if len(gammas) == 1 else f"{name}_gamma{g:g}"
+        out.append(Policy(label, ckpt, rows=idx, gamma=g, group=name, seeds=[int(rows[i][1]) for i in idx]))
+    return out
+
+
+def checkpoints_in(path: str) -> list[str]:
+    """The checkpoint folders a path means: a sweep folder (every ``groups/*/ckpt``
+    holding a step), a group folder (its ``ckpt``) or a checkpoint folder."""
+    p = os.path.normpath(path)
+    if os.path.isdir(os.path.join(p, GROUPS)):
+        return sorted(d for d in glob.glob(os.path.join(p, GROUPS, "*", CKPT)) if has_checkpoint(d))
+    if has_checkpoint(os.path.join(p, CKPT)):
+        return [os.path.join(p, CKPT)]
+    if has_checkpoint(p):
+        return [p]
+    raise FileNotFoundError(f"{p}: no checkpoint (expected a sweep folder with groups/*/ckpt, a group "
+                            "folder with ckpt/, or a checkpoint folder)")
+
+
+def discover(paths) -> list[Policy]:
+    """The policies in ``paths`` (see ``checkpoints_in``), one per gamma of a
+    sweep group; two with one label are refused (their results would share a file)."""
+    found = [q for p in paths for c in checkpoints_in(p) for q in _policies_of_ckpt(c)]
+    labels = [q.label for q in found]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise ValueError(f"two policies are both called {dup}: give folders with different names")
+    return found
+
+
+def best_agent(out: str, rows: list[dict], mdp: int):
+    """(summary row, batch index, seed, done.json) of the best agent on ``mdp``
+    (best median over seeds, then that group's best finite seed), or None."""
+    metric, lower = ("x_T", False) if mdp == 2 else ("l1_T", True)
+    cands = [r for r in rows if r["mdp"] == mdp and r.get(f"{metric}_median") is not None]
+    if not cands:
+        return None
+    row = (min if lower else max)(cands, key=lambda r: r[f"{metric}_median"])
+    done = read_done(group_dir(out, row["group"]))
+    idx = [i for i, (g, _) in enumerate(done["rows"]) if g == row["gamma"]]
+    finals = np.asarray([done["final"][metric][i] for i in idx], np.float64)
+    finals = np.where(np.isfinite(finals), finals, np.inf if lower else -np.inf)  # never a diverged seed
+    i = idx[int(np.argmin(finals) if lower else np.argmax(finals))]
+    return row, i, done["rows"][i][1], done
+
+
+def training_of(ckpt: str, gamma, seeds) -> tuple[float | None, dict | None]:
+    """What the sweep group that wrote ``ckpt`` recorded of its training: the
+    wall time (done.json, summed over resumes; None where unfinished or not a
+    sweep's) and the curves of the given seeds at ``gamma`` from its run CSVs
+    ({"env_steps": [...], "x_T": [[...] per seed], "fwhm_T": ...}; None where
+    a CSV is missing or the seeds' evaluations differ in steps)."""
+    gdir = os.path.dirname(os.path.normpath(ckpt))
+    wall = None
+    if os.path.exists(os.path.join(gdir, DONE)):
+        w = read_done(gdir).get("wall_s")
+        wall = None if w is None else float(w)
+    if gamma is None:  # not a sweep group's policy (discover() gives those their gamma)
+        return wall, None
+    curves = {"env_steps": None, "x_T": [], "fwhm_T": []}
+    for s in seeds:
+        path = os.path.join(gdir, RUNS, run_csv_name(gamma, s))
+        if not os.path.exists(path):
+            return wall, None
+        table = read_csv(path)
+        steps = [int(v) for v in table["env_steps"]]
+        if curves["env_steps"] is not None and steps != curves["env_steps"]:
+            return wall, None
+        curves["env_steps"] = steps
+        for k in ("x_T", "fwhm_T"):
+            curves[k].append([float(v) for v in table[k]])
+    return wall, curves
