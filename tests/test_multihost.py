@@ -17,7 +17,7 @@ import time
 import pytest
 
 from experiments.tools import multihost_demo
-from temporl_jax.files import read_csv
+from experiments.engine.folder import read_csv
 
 pytestmark = pytest.mark.slow
 

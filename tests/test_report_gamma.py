@@ -3,7 +3,7 @@
 import numpy as np
 
 from experiments.reports import report
-from temporl_jax.files import metrics_csv, run_csv_name
+from experiments.engine.folder import metrics_csv, run_csv_name
 
 
 def _folder(tmp_path, blocks):

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from experiments.engine import presets, sweep
-from temporl_jax.files import read_csv
+from experiments.engine.folder import read_csv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments.engine import presets, sweep
-from temporl_jax.files import read_csv
+from experiments.engine.folder import read_csv
 
 TINY = dict(algos=("ppo",), gammas=(0.7, 0.9), seeds=(0,), steps=400, eval_every=200, eval_episodes=2,
             agent={"ppo": {"hidden": (8, 8), "n_steps": 50, "batch_size": 100, "n_epochs": 1}})

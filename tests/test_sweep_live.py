@@ -20,7 +20,8 @@ import pytest
 from experiments.engine import live_log, summary, sweep
 from experiments.reports import report
 from temporl_jax.agents import runner
-from temporl_jax.files import read_csv, write_json
+from temporl_jax.files import write_json
+from experiments.engine.folder import read_csv
 
 TINY_PPO = [
     "--preset", "quick", "--algos", "ppo", "--seeds", "2", "--steps", "1200", "--eval-every", "600",
