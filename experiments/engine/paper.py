@@ -1,6 +1,6 @@
 """The published numbers we compare against (Capuano et al., SPIE 2023).
 
-Source: /work/shared/spec/PHYSICS.md section 11 (the paper's tables). Every
+Source: the shared spec's PHYSICS.md section 11 (the paper's tables). Every
 figure is the median over 5 seeds of the 25-test-episode means of a
 deterministic policy after 700k environment steps, on terminal-state
 metrics; an IQR is given where the paper gives one (None otherwise).
@@ -14,10 +14,6 @@ We therefore list them under c = (1, 1), beside our c = (1, 1) rows.
 from __future__ import annotations
 
 from typing import NamedTuple, Optional
-
-STEPS = 700_000
-SEEDS = 5
-EVAL_EPISODES = 25
 
 # The best the model allows at B = 2 (PHYSICS.md section 12), for reference lines.
 X_STAR = 0.8697

@@ -6,7 +6,7 @@ wall time of its group, the published values beside it and, for MDP-2, the
 first evaluation at which the median x_T reaches the paper's SAC, and the
 model's optimum x* for the group's environment (``x_star``, where it came
 from in ``x_star_source``) with ``x_T_over_x_star_median`` / ``_iqr``, the
-final x_T as a fraction of it (``experiments.optimum_table.env_x_star``: the
+final x_T as a fraction of it (``env_x_star`` below: the
 committed results/optimum table where it has the laser, else computed once
 and kept in ``<out>/x_star.json``). A run
 whose metrics became NaN or infinite (``folder.diverged_at``) is counted in
@@ -22,7 +22,8 @@ import numpy as np
 
 from experiments.engine import folder, paper
 from experiments.engine.folder import read_csv, run_csv_name
-from temporl_jax.files import fmt_number, write_json
+from temporl_jax.files import fmt_number, read_json, write_json
+from temporl_jax.optimum import LASER_FIELDS
 
 SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
 
@@ -36,17 +37,47 @@ def median_iqr(values):
     return float(q50), float(q75 - q25)
 
 
+# The x*(xi) table of the optimum study, read where a group's laser is on it (a data file, not a study's code).
+X_STAR_TABLE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                            "results", "optimum", "summary.json")
+
+
+def env_x_star(env_id: str, env_kwargs: dict | None = None, *, table: str | None = X_STAR_TABLE,
+               cache: str | None = None, log=print) -> dict:
+    """x* for an environment's laser, spectrum and knob bounds, for quoting
+    x_T / x* (``temporl_jax.optimum.x_star_lookup``: the ``table`` file where
+    it holds the laser, else ``cache``, else computed and added to it).
+    ``x_star`` is None, and ``source`` says why, for environments without a
+    laser (probes) or whose laser is drawn per episode (no single optimum)."""
+    import temporl_jax
+    from temporl_jax.optimum import x_star_lookup
+
+    _, params = temporl_jax.make(env_id, **(env_kwargs or {}))
+    if getattr(params, "laser", None) is None or getattr(params, "model", None) is None:
+        return {"x_star": None, "source": f"{env_id} has no laser"}
+    laser = {k: float(getattr(params.laser, k)) for k in LASER_FIELDS}
+    if getattr(params, "xi_low", None) is not None:
+        return {"x_star": None, "source": "the laser drifts within an episode: no single x*", "laser": laser}
+    rows = read_json(table) if table and os.path.exists(table) else None
+    found = x_star_lookup(params.model, params.laser, bounds_low_ps=params.bounds_low_ps,
+                          bounds_high_ps=params.bounds_high_ps, table=rows, cache=cache,
+                          log=lambda m: log(f"{m} for {env_id} {env_kwargs or {}}"))
+    source = str(found.source)
+    where = {"table": "results/optimum/summary.json" if table == X_STAR_TABLE else table,
+             "cache": cache}.get(source, cache or "temporl_jax.optimum.find_optimum")
+    return {"x_star": float(found.x_star), "source": where, "laser": laser,
+            "state": [float(v) for v in found.state], "fwhm_ps": float(found.fwhm_ps)}
+
+
 def group_x_star(result: dict, gdir: str, log=print) -> dict:
     """x* of a finished group's environment (``env_x_star``), cached beside
     the groups in ``<out>/x_star.json`` where it is computed; x_star None
     for a done.json without its environment, or an environment without a
     single optimum."""
-    from experiments.studies.optimum_table import env_x_star
-
     if "env_id" not in result:
         return {"x_star": None, "source": "done.json names no environment"}
     out = os.path.dirname(os.path.dirname(os.path.normpath(gdir)))  # as the sweep was given it
-    return env_x_star(result["env_id"], result.get("env_kwargs") or {}, cache=os.path.join(out, "x_star.json"),
+    return env_x_star(result["env_id"], result.get("env_kwargs") or {}, cache=os.path.join(out, folder.X_STAR),
                       log=log)
 
 

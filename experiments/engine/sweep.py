@@ -48,10 +48,10 @@ import numpy as np
 import temporl_jax
 from experiments.engine import folder, live_log, multiprocess, summary
 from experiments.engine.groups import Group, describe, group_name, make_groups  # noqa: F401 (group_name: the sweep's API)
-from experiments.engine.presets import (ALGOS, MDP_IDS, PRESETS, Spec, default_out, parse_pair, parse_seeds, resolve,
-                                 text_overrides)
-from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
 from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, run_csv_name
+from experiments.engine.overrides import parse_pair, parse_seeds, text_overrides
+from experiments.engine.presets import ALGOS, MDP_IDS, PRESETS, Spec, default_out, resolve
+from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
 
 __all__ = ["Group", "Spec", "make_groups", "resolve", "run_sweep", "train_group", "main"]
 

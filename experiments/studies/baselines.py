@@ -44,7 +44,7 @@ import time
 import zlib
 
 from experiments.engine.folder import FORMAT_VERSION
-from experiments.engine.presets import positive_int
+from experiments.engine.overrides import positive_int
 from experiments.reports import figures
 
 BASELINES_VERSION = 1  # bump when a method's behaviour changes: stored units are recomputed

@@ -50,7 +50,8 @@ import numpy as np
 
 from experiments.engine import folder
 from experiments.engine.folder import Policy, discover
-from experiments.engine.presets import OBS_SUFFIX, positive_int
+from experiments.engine.overrides import positive_int
+from experiments.engine.presets import OBS_SUFFIX
 from experiments.engine.summary import median_iqr
 from experiments.reports import figures
 from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID
