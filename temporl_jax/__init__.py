@@ -44,15 +44,108 @@ _REGISTRY = {
     "PointProbe": "PointProbe",
     "TimeLimitProbe": "TimeLimitProbe",
 }
-# Observation variants of the laser MDPs (issue 13.2): id -> (base id, constructor kwargs)
+MDP_IDS = {1: "TempoRL-MDP1", 2: "TempoRL-MDP2"}
+# What the agent observes -> the suffix of the laser env id (issue 13.2): the
+# paper's normalised knobs, the knobs plus the last measured (FWHM, peak
+# intensity) pairs, or the SHG-FROG trace. The one table of these suffixes.
+OBSERVATION_SUFFIX = {"knobs": "", "measured": "-Measured", "frog": "-FROG"}
+# Observation variants of the laser MDPs: id -> (base id, constructor kwargs)
 _VARIANTS = {
-    f"TempoRL-MDP{k}-{suffix}": (f"TempoRL-MDP{k}", {"observation": obs})
-    for k in (1, 2)
-    for suffix, obs in (("Measured", "measured"), ("FROG", "frog"))
+    base + suffix: (base, {"observation": obs})
+    for base in MDP_IDS.values()
+    for obs, suffix in OBSERVATION_SUFFIX.items()
+    if suffix
 }
 _REGISTRY.update({v: _REGISTRY[base] for v, (base, _) in _VARIANTS.items()})
 
 ENV_IDS = tuple(_REGISTRY)
+
+
+def env_id(mdp: int, obs: str = "knobs") -> str:
+    """The registered id of laser MDP ``mdp`` (1 or 2) observing ``obs``
+    (a key of ``OBSERVATION_SUFFIX``): ``env_id(2, "measured")`` is
+    ``"TempoRL-MDP2-Measured"``. Inverse: :func:`env_spec`."""
+    if isinstance(mdp, bool) or mdp not in MDP_IDS:
+        raise ValueError(f"unknown MDP {mdp!r}; expected one of {list(MDP_IDS)}")
+    if obs not in OBSERVATION_SUFFIX:
+        raise ValueError(f"unknown observation {obs!r}; expected one of {list(OBSERVATION_SUFFIX)}")
+    return MDP_IDS[mdp] + OBSERVATION_SUFFIX[obs]
+
+
+def env_spec(env_id: str) -> tuple[int, str]:
+    """``(mdp, obs)`` of a registered laser env id, the inverse of
+    :func:`env_id`: ``env_spec("TempoRL-MDP1-FROG") == (1, "frog")``."""
+    for mdp, base in MDP_IDS.items():
+        for obs, suffix in OBSERVATION_SUFFIX.items():
+            if env_id == base + suffix:
+                return mdp, obs
+    laser = [i for i in ENV_IDS if i.startswith("TempoRL")]
+    raise ValueError(f"{env_id!r} is not a laser environment id; expected one of {laser}")
+
+
+def _is_bool(v) -> bool:
+    import numpy as np
+
+    return isinstance(v, (bool, np.bool_))
+
+
+def _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_info, params, load_files):
+    """make()'s argument rules, in one place: (env class name, constructor
+    keywords, spectrum or None). Loads measured files when ``load_files``;
+    never builds the pulse model."""
+    import os
+
+    if not isinstance(env_id, str) or env_id not in _REGISTRY:
+        raise ValueError(f"unknown environment {env_id!r}; expected one of {ENV_IDS}")
+    for name, v in (("parity", parity), ("full_info", full_info)):
+        if not _is_bool(v):
+            raise ValueError(f"{name} must be true or false (a bool), got {v!r}")
+    if env_id in _VARIANTS:
+        base, fixed = _VARIANTS[env_id]
+        for k, v in fixed.items():
+            if k in params and params[k] != v:
+                raise ValueError(f"{env_id} has {k}={v!r}; got {k}={params[k]!r} (use {base} with {k}=... instead)")
+        params = {**params, **fixed}
+    if not env_id.startswith("TempoRL"):
+        given = sorted(params) + [k for k, v in (("spectrum", spectrum), ("spectrum_path", spectrum_path),
+                                                 ("gain_path", gain_path)) if v is not None]
+        if given:
+            raise ValueError(f"{env_id} takes no parameter overrides, got {sorted(given)}")
+        return _REGISTRY[env_id], {}, None
+    from .envs import LaserEnvParams, make_params
+    from .envs.laser import OBSERVATION_OPTIONS, check_observation_options
+    from .spectra import Spectrum
+
+    if spectrum is not None:
+        if not isinstance(spectrum, Spectrum):
+            raise ValueError(f"spectrum must be a temporl_jax.spectra.Spectrum, got {type(spectrum).__name__}")
+        if spectrum_path or gain_path:
+            raise ValueError("give a spectrum or spectrum_path + gain_path, not both")
+    elif spectrum_path or gain_path:
+        if not (spectrum_path and gain_path):
+            raise ValueError("give both spectrum_path and gain_path (measured spectrum and gain files)")
+        for name, v in (("spectrum_path", spectrum_path), ("gain_path", gain_path)):
+            if not isinstance(v, (str, os.PathLike)):
+                raise ValueError(f"{name} must be a file path, got {v!r}")
+        if load_files:
+            from .spectra import load_spectrum
+
+            spectrum = load_spectrum(spectrum_path, gain_path, parity=bool(parity))
+    options = {k: v for k, v in params.items() if k in OBSERVATION_OPTIONS}
+    check_observation_options(**options)
+    make_params(LaserEnvParams(), **{k: v for k, v in params.items() if k not in options})
+    return _REGISTRY[env_id], params, spectrum
+
+
+def check_make_args(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, parity: bool = True,
+                    full_info: bool = True, **params) -> None:
+    """Raise ValueError (or ``spectra.SpectrumError``) naming the first bad
+    argument of ``make(env_id, ...)``, by make's own rules, without building
+    the pulse model: the id, its observation variant, make's keywords,
+    measured spectrum files (read, as make reads them), the observation
+    options and the parameter overrides (``envs.make_params``). make() runs
+    this check before it builds anything."""
+    _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_info, params, load_files=True)
 
 
 def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, parity: bool = True, full_info: bool = True, **params):
@@ -67,35 +160,22 @@ def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, pari
     observation: ``observation="knobs" | "measured" | "frog"``,
     ``history=4`` (measurements kept by "measured"), ``measure_at_reset``
     (see ``envs.laser``); the ids ``TempoRL-MDP{1,2}-Measured`` and
-    ``-FROG`` fix the observation.
+    ``-FROG`` fix the observation (``env_id(mdp, obs)`` names them). Bad
+    arguments raise before anything is built (``check_make_args``).
     """
     from . import envs
 
-    if env_id not in _REGISTRY:
-        raise ValueError(f"unknown environment {env_id!r}; expected one of {ENV_IDS}")
-    cls = getattr(envs, _REGISTRY[env_id])
-    if env_id in _VARIANTS:
-        for k, v in _VARIANTS[env_id][1].items():
-            if k in params and params[k] != v:
-                raise ValueError(f"{env_id} has {k}={v!r}; got {k}={params[k]!r} (use {_VARIANTS[env_id][0]} "
-                                 f"with {k}=... instead)")
-        params = {**params, **_VARIANTS[env_id][1]}
-    if env_id.startswith("TempoRL"):
-        if spectrum is None and (spectrum_path or gain_path):
-            if not (spectrum_path and gain_path):
-                raise ValueError("give both spectrum_path and gain_path (measured spectrum and gain files)")
-            from .spectra import load_spectrum
-
-            spectrum = load_spectrum(spectrum_path, gain_path, parity=parity)
-        elif spectrum is None:
-            from .spectra import default_spectrum
-
-            spectrum = default_spectrum(parity=parity)
-        env = cls(spectrum, full_info=full_info, **params)
-    else:
+    cls_name, params, spectrum = _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_info,
+                                                    params, load_files=True)
+    cls = getattr(envs, cls_name)
+    if not env_id.startswith("TempoRL"):
         env = cls()
-        if params:
-            raise ValueError(f"{env_id} takes no parameter overrides, got {sorted(params)}")
+        return env, env.default_params
+    if spectrum is None:
+        from .spectra import default_spectrum
+
+        spectrum = default_spectrum(parity=parity)
+    env = cls(spectrum, full_info=full_info, **params)
     return env, env.default_params
 
 

@@ -61,6 +61,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from .. import OBSERVATION_SUFFIX
 from .. import constants as K
 from .. import frog as F
 from ..physics import LaserParams, PulseModel, build_pulse_model, denormalise, pulse_metrics
@@ -70,7 +71,7 @@ from ..spectra import Spectrum, default_spectrum
 NOT_TERMINATED, L1_LIMIT, FWHM_LIMIT, INVALID_ACTION = 0, 1, 2, 3
 
 
-OBSERVATIONS = ("knobs", "measured", "frog")
+OBSERVATIONS = tuple(OBSERVATION_SUFFIX)  # ("knobs", "measured", "frog")
 XI_NAMES = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 MEASURED_LOG_FWHM = (-2.0, 8.0)  # clip of log(FWHM / FWHM_TL)
 MEASURED_X = (0.0, 2.0)  # clip of x = PI / PI_TL
@@ -410,7 +411,7 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
         return spaces.Dict(d)
 
     def _id(self, base: str) -> str:
-        return base + {"knobs": "", "measured": "-Measured", "frog": "-FROG"}[self.observation]
+        return base + OBSERVATION_SUFFIX[self.observation]
 
     @property
     def num_actions(self) -> int:
