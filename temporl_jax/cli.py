@@ -128,7 +128,16 @@ def _plot(path, t, tl, profiles, out, b_integral):
     plt.close(fig)
 
 
-def pulse_main(argv):
+def _print_table(spec, laser, out: dict):
+    print(f"spectrum: {spec.source}  f0 = {spec.f0_thz:.6f} THz  B = {float(laser.b_integral):g} rad  "
+          f"TL FWHM = {out['tl_fwhm_ps']:.4f} ps")
+    print(f"{'GDD ps^2':>10s} {'TOD ps^3':>10s} {'FOD ps^4':>10s} {'FWHM ps':>9s} {'x':>7s} {'L1 to TL':>9s}")
+    for r in out["results"]:
+        g, t, f = r["control"]
+        print(f"{g:10.4f} {t:10.4f} {f:10.6f} {r['fwhm_ps']:9.4f} {r['peak_intensity_ratio']:7.4f} {r['l1_to_tl']:9.3f}")
+
+
+def _pulse_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m temporl_jax pulse", description=PULSE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -143,6 +152,11 @@ def pulse_main(argv):
     ap.add_argument("--x64", action="store_true", help="compute in float64")
     ap.add_argument("--json", action="store_true", help="print JSON: {tl_fwhm_ps, results: [{control, fwhm_ps, peak_intensity_ratio, l1_to_tl}]}")
     ap.add_argument("--plot", metavar="FILE.png", help="draw the profiles against the TL pulse")
+    return ap
+
+
+def pulse_main(argv):
+    ap = _pulse_parser()
     args = ap.parse_args(_protect_negative_numbers(argv))
     if args.plot:
         _check_plot_path(args.plot)
@@ -203,12 +217,7 @@ def pulse_main(argv):
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"spectrum: {spec.source}  f0 = {spec.f0_thz:.6f} THz  B = {float(laser.b_integral):g} rad  "
-              f"TL FWHM = {out['tl_fwhm_ps']:.4f} ps")
-        print(f"{'GDD ps^2':>10s} {'TOD ps^3':>10s} {'FOD ps^4':>10s} {'FWHM ps':>9s} {'x':>7s} {'L1 to TL':>9s}")
-        for r in results:
-            g, t, f = r["control"]
-            print(f"{g:10.4f} {t:10.4f} {f:10.6f} {r['fwhm_ps']:9.4f} {r['peak_intensity_ratio']:7.4f} {r['l1_to_tl']:9.3f}")
+        _print_table(spec, laser, out)
     if args.plot:
         profiles = jax.jit(jax.vmap(lambda u: P.temporal_profile(model, laser, u)))(ctrl)
         _plot(args.plot, np.asarray(model.time_ps), np.asarray(model.target), np.asarray(profiles), out,

@@ -348,12 +348,42 @@ def _kept_test_time(out: str, mdp: int, row: dict):
     return None
 
 
+def _test_time_figure(plt, model, t, res, res_ood, row: dict, mdp: int, seed: int, episodes: int):
+    """Mean +- sigma temporal profiles at PROFILE_STEPS from both start distributions, beside the TL pulse."""
+    from temporl_jax.physics import transform_limited_profile
+
+    tl = np.asarray(transform_limited_profile(model))
+    tt = np.asarray(model.time_ps)
+    tl_w = tl[(tt >= t[0]) & (tt <= t[-1])]
+    fig, axes = plt.subplots(2, len(PROFILE_STEPS), figsize=(4 * len(PROFILE_STEPS), 7), sharex=True, sharey=True)
+    for r_i, (name, (prof, fwhm, x)) in enumerate([("Σ (training distribution)", res), ("Σ_test = 50 Σ", res_ood)]):
+        for c_i, step in enumerate(PROFILE_STEPS):
+            ax = axes[r_i, c_i]
+            mean, std = prof[c_i].mean(0), prof[c_i].std(0)
+            ax.plot(t, tl_w, color="k", ls="--", lw=1, label="transform limit")
+            ax.fill_between(t, mean - std, mean + std, color="tab:red", alpha=0.25, label="± σ")
+            ax.plot(t, mean, color="tab:red", lw=1.5, label="mean profile")
+            ax.set_title(f"{name}, step {step}\nFWHM {np.mean(fwhm[c_i]):.3g} ± {np.std(fwhm[c_i]):.2g} ps, "
+                         f"x {np.mean(x[c_i]):.3g} ± {np.std(x[c_i]):.2g}", fontsize=9)
+            ax.grid(alpha=0.3)
+            if r_i == 1:
+                ax.set_xlabel("time (ps)")
+            if c_i == 0:
+                ax.set_ylabel("intensity (normalised to peak)")
+    axes[0, 0].legend(fontsize=8, loc="upper left")
+    fig.suptitle(
+        f"Best agent on MDP-{mdp}: {ALGO_NAMES.get(row['algo'], row['algo'])}, γ = {_fmt(row['gamma'])}, "
+        f"c = ({_fmt(row['c1'])}, {_fmt(row['c2'])}), seed {seed}, {row['steps']:,} steps: "
+        f"temporal profiles over {episodes} deterministic episodes"
+    )
+    return fig
+
+
 def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, log=print) -> list[str]:
     import jax
 
     from temporl_jax.agents import runner
     from temporl_jax.envs import ood_params
-    from temporl_jax.physics import transform_limited_profile
 
     plt = figures.pyplot()
     paths, notes = [], []
@@ -392,32 +422,7 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
                           name: _steps_to(x, QUASI_TL * x_star) for name, (_, _, x) in zip(("rho0", "ood"), both)}}
         pick = list(PROFILE_STEPS)
         res, res_ood = [tuple(a[pick] for a in r) for r in both]
-        tl = np.asarray(transform_limited_profile(params.model))
-        tt = np.asarray(params.model.time_ps)
-        tl_w = tl[(tt >= t[0]) & (tt <= t[-1])]
-        fig, axes = plt.subplots(2, len(PROFILE_STEPS), figsize=(4 * len(PROFILE_STEPS), 7), sharex=True, sharey=True)
-        for r_i, (name, (prof, fwhm, x)) in enumerate(
-            [("Σ (training distribution)", res), ("Σ_test = 50 Σ", res_ood)]
-        ):
-            for c_i, step in enumerate(PROFILE_STEPS):
-                ax = axes[r_i, c_i]
-                mean, std = prof[c_i].mean(0), prof[c_i].std(0)
-                ax.plot(t, tl_w, color="k", ls="--", lw=1, label="transform limit")
-                ax.fill_between(t, mean - std, mean + std, color="tab:red", alpha=0.25, label="± σ")
-                ax.plot(t, mean, color="tab:red", lw=1.5, label="mean profile")
-                ax.set_title(f"{name}, step {step}\nFWHM {np.mean(fwhm[c_i]):.3g} ± {np.std(fwhm[c_i]):.2g} ps, "
-                             f"x {np.mean(x[c_i]):.3g} ± {np.std(x[c_i]):.2g}", fontsize=9)
-                ax.grid(alpha=0.3)
-                if r_i == 1:
-                    ax.set_xlabel("time (ps)")
-                if c_i == 0:
-                    ax.set_ylabel("intensity (normalised to peak)")
-        axes[0, 0].legend(fontsize=8, loc="upper left")
-        fig.suptitle(
-            f"Best agent on MDP-{mdp}: {ALGO_NAMES.get(row['algo'], row['algo'])}, γ = {_fmt(row['gamma'])}, "
-            f"c = ({_fmt(row['c1'])}, {_fmt(row['c2'])}), seed {seed}, {row['steps']:,} steps: "
-            f"temporal profiles over {episodes} deterministic episodes"
-        )
+        fig = _test_time_figure(plt, params.model, t, res, res_ood, row, mdp, seed, episodes)
         paths.append(figures.save(fig, os.path.join(out, "figures", f"test_time_mdp{mdp}.png"), dpi=110, layout=True))
         final = {"Σ": (res[1][-1], res[2][-1]), "Σ_test": (res_ood[1][-1], res_ood[2][-1])}
         notes.append(

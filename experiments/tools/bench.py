@@ -247,6 +247,66 @@ SB3_MISSING = ("skipped the SB3 side-by-side: stable-baselines3 is not installed
                "(pip install -e '.[sb3]' with a CPU torch; see the README)")
 
 
+def _sb3_threads(sb3, torch, vec, gamma, quiet):
+    """(best thread count, {threads: SAC env steps/s}): torch's OpenMP threads
+    spin-wait, and on a loaded machine one thread beat two by 50x here, so a
+    short SAC probe at each thread count picks SB3's best."""
+    default_threads = torch.get_num_threads()
+    probe = {}
+    for threads in sorted({1, default_threads}):
+        torch.set_num_threads(threads)
+        model = sb3.SAC("MlpPolicy", vec, gamma=gamma, seed=0, device="cpu", verbose=0)
+        model.learn(150)
+        t = time.perf_counter()
+        model.learn(120, reset_num_timesteps=False)
+        probe[threads] = 120 / (time.perf_counter() - t)
+        if not quiet:
+            print(f"SB3 SAC probe, {threads} torch thread(s): {probe[threads]:8.1f} env steps/s", flush=True)
+    best = max(probe, key=probe.get)
+    torch.set_num_threads(best)
+    return best, probe
+
+
+def _sb3_side(name, sb3, vec, gamma, n_envs, sac_steps, env, params, quiet) -> dict:
+    """One algorithm, SB3 and ours on the same settings: env steps/s and their ratio."""
+    from temporl_jax.agents import get_algorithm
+
+    if name == "sac":
+        model = sb3.SAC("MlpPolicy", vec, gamma=gamma, seed=0, device="cpu", verbose=0)
+        warm, timed = 300, sac_steps
+    elif name == "ppo":
+        model = sb3.PPO("MlpPolicy", vec, gamma=gamma, seed=0, device="cpu", verbose=0)
+        warm, timed = 1, 2048 * n_envs  # learn() always completes a rollout and its update
+    else:
+        raise ValueError(f"no SB3 side for {name!r}")
+    model.learn(warm)  # SB3's own setup and the first steps (SAC: past learning_starts)
+    steps0 = model.num_timesteps
+    t = time.perf_counter()
+    model.learn(timed, reset_num_timesteps=False)
+    dt = time.perf_counter() - t
+    sb3_steps = model.num_timesteps - steps0
+    sb3_sps = sb3_steps / dt
+    algo = get_algorithm(name)
+    chunk = {"sac": max(6, sac_steps // 6 * 6), "ppo": 2048 * n_envs}[name]
+    cfg = algo.Config(gamma=gamma, num_envs=n_envs, eval_every=chunk, total_timesteps=3 * chunk,
+                      eval_episodes=1)
+    ours_sps, ours_steps, ours_dt = _our_steps_per_s(algo, cfg, env, params)
+    ours5_sps = _our_steps_per_s(algo, cfg, env, params, seeds=5, timed_chunks=1)[0]
+    side = {
+        "sb3_env_steps_per_s": sb3_sps, "sb3_steps_timed": sb3_steps, "sb3_wall_s": dt,
+        "ours_env_steps_per_s": ours_sps, "ours_steps_timed": ours_steps, "ours_wall_s": ours_dt,
+        "ratio_ours_over_sb3": ours_sps / sb3_sps,
+        "ours_5seeds_env_steps_per_s": ours5_sps,  # 5 seeds vmapped, all together
+        "ratio_ours_5seeds_over_sb3_1seed": ours5_sps / sb3_sps,
+    }
+    if not quiet:
+        print(f"{name}: SB3 {sb3_sps:8.1f} env steps/s ({sb3_steps} steps in {dt:.1f} s), "
+              f"ours {ours_sps:8.1f} ({ours_steps} steps in {ours_dt:.1f} s): "
+              f"{ours_sps / sb3_sps:.1f}x; ours with 5 seeds vmapped {ours5_sps:8.1f} "
+              f"({ours5_sps / sb3_sps:.1f}x)", flush=True)
+    return side
+
+
 def bench_sb3(algos=("sac", "ppo"), sac_steps=3000, quiet=False):
     """SB3 and our agents on TempoRL-MDP2, same settings, one run: env steps/s
     and the ratio ours / SB3. ``sac_steps``: env steps timed per SAC side
@@ -261,7 +321,6 @@ def bench_sb3(algos=("sac", "ppo"), sac_steps=3000, quiet=False):
     from stable_baselines3.common.env_util import make_vec_env
 
     import temporl_jax.gymnasium_env  # noqa: F401  (registers the Gymnasium ids)
-    from temporl_jax.agents import get_algorithm
 
     n_envs, gamma = 6, 0.7
     env_kwargs = {"full_info": False}
@@ -286,59 +345,13 @@ def bench_sb3(algos=("sac", "ppo"), sac_steps=3000, quiet=False):
     if not quiet:
         print(f"adapter alone (SB3 DummyVecEnv, {n_envs} envs, random actions): {adapter_sps:8.0f} env steps/s",
               flush=True)
-    # torch's OpenMP threads spin-wait: on a loaded machine one thread beat two
-    # by 50x here. A short SAC probe at each thread count picks SB3's best.
-    default_threads = torch.get_num_threads()
-    probe = {}
-    for threads in sorted({1, default_threads}):
-        torch.set_num_threads(threads)
-        model = sb3.SAC("MlpPolicy", vec, gamma=gamma, seed=0, device="cpu", verbose=0)
-        model.learn(150)
-        t = time.perf_counter()
-        model.learn(120, reset_num_timesteps=False)
-        probe[threads] = 120 / (time.perf_counter() - t)
-        if not quiet:
-            print(f"SB3 SAC probe, {threads} torch thread(s): {probe[threads]:8.1f} env steps/s", flush=True)
-    best = max(probe, key=probe.get)
-    torch.set_num_threads(best)
+    best, probe = _sb3_threads(sb3, torch, vec, gamma, quiet)
     out["sb3_torch_threads"] = best
     out["sb3_sac_probe_env_steps_per_s_by_threads"] = {str(k): v for k, v in probe.items()}
     out["settings"] = (f"SB3 defaults, gamma {gamma}, {n_envs} envs (SB3: DummyVecEnv of the Gymnasium adapter), "
                        "1 seed each side, lean env (full_info=False), steady state (setup and compile excluded)")
     for name in algos:
-        if name == "sac":
-            model = sb3.SAC("MlpPolicy", vec, gamma=gamma, seed=0, device="cpu", verbose=0)
-            warm, timed = 300, sac_steps
-        elif name == "ppo":
-            model = sb3.PPO("MlpPolicy", vec, gamma=gamma, seed=0, device="cpu", verbose=0)
-            warm, timed = 1, 2048 * n_envs  # learn() always completes a rollout and its update
-        else:
-            raise ValueError(f"no SB3 side for {name!r}")
-        model.learn(warm)  # SB3's own setup and the first steps (SAC: past learning_starts)
-        steps0 = model.num_timesteps
-        t = time.perf_counter()
-        model.learn(timed, reset_num_timesteps=False)
-        dt = time.perf_counter() - t
-        sb3_steps = model.num_timesteps - steps0
-        sb3_sps = sb3_steps / dt
-        algo = get_algorithm(name)
-        chunk = {"sac": max(6, sac_steps // 6 * 6), "ppo": 2048 * n_envs}[name]
-        cfg = algo.Config(gamma=gamma, num_envs=n_envs, eval_every=chunk, total_timesteps=3 * chunk,
-                          eval_episodes=1)
-        ours_sps, ours_steps, ours_dt = _our_steps_per_s(algo, cfg, env, params)
-        ours5_sps = _our_steps_per_s(algo, cfg, env, params, seeds=5, timed_chunks=1)[0]
-        out[name] = {
-            "sb3_env_steps_per_s": sb3_sps, "sb3_steps_timed": sb3_steps, "sb3_wall_s": dt,
-            "ours_env_steps_per_s": ours_sps, "ours_steps_timed": ours_steps, "ours_wall_s": ours_dt,
-            "ratio_ours_over_sb3": ours_sps / sb3_sps,
-            "ours_5seeds_env_steps_per_s": ours5_sps,  # 5 seeds vmapped, all together
-            "ratio_ours_5seeds_over_sb3_1seed": ours5_sps / sb3_sps,
-        }
-        if not quiet:
-            print(f"{name}: SB3 {sb3_sps:8.1f} env steps/s ({sb3_steps} steps in {dt:.1f} s), "
-                  f"ours {ours_sps:8.1f} ({ours_steps} steps in {ours_dt:.1f} s): "
-                  f"{ours_sps / sb3_sps:.1f}x; ours with 5 seeds vmapped {ours5_sps:8.1f} "
-                  f"({ours5_sps / sb3_sps:.1f}x)", flush=True)
+        out[name] = _sb3_side(name, sb3, vec, gamma, n_envs, sac_steps, env, params, quiet)
     vec.close()
     out["machine"] = {
         "python": platform.python_version(), "jax": jax.__version__, "stable_baselines3": sb3.__version__,
