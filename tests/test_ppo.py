@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax.agents import normalize, ppo
-from temporl_jax.agents.common import MLP
+from temporl_jax.agents import normalize, onpolicy, ppo
+from temporl_jax.agents.networks import MLP
 from temporl_jax.envs.probe import PointProbe, TimeLimitProbe
 
 # XLA's backend optimisations cost more compile time than these tiny programs
@@ -157,6 +157,14 @@ def test_optional_features_run():
     assert float(state.ret_rms.var) != 1.0
 
 
+def ppo_gae(rewards, values, dones, last_value, gamma, lam):
+    """GAE as PPO calls it: the "reward" truncation mode, values from the trajectory."""
+    values = jnp.asarray(values)
+    dones = jnp.asarray(dones)
+    return onpolicy.gae(jnp.asarray(rewards), values, onpolicy.trajectory_next_values(values, jnp.asarray(last_value)),
+                        dones, jnp.zeros_like(dones), gamma, lam, truncation="reward")
+
+
 def test_gae_matches_numpy_loop():
     rng = np.random.default_rng(0)
     T, N, gamma, lam = 7, 3, 0.9, 0.8
@@ -172,17 +180,43 @@ def test_gae_matches_numpy_loop():
         delta = rewards[t] + gamma * next_v * nonterm - values[t]
         gae = delta + gamma * lam * nonterm * gae
         adv_ref[t] = gae
-    adv, ret = ppo.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(dones),
-                               jnp.asarray(last), gamma, lam)
+    adv, ret = ppo_gae(rewards, values, dones, last, gamma, lam)
     np.testing.assert_allclose(adv, adv_ref, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(ret, adv_ref + values, rtol=1e-5, atol=1e-5)
     # tiny hand example: one env, done at t=1 -> A_1 = r_1 - V_1, no leak from t=2
-    adv, _ = ppo.compute_gae(jnp.array([[1.0], [2.0], [3.0]]), jnp.array([[0.5], [1.0], [0.0]]),
-                             jnp.array([[False], [True], [False]]), jnp.array([4.0]), 0.5, 1.0)
+    adv, _ = ppo_gae(np.array([[1.0], [2.0], [3.0]]), np.array([[0.5], [1.0], [0.0]]),
+                     np.array([[False], [True], [False]]), np.array([4.0]), 0.5, 1.0)
     a2 = 3.0 + 0.5 * 4.0 - 0.0
     a1 = 2.0 - 1.0
     a0 = (1.0 + 0.5 * 1.0 - 0.5) + 0.5 * a1
     np.testing.assert_allclose(np.asarray(adv)[:, 0], [a0, a1, a2], rtol=1e-6)
+
+
+def test_gae_truncation_modes_agree():
+    """PPO's mode (gamma V(s'_t) folded into a time limit's reward, next values
+    from the trajectory) and TRPO's (V(s'_t) read by GAE) are the same estimator."""
+    rng = np.random.default_rng(1)
+    T, N, gamma, lam = 9, 4, 0.9, 0.8
+    rewards = rng.normal(size=(T, N)).astype(np.float32)
+    values = rng.normal(size=(T, N)).astype(np.float32)
+    last = rng.normal(size=(N,)).astype(np.float32)
+    terminated = rng.random((T, N)) < 0.15
+    truncated = (rng.random((T, N)) < 0.2) & ~terminated
+    done = terminated | truncated
+    # V(s'_t): the next step's value unless the episode ended there (then the real, reset-replaced one)
+    final_values = np.concatenate([values[1:], last[None]])
+    final_values = np.where(done, rng.normal(size=(T, N)), final_values).astype(np.float32)
+    for bootstrap in (1.0, 0.0):
+        folded = rewards + gamma * final_values * (truncated & ~terminated) * bootstrap
+        adv_r, ret_r = onpolicy.gae(jnp.asarray(folded), jnp.asarray(values),
+                                    onpolicy.trajectory_next_values(jnp.asarray(values), jnp.asarray(last)),
+                                    terminated, truncated, gamma, lam, bootstrap, truncation="reward")
+        adv_n, ret_n = onpolicy.gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(final_values),
+                                    terminated, truncated, gamma, lam, bootstrap, truncation="next_value")
+        np.testing.assert_allclose(adv_r, adv_n, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(ret_r, ret_n, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="truncation"):
+        onpolicy.gae(jnp.asarray(rewards), values, values, terminated, truncated, gamma, lam, truncation="none")
 
 
 @pytest.mark.parametrize("kwargs, field", [

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from temporl_jax.agents import trpo
+from temporl_jax.agents import onpolicy, trpo
 from temporl_jax.envs.probe import PointProbe, TimeLimitProbe
 
 SMALL = dict(num_envs=4, n_steps=64, batch_size=64, n_critic_updates=5, eval_episodes=16,
@@ -116,13 +116,13 @@ def test_gae_cuts_at_episode_end_and_bootstraps_only_truncation():
     # env 0: truncated at t=1; env 1: terminated at t=1
     terminated = jnp.array([[False, False], [False, True], [False, False]])
     truncated = jnp.array([[False, False], [True, False], [False, False]])
-    adv, ret = trpo.gae(rewards, values, next_values, terminated, truncated, gamma, lam, True)
+    adv, ret = onpolicy.gae(rewards, values, next_values, terminated, truncated, gamma, lam, True)
     # t=1: truncation bootstraps gamma * 4, termination does not
     np.testing.assert_allclose(adv[1], [1.0 + 0.5 * 4.0, 1.0])
     # t=0 continues into t=1 (no reset in between): delta_0 + gamma * lam * A_1
     np.testing.assert_allclose(adv[0], [1.0 + 2.0 - 0.0 + 0.5 * 3.0, 3.0 + 0.5 * 1.0])
     np.testing.assert_allclose(ret, adv)  # values are zero
-    adv_f, _ = trpo.gae(rewards, values, next_values, terminated, truncated, gamma, lam, False)
+    adv_f, _ = onpolicy.gae(rewards, values, next_values, terminated, truncated, gamma, lam, False)
     np.testing.assert_allclose(adv_f[1], [1.0, 1.0])  # done = terminated or truncated
 
 

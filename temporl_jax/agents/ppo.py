@@ -1,10 +1,11 @@
 """Proximal Policy Optimisation (Schulman et al., 2017), Stable-Baselines3 flavour.
 
 One file, PureJaxRL structure: a rollout of ``n_steps`` steps in ``num_envs``
-parallel environments is a ``lax.scan``; GAE is a reverse ``lax.scan``; the
-update is ``n_epochs`` scans over shuffled minibatches; ``train`` scans
-``train_chunk`` so ``jax.jit(jax.vmap(trainer.train))(keys)`` trains several
-seeds (or hyperparameters: every numeric hyperparameter is read from
+parallel environments is a ``lax.scan`` of ``onpolicy.rollout_step``; GAE
+is a reverse ``lax.scan`` (``onpolicy.gae``); the update is ``n_epochs``
+scans over shuffled minibatches; ``train`` scans ``train_chunk`` so
+``jax.jit(jax.vmap(trainer.train))(keys)`` trains several seeds (or
+hyperparameters: every numeric hyperparameter is read from
 ``state.hparams``) in one compiled program.
 
 The defaults reproduce SB3's ``PPO("MlpPolicy", env)`` (what the paper ran):
@@ -14,19 +15,20 @@ The defaults reproduce SB3's ``PPO("MlpPolicy", env)`` (what the paper ran):
     L_clip = E[min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t)]
     L = -L_clip + vf_coef * E[(V(s_t) - R_t)^2] - ent_coef * E[H(pi(.|s_t))]
 
-with GAE(lambda) advantages
+with GAE(lambda) advantages (``agents.onpolicy``, shared with TRPO)
 
     delta_t = r_t + gamma (1 - d_t) V(s_{t+1}) - V(s_t)
     A_t     = delta_t + gamma lambda (1 - d_t) A_{t+1},     R_t = A_t + V(s_t)
 
 Time limits (the laser MDPs only end by a time limit unless the pulse
-breaks) are handled as in modern SB3: at a step that is truncated but not
-terminated the episode boundary still cuts the GAE recursion (d_t = 1), but
-the reward is augmented by gamma V(s_final) (``info["final_observation"]``,
-the real next state that gymnax's auto-reset replaced), so the value target
-is the infinite-horizon one. ``bootstrap_truncation=False`` treats the time
-limit as a failure (d_t = terminated or truncated, no bootstrap), which is
-what the paper's SB3 setup did.
+breaks) are handled as in modern SB3 (onpolicy's "reward" truncation mode):
+at a step that is truncated but not terminated the episode boundary still
+cuts the GAE recursion (d_t = 1), but the reward is augmented by gamma
+V(s_final) (``info["final_observation"]``, the real next state that gymnax's
+auto-reset replaced), so the value target is the infinite-horizon one.
+``bootstrap_truncation=False`` treats the time limit as a failure (d_t =
+terminated or truncated, no bootstrap), which is what the paper's SB3 setup
+did.
 
 Chunking (``common.AgentConfig``): a rollout is ``n_steps * num_envs``
 environment steps (12288 with the defaults) and cannot be split, so
@@ -39,7 +41,7 @@ beyond ``total_timesteps``, as SB3's ``learn`` does (700k -> 57 rollouts,
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +50,7 @@ from flax import struct
 
 from temporl_jax.agents import common
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents import networks
+from temporl_jax.agents import networks, onpolicy
 from temporl_jax.agents.common import gaussian_log_prob, static_field
 from temporl_jax.agents.networks import MLP
 
@@ -180,40 +182,8 @@ class TrainState(struct.PyTreeNode):
     hparams: dict
 
 
-class Transition(NamedTuple):
-    obs: jax.Array  # network input (normalised if normalize_obs)
-    action: jax.Array  # unclipped Gaussian sample (what log_prob refers to)
-    log_prob: jax.Array
-    value: jax.Array
-    reward: jax.Array  # scaled reward (+ gamma V(final obs) at time limits)
-    done: jax.Array  # episode boundary: cuts the GAE recursion
-    raw_reward: jax.Array
-
-
 def gaussian_entropy(log_std):
     return jnp.sum(log_std + 0.5 * (1.0 + common.LOG_2PI), axis=-1)
-
-
-def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
-    """GAE(lambda) over a (T, ...) trajectory by a reverse scan.
-
-    ``dones[t]`` marks that the episode ended at transition t, so neither
-    V(s_{t+1}) nor A_{t+1} (which belong to the next episode) leak into A_t.
-    ``last_value`` is V of the observation after the last step. Returns
-    (advantages, returns = advantages + values), like SB3's RolloutBuffer.
-    """
-
-    def body(carry, x):
-        adv_next, value_next = carry
-        reward, value, done = x
-        nonterminal = 1.0 - done.astype(jnp.float32)
-        delta = reward + gamma * value_next * nonterminal - value
-        adv = delta + gamma * gae_lambda * nonterminal * adv_next
-        return (adv, value), adv
-
-    init = (jnp.zeros_like(last_value), last_value)
-    _, advantages = jax.lax.scan(body, init, (rewards, values, dones), reverse=True)
-    return advantages, advantages + values
 
 
 def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trainer:
@@ -284,40 +254,17 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         )
 
     # -- rollout -----------------------------------------------------------------
+    # the "reward" truncation mode: gamma V(s_final) is folded into a time
+    # limit's reward as the step is collected (see agents.onpolicy)
+    pieces = onpolicy.Collector(env_step=env_step, policy=policy, value=value_fn, obs_input=obs_input,
+                                rms_batch=rms_batch, normalize_obs=config.normalize_obs,
+                                normalize_reward=config.normalize_reward, truncation="reward")
+
     def rollout_step(state: TrainState, _):
-        hp = state.hparams
         key, k_act, k_env = jax.random.split(state.key, 3)
-        x = obs_input(state.obs_rms, state.obs, hp)
-        mean, log_std = policy(state.params, x)
-        value = value_fn(state.params, x)
-        action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
-        log_prob = gaussian_log_prob(action, mean, log_std)
-        # SB3 clips the sample for the env but keeps it unclipped in the buffer.
-        env_action = jnp.clip(action, -1.0, 1.0)
-        next_obs, env_state, reward, terminated, truncated, info = env_step(
-            k_env, state.env_state, env_action
-        )
-        done = terminated | truncated
-        obs_rms, ret_rms, ret = state.obs_rms, state.ret_rms, state.ret
-        if config.normalize_obs:
-            obs_rms = rms_lib.update(obs_rms, rms_batch(next_obs))
-        scaled = reward
-        if config.normalize_reward:
-            # VecNormalize: scale by the std of the running discounted return.
-            ret = ret * hp["gamma"] + reward
-            ret_rms = rms_lib.update(ret_rms, ret)
-            scaled = rms_lib.scale(ret_rms, reward, hp["clip_reward"])
-            ret = jnp.where(done, 0.0, ret)
-        # Time limit, not failure: the return continues past the cut, so fold
-        # gamma V(s_final) into the reward (d_t = 1 still stops GAE there).
-        time_limit = (truncated & ~terminated).astype(jnp.float32) * hp["bootstrap_truncation"]
-        v_final = value_fn(state.params, obs_input(obs_rms, info["final_observation"], hp))
-        scaled = scaled + hp["gamma"] * v_final * time_limit
-        transition = Transition(x, action, log_prob, value, scaled, done, reward)
-        state = state.replace(
-            env_state=env_state, obs=next_obs, obs_rms=obs_rms, ret_rms=ret_rms, ret=ret,
-            key=key, env_steps=state.env_steps + num_envs,
-        )
+        carry = onpolicy.Carry(state.env_state, state.obs, state.obs_rms, state.ret_rms, state.ret)
+        carry, transition = onpolicy.rollout_step(pieces, state.params, state.hparams, carry, k_act, k_env)
+        state = state.replace(**carry._asdict(), key=key, env_steps=state.env_steps + num_envs)
         return state, transition
 
     # -- update ------------------------------------------------------------------
@@ -374,10 +321,12 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         hp = state.hparams
         state, traj = jax.lax.scan(rollout_step, state, None, length=n_steps)
         last_value = value_fn(state.params, obs_input(state.obs_rms, state.obs, hp))
-        advantages, returns = compute_gae(
-            traj.reward, traj.value, traj.done, last_value, hp["gamma"], hp["gae_lambda"]
+        advantages, returns = onpolicy.gae(
+            traj.reward, traj.value, onpolicy.trajectory_next_values(traj.value, last_value),
+            traj.terminated, traj.truncated, hp["gamma"], hp["gae_lambda"], hp["bootstrap_truncation"],
+            truncation="reward",
         )
-        flat = lambda x: x.reshape((rollout_size,) + x.shape[2:])
+        flat = lambda x: onpolicy.flatten_rollout(x, rollout_size)
         batch = {
             "obs": flat(traj.obs), "action": flat(traj.action), "log_prob": flat(traj.log_prob),
             "value": flat(traj.value), "advantage": flat(advantages), "return": flat(returns),
@@ -403,7 +352,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         diag["explained_variance"] = 1.0 - jnp.var(y - v) / (jnp.var(y) + 1e-8)
         diag["std"] = jnp.mean(jnp.exp(params["log_std"]))
         diag["train_reward"] = jnp.mean(traj.raw_reward)
-        diag["train_episodes"] = jnp.sum(traj.done.astype(jnp.float32))
+        diag["train_episodes"] = jnp.sum((traj.terminated | traj.truncated).astype(jnp.float32))
         return state.replace(params=params, opt_state=opt_state, key=key), diag
 
     def summarize(state: TrainState, diag):

@@ -6,8 +6,10 @@ One iteration (``iteration`` in ``make_train``) is sb3-contrib TRPO's
 1. Rollout: ``n_steps`` steps of ``num_envs`` auto-resetting environments with
    a diagonal Gaussian policy pi(a|s) = N(mu_theta(s), diag(exp(log_std))^2);
    the *unclipped* action is stored (its log-probability is the one the ratio
-   needs), the env sees ``clip(a, -1, 1)``.
-2. GAE(lambda) (Schulman et al., 2016), truncation done right:
+   needs), the env sees ``clip(a, -1, 1)`` (``onpolicy.rollout_step``, shared
+   with PPO).
+2. GAE(lambda) (Schulman et al., 2016; ``onpolicy.gae`` in its "next_value"
+   truncation mode), truncation done right:
        delta_t = r_t + gamma * (1 - terminated_t) * V(s'_t) - V(s_t)
        A_t     = delta_t + gamma * lambda * (1 - done_t) * A_{t+1}
    with s'_t = info["final_observation"] (the real next state, not the reset
@@ -46,7 +48,7 @@ from jax.flatten_util import ravel_pytree
 
 from temporl_jax.agents import common
 from temporl_jax.agents import normalize as rms_lib
-from temporl_jax.agents import networks
+from temporl_jax.agents import networks, onpolicy
 from temporl_jax.agents.common import gaussian_log_prob, static_field
 from temporl_jax.agents.networks import MLP
 
@@ -286,29 +288,6 @@ def trpo_policy_step(actor_apply: Callable, actor_params, obs, actions, old_log_
     return unravel(theta_new), diagnostics
 
 
-# ---------------------------------------------------------------- advantages
-def gae(rewards, values, next_values, terminated, truncated, gamma, gae_lambda, bootstrap_truncation=True):
-    """GAE(lambda) over a (time, env) rollout; returns (advantages, returns).
-
-    ``next_values`` = V(info["final_observation"]): the true next state even
-    when the env auto-reset. The recursion is cut at every episode end; the
-    bootstrap term survives at a time limit only if ``bootstrap_truncation``.
-    """
-    done = jnp.logical_or(terminated, truncated)
-    bootstrap = jnp.asarray(bootstrap_truncation, jnp.float32) > 0.5  # Python bool or traced 1.0/0.0
-    no_value_after = jnp.where(bootstrap, terminated, done)
-    deltas = rewards + gamma * jnp.where(no_value_after, 0.0, next_values) - values
-    decay = jnp.where(done, 0.0, gamma * gae_lambda)
-
-    def backward(next_adv, x):
-        delta, d = x
-        adv = delta + d * next_adv
-        return adv, adv
-
-    _, adv = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, decay), reverse=True)
-    return adv, adv + values
-
-
 # ---------------------------------------------------------------- training loop
 def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trainer:
     """Build the Trainer (see ``temporl_jax.agents``).
@@ -369,32 +348,20 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
             hparams=hp,
         )
 
+    # the "next_value" truncation mode: the steps store s'_t, GAE reads V(s'_t) (agents.onpolicy)
+    pieces = onpolicy.Collector(env_step=env_step, policy=actor_apply, value=value,
+                                obs_input=lambda rms, obs, hp: obs_input(rms, obs), rms_batch=rms_batch,
+                                normalize_obs=config.normalize_obs, normalize_reward=False,
+                                truncation="next_value")
+
     def rollout(state: TrainState, key):
         def step(carry, k):
-            env_state, obs, rms = carry
             k_act, k_env = jax.random.split(k)
-            x = obs_input(rms, obs)  # what the networks see (and the batch stores)
-            mean, log_std = actor_apply(state.actor_params, x)
-            action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
-            log_prob = gaussian_log_prob(action, mean, log_std)
-            next_obs, env_state, reward, terminated, truncated, info = env_step(
-                k_env, env_state, jnp.clip(action, -1.0, 1.0)
-            )
-            if config.normalize_obs:
-                rms = rms_lib.update(rms, rms_batch(next_obs))
-            transition = dict(
-                obs=x, action=action, log_prob=log_prob,
-                reward=reward.astype(jnp.float32),
-                terminated=terminated.astype(bool),
-                truncated=truncated.astype(bool),
-                final_obs=obs_input(rms, info["final_observation"]),
-            )
-            return (env_state, next_obs, rms), transition
+            return onpolicy.rollout_step(pieces, state.actor_params, state.hparams, carry, k_act, k_env)
 
-        (env_state, obs, rms), batch = jax.lax.scan(
-            step, (state.env_state, state.obs, state.obs_rms), jax.random.split(key, n_steps)
-        )
-        return env_state, obs, rms, batch  # batch leaves: (n_steps, num_envs, ...)
+        carry, batch = jax.lax.scan(step, onpolicy.Carry(state.env_state, state.obs, state.obs_rms),
+                                    jax.random.split(key, n_steps))
+        return carry.env_state, carry.obs, carry.obs_rms, batch  # batch leaves: (n_steps, num_envs, ...)
 
     def critic_update(params, opt_state, obs, returns, hp, key):
         tx = make_critic_tx(hp)
@@ -424,15 +391,15 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         key, k_roll, k_critic = jax.random.split(state.key, 3)
         env_state, obs, obs_rms, batch = rollout(state, k_roll)
 
-        values = value(state.critic_params, batch["obs"])
-        next_values = value(state.critic_params, batch["final_obs"])
-        advantages, returns = gae(
-            batch["reward"], values, next_values, batch["terminated"], batch["truncated"],
-            hp["gamma"], hp["gae_lambda"], hp["bootstrap_truncation"],
+        values = value(state.critic_params, batch.obs)
+        next_values = value(state.critic_params, batch.final_obs)
+        advantages, returns = onpolicy.gae(
+            batch.reward, values, next_values, batch.terminated, batch.truncated,
+            hp["gamma"], hp["gae_lambda"], hp["bootstrap_truncation"], truncation="next_value",
         )
 
-        flat = lambda x: x.reshape((rollout_size,) + x.shape[2:])
-        b_obs, b_act, b_logp = flat(batch["obs"]), flat(batch["action"]), flat(batch["log_prob"])
+        flat = lambda x: onpolicy.flatten_rollout(x, rollout_size)
+        b_obs, b_act, b_logp = flat(batch.obs), flat(batch.action), flat(batch.log_prob)
         b_adv, b_ret = flat(advantages), flat(returns)
         if config.normalize_advantage:
             b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)
@@ -445,7 +412,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         critic_params, opt_state, value_loss = critic_update(
             state.critic_params, state.critic_opt_state, b_obs, b_ret, hp, k_critic
         )
-        diag = dict(diag, value_loss=value_loss, train_reward=batch["reward"].mean(),
+        diag = dict(diag, value_loss=value_loss, train_reward=batch.raw_reward.mean(),
                     policy_std=jnp.exp(actor_params["params"]["log_std"]).mean())
         state = state.replace(
             actor_params=actor_params, critic_params=critic_params, critic_opt_state=opt_state,
