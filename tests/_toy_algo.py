@@ -18,7 +18,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from temporl_jax.agents.common import MLP, check_gamma, check_positive, evaluate
+from temporl_jax.agents.common import check_interval, check_positive
+from temporl_jax.agents.evaluate import evaluate
+from temporl_jax.agents.networks import MLP
 
 
 @struct.dataclass
@@ -38,7 +40,7 @@ class Config:
             check_positive(name, getattr(self, name), integer=True)
         check_positive("learning_rate", self.learning_rate)
         check_positive("noise_std", self.noise_std)
-        check_gamma(self.gamma)
+        check_interval("gamma", self.gamma, "(0, 1]")
         if self.eval_every % self.num_envs:
             raise ValueError(
                 f"eval_every must be a multiple of num_envs={self.num_envs}, got {self.eval_every}"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from _image_probe import XiProbe
 
-from temporl_jax.agents import checkpoint, common, ppo, sac, trpo
+from temporl_jax.agents import checkpoint, networks, ppo, sac, trpo
 
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 IMAGE = (16, 16)
@@ -33,17 +33,17 @@ def _same(a, b):
 
 
 def test_encoder_is_chosen_by_the_observation_shape():
-    assert common.resolve_encoder("auto", (3,)) == "mlp"
-    assert common.resolve_encoder("auto", (64, 64)) == "conv"
-    assert common.resolve_encoder("auto", (8, 8, 2)) == "conv"
-    assert common.resolve_encoder("mlp", (64, 64)) == "mlp"  # flattened
+    assert networks.resolve_encoder("auto", (3,)) == "mlp"
+    assert networks.resolve_encoder("auto", (64, 64)) == "conv"
+    assert networks.resolve_encoder("auto", (8, 8, 2)) == "conv"
+    assert networks.resolve_encoder("mlp", (64, 64)) == "mlp"  # flattened
     with pytest.raises(ValueError, match="encoder='conv' needs an image"):
-        common.resolve_encoder("conv", (11,))
+        networks.resolve_encoder("conv", (11,))
     with pytest.raises(ValueError, match="encoder must be one of"):
         sac.Config(encoder="cnn").validate()
     with pytest.raises(ValueError, match="conv_channels must be"):
         ppo.Config(conv_channels=(8, 0)).validate()
-    enc = common.ConvEncoder((16, 32))
+    enc = networks.ConvEncoder((16, 32))
     p = enc.init(jax.random.key(0), jnp.zeros((64, 64)))
     assert enc.apply(p, jnp.zeros((64, 64))).shape == (4 * 4 * 32,)
     assert enc.apply(p, jnp.zeros((2, 5, 64, 64))).shape == (2, 5, 4 * 4 * 32)
@@ -55,13 +55,13 @@ def test_conv_encoder_layer_is_a_strided_convolution():
     import flax.linen as nn
 
     x = jax.random.normal(jax.random.key(0), (3, 16, 16, 2))
-    enc = common.ConvEncoder((5,), image_ndim=3)
+    enc = networks.ConvEncoder((5,), image_ndim=3)
     p = enc.init(jax.random.key(1), x)
     w = p["params"]["Dense_0"]["kernel"].reshape(8, 8, 2, 5)  # (kh, kw, c_in) flattened in that order
     conv = nn.Conv(5, (8, 8), strides=(8, 8), padding="VALID")
     ref = jax.nn.relu(conv.apply({"params": {"kernel": w, "bias": p["params"]["Dense_0"]["bias"]}}, x))
     np.testing.assert_allclose(enc.apply(p, x), ref.reshape(3, -1), rtol=1e-5, atol=1e-5)
-    assert common.pooled_statistics((64, 64)) and not common.pooled_statistics((3,))
+    assert networks.pooled_statistics((64, 64)) and not networks.pooled_statistics((3,))
 
 
 def test_new_fields_keep_old_configs_readable():

@@ -34,7 +34,7 @@ import pytest
 import jax
 
 from experiments.tools.bench import train_pendulum  # the settings, shared with bench --pendulum
-from temporl_jax.agents import common
+from temporl_jax.agents import common, evaluate
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +46,13 @@ def pendulum():
 
 def test_evaluation_reports_what_the_env_has(pendulum):
     env, params = pendulum
-    assert common.eval_keys(env, params) == ("return", "length", "terminated", "truncated")
+    assert evaluate.terminal_info_metrics(env, params) == {}  # return, length, terminated, truncated only
     wrapped = common.unit_action_env(env, params)
     assert isinstance(wrapped, common.UnitActionEnv) and wrapped.name == "Pendulum-v1"
     assert wrapped.action_space(params).low == -1.0 and wrapped.action_space(params).high == 1.0
     np.testing.assert_allclose(wrapped.scale(np.array([-1.0, 0.0, 1.0])), [-2.0, 0.0, 2.0])
-    m = common.evaluate(wrapped, params, lambda obs: -obs[2:3] / 8.0, jax.random.key(0), 4)
-    assert sorted(m) == sorted(common.BASE_EVAL_KEYS)
+    m = evaluate.evaluate(wrapped, params, lambda obs: -obs[2:3] / 8.0, jax.random.key(0), 4)
+    assert sorted(m) == sorted(evaluate.BASE_EVAL_KEYS)
     assert float(m["length"]) == 200.0 and float(m["truncated"]) == 1.0 and float(m["terminated"]) == 0.0
     assert -2000.0 < float(m["return"]) < 0.0
 
@@ -61,7 +61,7 @@ def test_laser_env_keeps_its_metrics_and_actions():
     import temporl_jax
 
     env, params = temporl_jax.make("TempoRL-MDP2")
-    assert common.eval_keys(env, params) == common.EVAL_KEYS
+    assert evaluate.terminal_info_metrics(env, params) == evaluate.LASER_INFO_METRICS  # EVAL_KEYS
     assert common.unit_action_env(env, params) is env  # [-1, 1]^3 already: not wrapped
 
 

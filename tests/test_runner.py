@@ -15,7 +15,8 @@ import pytest
 
 import _toy_algo as toy
 from temporl_jax.agents import checkpoint, runner
-from temporl_jax.agents.common import EVAL_KEYS
+from temporl_jax.agents import hparams as hparams_lib
+from temporl_jax.agents.evaluate import EVAL_KEYS
 
 SEEDS = [0, 1]
 CFG = toy.Config()  # 4 chunks of 64 env steps
@@ -191,8 +192,41 @@ def test_hparams_grid(full):
     assert res.meta["hparams"]["learning_rate"]["value"] == grid["learning_rate"].tolist()
     with pytest.raises(ValueError, match="learning_rate"):
         runner.run(toy, CFG, "PointProbe", SEEDS, hparams=dict(grid, learning_rate=np.ones(3)), progress=False)
-    with pytest.raises(ValueError, match="structure"):
-        runner.run(toy, CFG, "PointProbe", SEEDS, hparams={"learning_rate": 0.1}, progress=False)
+    with pytest.raises(ValueError, match="unknown hyperparameter.*'lr'"):
+        runner.run(toy, CFG, "PointProbe", SEEDS, hparams={"lr": 0.1}, progress=False)
+    # a partial dict: the names it lacks are the config's (the same run as the full dict)
+    part = runner.run(toy, CFG, "PointProbe", SEEDS, hparams={"learning_rate": grid["learning_rate"]},
+                      progress=False)
+    assert_metrics_equal(part.metrics, res.metrics)
+
+
+def test_batch_hparams_rows_and_dtypes():
+    from temporl_jax.agents import ppo, sac
+
+    cfg = ppo.Config(gamma=0.99, learning_rate=1e-3)
+    hp = hparams_lib.batch_hparams(cfg, {"gamma": [0.7, 0.8, 0.9]})  # the sweep's batch: n from the gammas
+    assert sorted(hp) == sorted(cfg.hparams())
+    np.testing.assert_array_equal(hp["gamma"], np.asarray([0.7, 0.8, 0.9], np.float32))
+    for k, v in cfg.hparams().items():
+        assert hp[k].shape == (3,) and hp[k].dtype == np.float32, k
+        if k != "gamma":
+            np.testing.assert_array_equal(hp[k], np.full(3, v, np.float32), err_msg=k)
+    # SAC's hparams() are Python values: its bool stays a bool, its 'auto' target entropy NaN
+    s = hparams_lib.batch_hparams(sac.Config(), {"gamma": np.asarray([0.7, 0.9])})
+    assert s["bootstrap_truncation"].dtype == bool and s["gamma"].dtype == np.float32
+    assert np.all(np.isnan(s["target_entropy"])) and s["tau"].shape == (2,)
+    np.testing.assert_array_equal(hparams_lib.batch_hparams(cfg, n=2)["learning_rate"], [1e-3, 1e-3])
+    with pytest.raises(ValueError, match="number of rows"):
+        hparams_lib.batch_hparams(cfg, {"gamma": 0.7})  # no per-row value and no n
+    with pytest.raises(ValueError, match=r"\['gama'\]"):
+        hparams_lib.batch_hparams(cfg, {"gama": [0.7]})
+    with pytest.raises(ValueError, match="gamma.*one value per row"):
+        hparams_lib.batch_hparams(cfg, {"gamma": [0.7, 0.8]}, n=3)
+    row = hparams_lib.resolve_hparams(cfg, {"gamma": 0.5})
+    assert row["gamma"] == np.float32(0.5) and row["learning_rate"] == np.float32(1e-3)
+    assert row["bootstrap_truncation"].dtype == np.float32 and row["bootstrap_truncation"] == 1.0
+    with pytest.raises(ValueError, match="unknown hyperparameter"):
+        hparams_lib.resolve_hparams(cfg, {"gama": 0.5})
 
 
 def test_save_buffer_false(full, tmp_path):

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax.agents import common, sac
+from temporl_jax.agents import common, evaluate, sac
 from temporl_jax.envs.probe import PointProbe, TimeLimitProbe
 
 # Fast compiles for small test programs (run time barely changes at this size).
@@ -85,7 +85,7 @@ def test_sac_beats_random_on_point_probe(point):
     assert np.all(final > rand + 4.0), (final, rand)
     assert np.all(np.asarray(metrics["x_T"][:, -1]) > 0.8)
     np.testing.assert_array_equal(metrics["env_steps"], [[1_200, 2_400]] * 2)
-    for k in common.EVAL_KEYS + ("env_steps", "critic_loss", "actor_loss", "alpha", "train_reward"):
+    for k in evaluate.EVAL_KEYS + ("env_steps", "critic_loss", "actor_loss", "alpha", "train_reward"):
         assert k in metrics and metrics[k].shape == (2, POINT_CFG.total_timesteps // POINT_CFG.eval_every)
     assert np.all(np.isfinite(np.asarray(metrics["critic_loss"])))
 

@@ -9,9 +9,11 @@ parts that do not depend on the algorithm: typed keys, hyperparameter
 resolution, the scan of iterations inside a chunk, the evaluation at its end
 (with the out-of-distribution metrics) and the scan over chunks.
 
-Evaluation follows the paper: ``num_episodes`` deterministic episodes from the
-initial distribution, each run to termination or the time limit, reporting
-the metrics of the *terminal* state (the state after the last action).
+Evaluation (``agents.evaluate``) follows the paper: ``num_episodes``
+deterministic episodes from the initial distribution, each run to
+termination or the time limit, reporting the metrics of the *terminal*
+state (the state after the last action). Hyperparameter rows and batches:
+``agents.hparams``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
+
+from temporl_jax.agents import evaluate as evaluation
+from temporl_jax.agents import hparams as hparams_lib
 
 # The network code lives in agents.networks; these names are re-exported for
 # the modules and tests that import them from here.
@@ -100,19 +105,12 @@ def typed_key(key):
     return key
 
 
-def resolve_hparams(config, hparams=None) -> dict:
-    """``config.hparams()`` updated by ``hparams`` (partial dicts allowed:
-    missing entries take the config's), every value a float32 array."""
-    hp = {**config.hparams(), **(hparams or {})}
-    return {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
-
-
 def make_trainer(config, env_params, eval_env, *, init: Callable, iteration: Callable,
                  summarize: Callable, act: Callable) -> Trainer:
     """The Trainer of an algorithm given its pieces:
 
     - ``init(key, hp) -> state`` with a typed ``key`` and the resolved
-      hyperparameters ``hp`` (:func:`resolve_hparams`); the state has fields
+      hyperparameters ``hp`` (``hparams.resolve_hparams``); the state has fields
       ``key`` and ``env_steps``.
     - ``iteration(state, None) -> (state, diag)``: ``steps_per_iteration``
       env steps and their update, one step of a ``lax.scan``.
@@ -121,15 +119,15 @@ def make_trainer(config, env_params, eval_env, *, init: Callable, iteration: Cal
     - ``act(state, obs)``: the deterministic policy.
 
     A chunk is ``iterations_per_chunk`` iterations, then ``eval_episodes``
-    evaluation episodes on ``eval_env`` (and the same from Sigma_test =
+    evaluation episodes (``evaluate.evaluate``) on ``eval_env`` (and the same from Sigma_test =
     50 Sigma as ``ood_<key>`` when ``eval_ood``); its metrics are those,
     ``env_steps`` and the diagnostics.
     """
-    ood_params = ood_env_params(env_params) if config.eval_ood else None
+    ood_params = evaluation.ood_env_params(env_params) if config.eval_ood else None
     num_chunks = config.num_chunks
 
     def init_state(key, hparams=None):
-        return init(typed_key(key), resolve_hparams(config, hparams))
+        return init(typed_key(key), hparams_lib.resolve_hparams(config, hparams))
 
     def train_chunk(state):
         state, diag = jax.lax.scan(iteration, state, None, length=config.iterations_per_chunk)
@@ -137,9 +135,9 @@ def make_trainer(config, env_params, eval_env, *, init: Callable, iteration: Cal
         key, k_eval, k_ood = jax.random.split(state.key, 3)
         state = state.replace(key=key)
         policy = lambda obs: act(state, obs)
-        metrics = evaluate(eval_env, env_params, policy, k_eval, config.eval_episodes)
+        metrics = evaluation.evaluate(eval_env, env_params, policy, k_eval, config.eval_episodes)
         if ood_params is not None:
-            ood = evaluate(eval_env, ood_params, policy, k_ood, config.eval_episodes)
+            ood = evaluation.evaluate(eval_env, ood_params, policy, k_ood, config.eval_episodes)
             metrics.update({f"ood_{k}": v for k, v in ood.items()})
         metrics["env_steps"] = state.env_steps
         metrics.update(diag)
@@ -281,106 +279,6 @@ def gaussian_log_prob(action, mean, log_std):
     return jnp.sum(-0.5 * z**2 - log_std - 0.5 * LOG_2PI, axis=-1)
 
 
-# ---------------------------------------------------------------- evaluation
-
-# The laser MDPs' info entries whose terminal values evaluation reports, and
-# their metric names. An env of another kind may name its own with an
-# ``eval_info_metrics`` attribute ({info key: metric name}); entries its
-# ``step_env`` info lacks are skipped (gymnax's Pendulum-v1 reports none).
-LASER_INFO_METRICS = {"l1": "l1_T", "fwhm_ps": "fwhm_T", "x": "x_T"}
-BASE_EVAL_KEYS = ("return", "length", "terminated", "truncated")
-EVAL_KEYS = ("return", "length", "l1_T", "fwhm_T", "x_T", "terminated", "truncated")  # the laser MDPs'
-
-
-def terminal_info_metrics(env, env_params) -> dict:
-    """{info key: metric name} of the terminal-state metrics ``evaluate``
-    reports for ``env``: those of ``env.eval_info_metrics`` (default: the
-    laser MDPs' ``LASER_INFO_METRICS``) that ``env.step_env``'s info has.
-    Found by shape evaluation only (nothing runs)."""
-    info = _step_info_shapes(env, env_params)
-    wanted = getattr(env, "eval_info_metrics", LASER_INFO_METRICS)
-    return {k: name for k, name in wanted.items() if k in info and info[k].shape == ()}
-
-
-def _step_info_shapes(env, env_params) -> dict:
-    """The shapes and dtypes of ``env.step_env``'s info (nothing runs)."""
-    key = jax.random.key(0)
-    _, state = jax.eval_shape(env.reset_env, key, env_params)
-    action = jax.ShapeDtypeStruct(tuple(env.action_space(env_params).shape), jnp.float32)
-    return jax.eval_shape(env.step_env, key, state, action, env_params)[4]
-
-
-def eval_keys(env, env_params) -> tuple:
-    """The metric names ``evaluate`` returns for ``env``: ``EVAL_KEYS`` for
-    the laser MDPs, return, length, terminated and truncated for any env,
-    with the env's terminal-state metrics between length and terminated."""
-    extra = tuple(terminal_info_metrics(env, env_params).values())
-    return BASE_EVAL_KEYS[:2] + extra + BASE_EVAL_KEYS[2:]
-
-
-def evaluate(env, env_params, policy: Callable, key, num_episodes: int = 25):
-    """Roll out ``num_episodes`` episodes with a deterministic ``policy(obs)``.
-
-    Pure and jittable (a fixed-length ``lax.scan`` of ``max_steps_in_episode``
-    steps with a per-episode ``alive`` mask, no auto-reset), so it runs inside
-    the training loop. Works on any gymnax env (its state has ``time``, its
-    params ``max_steps_in_episode``). Returns means over episodes of: return,
-    length, the fractions ended by termination / truncation and, where the
-    env's info has them (:func:`terminal_info_metrics`), the terminal-state
-    metrics: for the laser MDPs the L1 (``l1_T``), FWHM (``fwhm_T``, ps) and
-    peak-intensity ratio (``x_T``) of the state after the last action.
-    """
-    max_steps = env_params.max_steps_in_episode
-    keys = jax.random.split(key, num_episodes)
-    info_metrics = terminal_info_metrics(env, env_params)
-    info_keys = tuple(info_metrics)
-    info_shapes = _step_info_shapes(env, env_params)
-
-    def one_episode(k):
-        k_reset, k_steps = jax.random.split(k)
-        obs, state = env.reset_env(k_reset, env_params)
-
-        def body(carry, k_step):
-            obs, state, alive, ret, length, last = carry
-            action = policy(obs)
-            obs2, state2, reward, terminated, info = env.step_env(k_step, state, action, env_params)
-            truncated = state2.time >= max_steps
-            ret = ret + jnp.where(alive, reward, 0.0)
-            length = length + alive.astype(jnp.int32)
-            cur = tuple(info[k] for k in info_keys) + (terminated, truncated & ~terminated)
-            last = jax.tree.map(lambda new, old: jnp.where(alive, new, old), cur, last)
-            alive = alive & ~(terminated | truncated)
-            keep = lambda new, old: jnp.where(alive, new, old)
-            obs = jax.tree.map(keep, obs2, obs)
-            state = jax.tree.map(keep, state2, state)
-            return (obs, state, alive, ret, length, last), None
-
-        f = jnp.zeros((), jnp.float32)
-        b = jnp.zeros((), bool)
-        last = tuple(jnp.zeros((), info_shapes[k].dtype) for k in info_keys) + (b, b)
-        init = (obs, state, jnp.ones((), bool), f, jnp.zeros((), jnp.int32), last)
-        (_, _, _, ret, length, last), _ = jax.lax.scan(body, init, jax.random.split(k_steps, max_steps))
-        return (ret, length) + tuple(last)
-
-    out = jax.vmap(one_episode)(keys)
-    names = BASE_EVAL_KEYS[:2] + tuple(info_metrics.values()) + BASE_EVAL_KEYS[2:]
-    return {
-        name: jnp.mean(v.astype(jnp.float32)) for name, v in zip(names, out)
-    }
-
-
-def ood_env_params(env_params):
-    """env_params with Sigma_test = 50 Sigma (the paper's out-of-distribution test)."""
-    if not hasattr(env_params, "init_variance"):
-        raise ValueError(
-            "eval_ood=True needs laser env params with an init_variance field; "
-            f"{type(env_params).__name__} has none"
-        )
-    from temporl_jax.envs import ood_params
-
-    return ood_params(env_params)
-
-
 # ---------------------------------------------------------------- validation
 # Every error names the field, the bad value and what was expected. A traced
 # field given as an array (e.g. a tracer) is not checked: its value is the
@@ -425,10 +323,6 @@ def check_interval(name: str, value, interval: str):
     below = value < hi if interval[-1] == ")" else value <= hi
     if not (above and below):
         raise ValueError(f"{name} must be in {interval}, got {value!r}")
-
-
-def check_gamma(gamma):
-    check_interval("gamma", gamma, "(0, 1]")
 
 
 def check_bool(name: str, value):

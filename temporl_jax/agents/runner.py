@@ -46,6 +46,7 @@ from tqdm import tqdm
 from temporl_jax.agents import ALGORITHMS, algorithm_of_checkpoint, get_algorithm, register_algorithm
 from temporl_jax.agents import checkpoint as ckpt
 from temporl_jax.agents.checkpoint import config_from_dict, config_to_dict
+from temporl_jax.agents.hparams import batch_hparams
 from temporl_jax.files import write_json
 
 __all__ = ["RunResult", "LoadedRun", "run", "load_run", "load_policy", "resolve_algorithm", "make_env",
@@ -138,33 +139,6 @@ def _env_spec(env) -> tuple[str, dict | None]:
             raise TypeError(f"env kwargs must be a dict, got {type(env[1]).__name__}")
         return env[0], ckpt.to_json(env[1], "env_kwargs") if env[1] else None
     raise TypeError(f"env must be an id or (id, make_kwargs), got {env!r}")
-
-
-def _batch_hparams(config, hparams, n: int):
-    """config.hparams() (or ``hparams``) with a leading seed axis of size n.
-    Leaves without the seed axis are broadcast; dtypes are made strong."""
-    base = config.hparams()
-    hp = base if hparams is None else hparams
-    if jax.tree.structure(hp) != jax.tree.structure(base):
-        raise ValueError(
-            f"hparams must have the structure of config.hparams() {jax.tree.structure(base)}, "
-            f"got {jax.tree.structure(hp)}"
-        )
-
-    def batch(path, b, x):
-        b = jnp.asarray(b)
-        x = jnp.asarray(x)
-        x = x.astype(b.dtype if x.dtype.kind == b.dtype.kind else x.dtype)
-        if x.shape == b.shape:
-            return jnp.broadcast_to(x, (n,) + b.shape)
-        if x.shape == (n,) + b.shape:
-            return x
-        raise ValueError(
-            f"hparams{jax.tree_util.keystr(path)} must have shape {b.shape} or {(n,) + b.shape} "
-            f"(one value per seed), got {x.shape}"
-        )
-
-    return jax.tree_util.tree_map_with_path(batch, base, hp)
 
 
 def _strip_weak(tree):
@@ -330,6 +304,61 @@ def _train_loop(compiled, start: _Start, stop: int, *, mngr, checkpoint_every, m
     return states, done
 
 
+def _check_run_args(checkpoint_every, max_chunks):
+    if not isinstance(checkpoint_every, int) or checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}")
+    if max_chunks is not None and (not isinstance(max_chunks, int) or max_chunks < 0):
+        raise ValueError(f"max_chunks must be None or an integer >= 0, got {max_chunks!r}")
+
+
+class _Setup(NamedTuple):
+    config: Any
+    compiled: _Compiled
+    keys: jax.Array
+    hparams: dict  # leading seed axis
+    static: dict  # ckpt.run_meta: the metadata that does not change between chunks
+
+
+def _setup(algo, config, env, keys_or_seeds, hparams, save_buffer, processes) -> _Setup:
+    """The algorithm, config, compiled trainer, keys, batched hparams and
+    static metadata of a ``run`` call."""
+    module, algo_name = resolve_algorithm(algo)
+    config = _as_config(module, config)
+    env_id, env_kwargs = _env_spec(env)
+    compiled = _compiled(module, config, env_id, env_kwargs)
+    keys, seeds = ckpt.as_keys(keys_or_seeds)
+    hp = batch_hparams(config, hparams, int(keys.shape[0]))
+    static = ckpt.run_meta(
+        algo=algo_name, module=module, config=config, env_id=env_id, env_kwargs=env_kwargs,
+        env=compiled.env, keys=keys, seeds=seeds, hparams=hp, save_buffer=save_buffer,
+        num_chunks=int(compiled.trainer.num_chunks), processes=processes,
+    )
+    return _Setup(config, compiled, keys, hp, static)
+
+
+def _meta_after(static: dict, history: dict, n: int, processes, wall_offset: float) -> Callable:
+    """``meta_now(done)``: a checkpoint's metadata after ``done`` chunks:
+    ``static``, the metrics so far (``history``, the whole batch) and the
+    total wall time (``wall_offset`` + now: earlier calls' time included)."""
+
+    def meta_now(done):
+        metrics = ckpt.whole_batch(_stack_metrics(history, n), processes)
+        return dict(static, chunk=done, env_steps=_env_steps(history, done), metrics=ckpt.metrics_to_json(metrics),
+                    wall_time_total=wall_offset + time.perf_counter())
+
+    return meta_now
+
+
+def _write_summary(mngr, checkpoint_dir: str, meta: dict, complete: bool, processes):
+    """``<dir>/run.json``: the last checkpoint's metadata without the metrics
+    (process 0 only), once its writes are finished."""
+    mngr.wait_until_finished()
+    if processes is None or processes.index == 0:
+        summary = dict(meta, complete=complete, latest_step=mngr.latest_step())
+        del summary["metrics"]
+        write_json(os.path.join(os.path.abspath(checkpoint_dir), "run.json"), summary, sort_keys=True)
+
+
 def run(algo, config, env, keys_or_seeds, *, hparams=None, progress: bool = True,
         checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = True,
         save_buffer: bool = True, max_to_keep: int | None = 2, max_chunks: int | None = None,
@@ -344,9 +373,10 @@ def run(algo, config, env, keys_or_seeds, *, hparams=None, progress: bool = True
         ``("TempoRL-MDP2", {"b_integral": 1.0})``.
       keys_or_seeds: an int seed, a sequence of int seeds, typed keys with one
         axis or raw uint32 keys shaped (n, 2); n is the seed axis.
-      hparams: None (``config.hparams()`` for every seed) or a pytree of that
-        structure whose leaves are scalars (broadcast) or carry the seed axis
-        (a grid: pair each grid point with its key).
+      hparams: None (``config.hparams()`` for every seed) or a dict of some
+        of its names whose values are scalars (broadcast) or carry the seed
+        axis (a grid: pair each grid point with its key); the others are the
+        config's (``agents.hparams.batch_hparams``).
       progress: tqdm bar with ETA, env steps/s over all seeds and the median
         over seeds of the latest ``x_T`` / ``fwhm_T``.
       checkpoint_dir: orbax directory; a checkpoint every ``checkpoint_every``
@@ -375,23 +405,10 @@ def run(algo, config, env, keys_or_seeds, *, hparams=None, progress: bool = True
     Returns a RunResult; ``metrics`` maps each metric of ``train_chunk`` to an
     array shaped (seeds, chunks_done).
     """
-    module, algo_name = resolve_algorithm(algo)
-    config = _as_config(module, config)
-    if not isinstance(checkpoint_every, int) or checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}")
-    if max_chunks is not None and (not isinstance(max_chunks, int) or max_chunks < 0):
-        raise ValueError(f"max_chunks must be None or an integer >= 0, got {max_chunks!r}")
-    env_id, env_kwargs = _env_spec(env)
-    compiled = _compiled(module, config, env_id, env_kwargs)
-    keys, seeds = ckpt.as_keys(keys_or_seeds)
-    n = int(keys.shape[0])
-    hp = _batch_hparams(config, hparams, n)
-    num_chunks = int(compiled.trainer.num_chunks)
-    static = ckpt.run_meta(
-        algo=algo_name, module=module, config=config, env_id=env_id, env_kwargs=env_kwargs,
-        env=compiled.env, keys=keys, seeds=seeds, hparams=hp, save_buffer=save_buffer,
-        num_chunks=num_chunks, processes=processes,
-    )
+    _check_run_args(checkpoint_every, max_chunks)
+    setup = _setup(algo, config, env, keys_or_seeds, hparams, save_buffer, processes)
+    config, compiled, keys, hp, static = setup.config, setup.compiled, setup.keys, setup.hparams, setup.static
+    algo_name, n, num_chunks = static["algo"], int(keys.shape[0]), static["num_chunks"]
     t_start = time.perf_counter()
     mngr = None if checkpoint_dir is None else ckpt.manager(checkpoint_dir, max_to_keep, processes=processes)
     try:
@@ -399,13 +416,7 @@ def run(algo, config, env, keys_or_seeds, *, hparams=None, progress: bool = True
                                  directory=checkpoint_dir, processes=processes)
         static["save_buffer"] = start.save_buffer
         history = start.history
-
-        def meta_now(done):
-            metrics = ckpt.whole_batch(_stack_metrics(history, n), processes)
-            return dict(static, chunk=done, env_steps=_env_steps(history, done),
-                        metrics=ckpt.metrics_to_json(metrics),
-                        wall_time_total=start.wall + time.perf_counter() - t_start)
-
+        meta_now = _meta_after(static, history, n, processes, start.wall - t_start)
         stop = num_chunks if max_chunks is None else min(num_chunks, max(max_chunks, start.chunk))
         if on_chunk is not None:
             _report_chunks(on_chunk, history, 0, start.chunk)
@@ -415,11 +426,7 @@ def run(algo, config, env, keys_or_seeds, *, hparams=None, progress: bool = True
         )
         meta = meta_now(done)
         if mngr is not None:
-            mngr.wait_until_finished()
-            if processes is None or processes.index == 0:
-                summary = dict(meta, complete=done == num_chunks, latest_step=mngr.latest_step())
-                del summary["metrics"]
-                write_json(os.path.join(os.path.abspath(checkpoint_dir), "run.json"), summary, sort_keys=True)
+            _write_summary(mngr, checkpoint_dir, meta, done == num_chunks, processes)
     finally:
         if mngr is not None:
             mngr.wait_until_finished()
