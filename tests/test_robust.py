@@ -1,10 +1,12 @@
-"""experiments/robust.py: policies over the laser grid against x*(xi) (issue #13.4).
+"""experiments/studies/robust.py and reports/robust.py: policies over the laser
+grid against x*(xi) (issue #13.4).
 
 A 2 x 2 corner of the grid whose x* the committed results/optimum table holds
 (no optimum search here), 3 episodes per cell, two "seeds"; the policy is an
 oracle that steers the knobs straight to the nominal laser's optimum state,
 so x_T = x(nominal optimum state) in every cell: x* at the nominal cell and
-below x*(xi) elsewhere.
+below x*(xi) elsewhere. The grid evaluation itself (cell_params,
+evaluate_grid: vmap over cells == a loop) is tested in test_evaluate.py.
 """
 
 import json
@@ -19,7 +21,8 @@ import pytest
 import temporl_jax
 from experiments.studies import robust
 from experiments.studies.optimum_table import lookup
-from temporl_jax.agents import common
+from temporl_jax import env_spec
+from temporl_jax.agents import evaluate
 from temporl_jax.files import read_json
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -40,32 +43,10 @@ def setting():
         return jnp.clip((target - obs[:3]) / params.action_fraction + 0.0 * state, -1.0, 1.0)
 
     states = jnp.zeros((2,))  # two "seeds" (the oracle ignores them)
-    cells, axes = robust.cell_params(params, B, GDD)
-    metrics = robust.evaluate_grid(env, act, states, cells, axes, jax.random.key(0), EPISODES)
-    return dict(optimum=optimum, env=env, params=params, act=act, states=states, cells=cells, axes=axes,
-                metrics=metrics)
-
-
-def test_cells_batch_only_the_laser(setting):
-    axes = jax.tree.leaves(setting["axes"], is_leaf=lambda x: x is None)
-    assert 0 in axes and None in axes
-    laser = setting["cells"].laser
-    np.testing.assert_allclose(np.asarray(laser.b_integral), [1, 1, 2, 2])
-    np.testing.assert_allclose(np.asarray(laser.compressor_gdd_ps2), [-267.422, -247, -267.422, -247], rtol=1e-6)
-    assert np.ndim(setting["cells"].model.time_ps) == 1  # the pulse model is shared, not copied per cell
-
-
-def test_vmap_over_cells_equals_a_loop(setting):
-    from temporl_jax.envs import make_params
-
-    m = setting["metrics"]
-    assert m["x_T"].shape == (2, 4)
-    run = jax.jit(lambda p: common.evaluate(setting["env"], p, lambda o: setting["act"](0.0, o),
-                                            jax.random.key(0), EPISODES))
-    for c, (b, g) in enumerate((b, g) for b in B for g in GDD):
-        one = run(make_params(setting["params"], b_integral=b, compressor_gdd_ps2=g))
-        for k in ("x_T", "fwhm_T", "return"):
-            np.testing.assert_allclose(m[k][:, c], float(one[k]), rtol=2e-5, atol=1e-6)
+    cells, axes = evaluate.cell_params(params, B, GDD)
+    metrics = evaluate.evaluate_grid(env, act, states, cells, axes, jax.random.key(0), EPISODES,
+                                     metrics=robust.EVAL_METRICS)
+    return dict(optimum=optimum, env=env, params=params, act=act, states=states, metrics=metrics)
 
 
 def test_x_T_is_at_most_x_star_and_reaches_it_at_the_nominal_laser(setting):
@@ -118,8 +99,51 @@ def test_policies_are_found_per_group_and_gamma(tmp_path):
         robust.discover([str(tmp_path / "nothing")])
     assert robust.train_xi_of({"b_integral_range": [1, 3.5]}) == "randomised"
     assert robust.train_xi_of({"b_integral_range": [2, 2], "reward_coefficients": [1, 1]}) == "nominal"
-    assert [robust.obs_of(i) for i in ("TempoRL-MDP2", "TempoRL-MDP2-Measured", "TempoRL-MDP2-FROG")] == [
-        "knobs", "measured", "frog"]
+
+
+def _fake_optimum(calls):
+    """find_optimum's stand-in: x* = 0.5 + B / 10, recording the B of every batch it is given."""
+    from temporl_jax import optimum as O
+
+    def fake(model, laser, **kw):
+        b = np.asarray(laser.b_integral, np.float64)
+        calls.append(b.tolist())
+        full = lambda v, w=None: jnp.full(b.shape + ((w,) if w else ()), v, jnp.float32)
+        return O.Optimum(jnp.asarray(0.5 + b / 10, jnp.float32), full(0.5, 3), full(1.0, 3), full(1.5), full(3.0),
+                         full(2.9), full(0.4, 3))
+    return fake
+
+
+def test_x_star_of_the_grid_from_the_table_then_the_cache(tmp_path, monkeypatch):
+    """optimum_on_grid (temporl_jax.optimum.x_star_lookup): the committed table
+    itself where it has every cell; the cells it lacks computed in one call and
+    kept in the cache, which answers the next call."""
+    from temporl_jax import optimum as O
+
+    table = read_json(str(OPTIMUM))
+    assert robust.optimum_on_grid(B, GDD, committed=str(OPTIMUM)) == dict(table, source=str(OPTIMUM))
+    calls = []
+    monkeypatch.setattr(O, "find_optimum", _fake_optimum(calls))
+    cache = str(tmp_path / "x_star.json")
+    b_grid = (1.0, 1.25)  # B = 1.25 is not on the table
+    mixed = robust.optimum_on_grid(b_grid, GDD, committed=str(OPTIMUM), cache=cache, log=lambda m: None)
+    assert calls == [[1.25, 1.25]] and mixed["source"].startswith(str(OPTIMUM))
+    rows = {(r["b_integral"], r["compressor_gdd_ps2"]): r for r in mixed["rows"]}
+    assert rows[(1.0, -247.0)]["x_star"] == lookup(table, 1.0, -247.0)["x_star"]
+    assert rows[(1.25, -247.0)]["x_star"] == pytest.approx(0.625) and rows[(1.25, -247.0)]["state"] == [0.5] * 3
+    again = robust.optimum_on_grid(b_grid, GDD, committed=str(OPTIMUM), cache=cache, log=lambda m: None)
+    assert len(calls) == 1 and again["rows"] == mixed["rows"]
+    computed = robust.optimum_on_grid(b_grid, GDD, committed=None, log=lambda m: None)  # --optimum none
+    assert calls[-1] == [1.0, 1.0, 1.25, 1.25] and "source" not in computed
+    assert [r["x_star"] for r in computed["rows"]] == pytest.approx([0.6, 0.6, 0.625, 0.625])
+
+
+def test_policies_of_other_spectra_are_refused():
+    assert robust.common_spectrum([{"spectrum": {"spectrum_path": None, "gain_path": None, "parity": True}}]) is None
+    measured = {"spectrum_path": "s.csv", "gain_path": "g.txt", "parity": True}
+    assert robust.common_spectrum([{"spectrum": measured}]) == {"gain_path": "g.txt", "spectrum_path": "s.csv"}
+    with pytest.raises(ValueError, match="different spectra"):
+        robust.common_spectrum([{"spectrum": measured}, {"spectrum": {}}])
 
 
 def test_cli_help_names_the_inputs(capsys):
@@ -146,7 +170,7 @@ def test_robust_presets_resolve_to_their_groups():
         assert g.config.hidden == (64, 64) and g.config.gradient_steps == 6 and g.config.batch_size == 128
         randomised = g.variant.startswith("randomised")
         assert robust.train_xi_of(g.env_kwargs) == ("randomised" if randomised else "nominal")
-        assert robust.obs_of(g.env_id) == g.obs
+        assert env_spec(g.env_id) == (2, g.obs)
         assert g.config.asymmetric_critic == g.variant.endswith("-asym")
         assert g.budget == (200_040 if g.obs == "frog" else 700_140)
     assert by["nominal-frog"].config.buffer_size == 30_000

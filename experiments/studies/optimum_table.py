@@ -10,18 +10,20 @@ FWHM and L1, and L1* (``temporl_jax.optimum.find_optimum``, one jit for all
 30 cells) go to ``summary.json`` with the call's wall time, split into
 compile and run, its CPU time and the machine's load average (``--note``:
 what else ran); ``table.md`` and ``figures/x_star.png`` show them. Agents'
-results are quoted as x_T / x*(xi) against this file: ``env_x_star`` gives
-x* for any environment (this table's cell where it has the laser, else
-computed once and cached), and the sweep's summary and report use it.
+results are quoted as x_T / x*(xi) against this file:
+``temporl_jax.optimum.x_star_lookup`` reads it (the sweep's summary through
+``experiments.engine.summary.env_x_star``, the robust study per cell), and
+``figures/x_star.png`` is ``experiments.reports.robust.x_star_figure``.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import os
 import platform
 import time
+
+from experiments.reports.robust import cell_row, x_star_figure
 
 B_GRID = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5)
 COMPRESSOR_GDD_GRID = (-287.0, -277.0, -267.422, -257.0, -247.0)
@@ -29,7 +31,6 @@ COMPRESSOR_GDD_GRID = (-287.0, -277.0, -267.422, -257.0, -247.0)
 
 def compute(spectrum_path=None, gain_path=None) -> dict:
     import jax
-    import numpy as np
 
     from temporl_jax import physics as P
     from temporl_jax.optimum import laser_grid, timed_find_optimum
@@ -72,92 +73,15 @@ def compute(spectrum_path=None, gain_path=None) -> dict:
 
 def lookup(summary: dict, b_integral: float, compressor_gdd_ps2: float) -> dict | None:
     """The row of ``summary`` for a laser cell (None when it is not on the grid)."""
-    for r in summary["rows"]:
-        if abs(r["b_integral"] - b_integral) < 1e-9 and abs(r["compressor_gdd_ps2"] - compressor_gdd_ps2) < 1e-6:
-            return r
-    return None
+    return cell_row(summary, b_integral, compressor_gdd_ps2)
 
 
-# The committed table, wherever the process runs from.
-COMMITTED = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "results", "optimum",
-                         "summary.json")
-_LASER_FIELDS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
+def env_x_star(env_id: str, env_kwargs: dict | None = None, **kw) -> dict:
+    """x* for an environment's laser (``experiments.engine.summary.env_x_star``,
+    on ``temporl_jax.optimum.x_star_lookup``): the sweep summary's quote."""
+    from experiments.engine.summary import env_x_star as summary_x_star
 
-
-def _fingerprint(model) -> str:
-    """What x* depends on in a PulseModel: the amplified spectrum and its frequency grid."""
-    import hashlib
-
-    import numpy as np
-
-    h = hashlib.sha1()
-    for a in (model.amplitude, model.omega_ps):
-        h.update(np.ascontiguousarray(np.asarray(a, np.float32)).tobytes())
-    return h.hexdigest()[:16]
-
-
-@functools.lru_cache(maxsize=None)
-def _default_fingerprint() -> str:
-    from temporl_jax import physics as P
-    from temporl_jax.spectra import default_spectrum
-
-    return _fingerprint(P.build_pulse_model(default_spectrum()))
-
-
-def env_x_star(env_id: str, env_kwargs: dict | None = None, *, table: str | None = COMMITTED,
-               cache: str | None = None, log=print) -> dict:
-    """x* for an environment's laser, spectrum and knob bounds, for quoting x_T / x*.
-
-    Read from the committed ``table`` when the environment uses the embedded
-    spectrum, the default knob bounds and a laser on the table's grid (compressor
-    TOD and FOD nominal); else from ``cache`` (a JSON file of earlier answers,
-    keyed by all of these) or computed once with ``find_optimum`` and added to
-    it. Returns ``{"x_star", "source", "laser", ...}``; ``x_star`` is None (and
-    ``source`` says why) for environments without a laser (probes) or whose
-    laser drifts within an episode (no single optimum)."""
-    import numpy as np
-
-    import temporl_jax
-    from temporl_jax import constants as K
-    from temporl_jax.files import read_json, write_json
-
-    _, params = temporl_jax.make(env_id, **(env_kwargs or {}))
-    if getattr(params, "laser", None) is None or getattr(params, "model", None) is None:
-        return {"x_star": None, "source": f"{env_id} has no laser"}
-    laser = {k: float(getattr(params.laser, k)) for k in _LASER_FIELDS}
-    if getattr(params, "xi_low", None) is not None:
-        return {"x_star": None, "source": "the laser drifts within an episode: no single x*", "laser": laser}
-    low = [float(v) for v in np.asarray(params.bounds_low_ps)]
-    high = [float(v) for v in np.asarray(params.bounds_high_ps)]
-    spectrum = _fingerprint(params.model)
-    if table and os.path.exists(table) and np.allclose(low, K.BOUNDS_LOW_PS, rtol=1e-6) \
-            and np.allclose(high, K.BOUNDS_HIGH_PS, rtol=1e-6):
-        summary = read_json(table)
-        row = lookup(summary, laser["b_integral"], laser["compressor_gdd_ps2"])
-        if row is not None and summary.get("spectrum") == "embedded default" \
-                and np.isclose(row["compressor_tod_ps3"], laser["compressor_tod_ps3"], rtol=1e-6) \
-                and np.isclose(row["compressor_fod_ps4"], laser["compressor_fod_ps4"], rtol=1e-6) \
-                and spectrum == _default_fingerprint():
-            source = "results/optimum/summary.json" if os.path.abspath(table) == COMMITTED else table
-            return {"x_star": row["x_star"], "source": source, "laser": laser, "spectrum": "embedded default",
-                    "state": row["state"], "fwhm_ps": row["fwhm_ps"]}
-    key = {"laser": laser, "bounds_low_ps": low, "bounds_high_ps": high, "spectrum_sha1": spectrum}
-    entries = read_json(cache).get("entries", []) if cache and os.path.exists(cache) else []
-    for e in entries:
-        if e.get("key") == key:
-            return dict(e["result"], source=cache)
-    from temporl_jax.optimum import find_optimum
-
-    t0 = time.perf_counter()
-    opt = find_optimum(params.model, params.laser, bounds_low_ps=params.bounds_low_ps,
-                       bounds_high_ps=params.bounds_high_ps)
-    result = {"x_star": float(opt.x_star), "laser": laser, "spectrum": spectrum,
-              "state": [float(v) for v in np.asarray(opt.state)], "fwhm_ps": float(opt.fwhm_ps),
-              "wall_s": time.perf_counter() - t0}
-    log(f"x* = {result['x_star']:.4f} for {env_id} {env_kwargs or {}} ({result['wall_s']:.1f} s, find_optimum)")
-    if cache:
-        write_json(cache, {"entries": entries + [{"key": key, "env_id": env_id, "result": result}]})
-    return dict(result, source=cache or "temporl_jax.optimum.find_optimum")
+    return summary_x_star(env_id, env_kwargs, **kw)
 
 
 def table_md(summary: dict) -> str:
@@ -192,30 +116,6 @@ def _timing_line(summary: dict) -> str:
             f"CPUs ({summary.get('processor', '?')}); it had {summary.get('cpu_s', float('nan')):.0f} CPU-seconds "
             f"({summary.get('cpu_s', float('nan')) / summary['wall_s']:.2f} cores on average), 1-minute load average "
             f"{load[0]:.1f} before and {load[1]:.1f} after (jax {summary['jax']}, {prec}).")
-
-
-def x_star_figure(summary: dict, plt):
-    """Left: x*(xi) over B x compressor GDD; right: the stretcher GDD at x*."""
-    import numpy as np
-
-    bs, gs = summary["b_grid"], summary["compressor_gdd_grid_ps2"]
-    x = np.array([[lookup(summary, b, g)["x_star"] for g in gs] for b in bs])
-    gdd_knob = np.array([[lookup(summary, b, g)["knobs_ps"][0] for g in gs] for b in bs])
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    im = axes[0].imshow(x, origin="lower", aspect="auto", cmap="viridis")
-    for (i, j), v in np.ndenumerate(x):
-        axes[0].text(j, i, f"{v:.3f}", ha="center", va="center", color="w" if v < x.mean() else "k", fontsize=8)
-    axes[0].set(xticks=range(len(gs)), xticklabels=[f"{g:g}" for g in gs], yticks=range(len(bs)),
-                yticklabels=[f"{b:g}" for b in bs], xlabel="compressor GDD (ps$^2$)", ylabel="B-integral (rad)",
-                title="x* = max over the cube of PI / PI$_{TL}$")
-    axes[0].grid(False)
-    fig.colorbar(im, ax=axes[0], label="x*")
-    for i, b in enumerate(bs):
-        axes[1].plot(gs, gdd_knob[i], "o-", label=f"B = {b:g} rad")
-    axes[1].set(xlabel="compressor GDD (ps$^2$)", ylabel="stretcher GDD at x* (ps$^2$)",
-                title="The best GDD knob follows the compressor")
-    axes[1].legend(fontsize=8)
-    return fig
 
 
 def figure(summary: dict, path: str):
