@@ -155,7 +155,14 @@ def gae(rewards, values, next_values, terminated, truncated, gamma, gae_lambda, 
     it (see the module docstring); d_t = :func:`value_cut`, e_t =
     terminated or truncated."""
     no_value_after = value_cut(terminated, truncated, bootstrap_truncation, truncation)
-    deltas = rewards + gamma * jnp.where(no_value_after, 0.0, next_values) - values
+    # The same number written two ways: XLA fuses r + gamma * V into one
+    # multiply-add but r + (gamma * V) * (1 - d) rounds gamma * V first, so
+    # in float32 they differ in the last bit. Each mode keeps the spelling its
+    # agent has always had, so PPO and TRPO train bit for bit as before.
+    if truncation == "reward":
+        deltas = rewards + gamma * next_values * (1.0 - no_value_after.astype(jnp.float32)) - values
+    else:
+        deltas = rewards + gamma * jnp.where(no_value_after, 0.0, next_values) - values
     decay = jnp.where(jnp.logical_or(terminated, truncated), 0.0, gamma * gae_lambda)
 
     def backward(next_adv, x):
