@@ -152,7 +152,7 @@ def test_cli_quick_run_summary_report_resume_and_policy(tmp_path, tiny_policy, m
     out = str(tmp_path / "bl")
     argv = ["--preset", "quick", "--out", out, "--methods", "nelder_mead", "--budgets", "8", "12",
             "--starts", "3", "--no-progress", "--policies", f"{tiny_policy}:1"]
-    summary = EB.main(argv)
+    summary = EB.study(argv)
     # every method x variant x budget x start set, and the policy at each budget
     cells = {(r["method"], r["variant"], r["budget"], r["start_set"]) for r in summary["rows"]}
     assert cells == {(m, v, b, s) for m in ("nelder_mead",) for v in ("unconstrained", "safe")
@@ -177,11 +177,13 @@ def test_cli_quick_run_summary_report_resume_and_policy(tmp_path, tiny_policy, m
     assert any(f.startswith("steps_rl_") for f in figs)
     unit = json.load(open(os.path.join(out, "runs", "rho0", os.listdir(os.path.join(out, "runs", "rho0"))[0])))
     assert unit["spec"]["n_starts"] == 3
-    # a rerun skips every stored unit (files untouched) and gives the same summary
+    # a rerun (the command line's main: exit status 0) skips every stored unit (files untouched) and gives the
+    # same summary
     stamps = {p: os.path.getmtime(p) for p in _unit_files(out)}
-    again = EB.main(argv)
+    assert EB.main(argv) == 0
     assert {p: os.path.getmtime(p) for p in _unit_files(out)} == stamps
-    assert again["rows"] == summary["rows"]
+    with open(os.path.join(out, "summary.json")) as f:
+        assert json.load(f)["rows"] == json.loads(json.dumps(summary["rows"]))
 
 
 def _unit_files(out):
@@ -209,12 +211,22 @@ def test_policy_rollout_matches_the_env(tiny_policy):
 
 
 def test_policy_specs_and_missing_policies(tmp_path, capsys):
+    """--policies DIR[:SEED]: a sweep, group or checkpoint folder means its checkpoints (engine.folder)."""
     from experiments.studies import baselines as EB
 
-    (tmp_path / "group" / "ckpt").mkdir(parents=True)
-    assert EB.parse_policy_specs([str(tmp_path / "group") + ":2", str(tmp_path / "x")]) == [
-        (str(tmp_path / "group" / "ckpt"), 2), (str(tmp_path / "x"), None)]
-    assert EB.discover_policies(str(tmp_path / "nothing" / "*")) == []
+    sweep = tmp_path / "sweep"
+    (sweep / "groups" / "a" / "ckpt" / "3").mkdir(parents=True)
+    (sweep / "groups" / "b" / "ckpt").mkdir(parents=True)  # not started: no step, not a policy
+    ckpt = str(sweep / "groups" / "a" / "ckpt")
+    assert EB.parse_policy_specs([str(sweep / "groups" / "a") + ":2", ckpt + "/", str(sweep)]) == [
+        (ckpt, 2), (ckpt, None), (ckpt, None)]
+    assert EB.discover_policies(str(sweep)) == [(ckpt, None)]
+    assert EB.discover_policies(str(tmp_path / "nothing")) == []
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        EB.parse_policy_specs([str(sweep / "groups" / "b")])
+    with pytest.raises(SystemExit, match=f"experiments.baselines: {tmp_path / 'x'}: no checkpoint"):
+        EB.choose_policies([str(tmp_path / "x")])
+    assert EB.choose_policies([]) == ([], "RL policies switched off (--policies given without folders).")
     with pytest.raises(SystemExit):
         EB.parse_args(["--starts", "0"])
     assert "must be a positive integer" in capsys.readouterr().err
