@@ -21,18 +21,21 @@ between successive shots; ``core`` says how). Pure JAX: one
     trace = BL.run(BL.make_method("bo", 50, safe=True), BL.laser_x, problem, starts, key, 50, safe=True)
     # trace.points (S, 50, 3), trace.values (S, 50): every shot
 
-``metrics`` turns traces into the study's numbers, ``policy`` rolls out RL
-policies from the same starts.
+A ``DriftingProblem`` (a laser per shot, noisy readings) runs the same
+methods on a drifting laser. ``metrics`` turns traces into the study's
+numbers, ``policy`` rolls out RL policies from the same starts (also on a
+drifting laser, any observation: ``drift_rollout``), ``model_based`` is the
+controller that calibrates the digital twin online.
 """
 
 from __future__ import annotations
 
 import functools
 
-from .core import SAFE_LIMIT, SAFE_STEP, LaserProblem, Method, Trace, laser_problem, laser_x, run
+from .core import SAFE_LIMIT, SAFE_STEP, DriftingProblem, LaserProblem, Method, Trace, laser_problem, laser_x, run
 
-__all__ = ["METHODS", "LABELS", "SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "laser_problem",
-           "laser_x", "run", "make_method", "run_method"]
+__all__ = ["METHODS", "LABELS", "SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem",
+           "laser_problem", "laser_x", "run", "make_method", "run_method"]
 
 METHODS = ("bo", "cmaes", "nelder_mead", "random", "fd_gradient", "gradient")
 LABELS = {

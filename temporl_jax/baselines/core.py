@@ -29,12 +29,13 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import constants as K
 from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
 
-__all__ = ["SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "laser_x", "laser_problem",
-           "run", "tree_select"]
+__all__ = ["SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem", "laser_x",
+           "laser_problem", "run", "tree_select"]
 
 SAFE_STEP = 0.1  # the machine-safety limit: 10% of each knob's range per shot
 # What the ramp and the safe proposals use: a hair under 0.1, so that float32
@@ -80,6 +81,22 @@ class LaserProblem(NamedTuple):
     high_ps: jax.Array
 
 
+class DriftingProblem(NamedTuple):
+    """A laser that moves from shot to shot, read with noise: shot t (0-based)
+    fires at ``lasers`` row t (LaserParams with leaves (shots,)), and the method
+    is told ``objective * (1 + noise_rel * eps)``, eps standard normal, drawn
+    afresh per shot and per run (from the run's key). The trace records the
+    noisy values the method saw; score the shots against the truth from their
+    points (``laser_x`` at each shot's laser)."""
+
+    base: LaserProblem  # the model and the knob bounds (its laser is not used)
+    lasers: LaserParams  # leaves (shots,)
+    noise_rel: jax.Array  # () relative standard deviation of a reading
+
+    def at(self, t) -> LaserProblem:
+        return self.base._replace(laser=jax.tree.map(lambda a: a[t], self.lasers))
+
+
 def laser_problem(model: PulseModel, laser: LaserParams | None = None, low_ps=K.BOUNDS_LOW_PS,
                   high_ps=K.BOUNDS_HIGH_PS) -> LaserProblem:
     return LaserProblem(model, LaserParams() if laser is None else laser, jnp.asarray(low_ps),
@@ -98,18 +115,27 @@ def tree_select(pred, on_true, on_false):
 
 
 def _run_one(method: Method, objective, budget: int, safe: bool, problem, x0, key):
-    def evaluate(s):
+    drifting = isinstance(problem, DriftingProblem)  # static: the fixed laser's program is unchanged
+    k_noise = jax.random.fold_in(key, 0x6E6F) if drifting else None
+
+    def evaluate(s, t):
+        p = problem.at(t) if drifting else problem
         if method.needs_grad:
-            return jax.value_and_grad(objective, argnums=1)(problem, s)
-        return objective(problem, s), jnp.zeros_like(s)
+            v, g = jax.value_and_grad(objective, argnums=1)(p, s)
+        else:
+            v, g = objective(p, s), jnp.zeros_like(s)
+        if drifting:
+            eps = jax.random.normal(jax.random.fold_in(k_noise, t), (), v.dtype)
+            v = v * (1 + problem.noise_rel * eps)
+        return v, g
 
     x0 = jnp.clip(x0, 0.0, 1.0)
-    v0, g0 = evaluate(x0)
+    v0, g0 = evaluate(x0, 0)
     k_init, k_loop = jax.random.split(key)
     state = method.init(k_init, x0, v0, g0)
 
-    def body(carry, k):
-        state, prev = carry
+    def body(carry, inputs):
+        (state, prev), (k, t) = carry, inputs
         target = jnp.clip(method.ask(state, prev, k), 0.0, 1.0).astype(x0.dtype)
         if safe:
             d = target - prev
@@ -119,11 +145,12 @@ def _run_one(method: Method, objective, budget: int, safe: bool, problem, x0, ke
         else:
             arrived = jnp.asarray(True)
             point = target
-        v, g = evaluate(point)
+        v, g = evaluate(point, t)
         state = method.tell(state, point, v, g, arrived)
         return (state, point), (point, v, arrived)
 
-    _, (pts, vals, arr) = jax.lax.scan(body, (state, x0), jax.random.split(k_loop, budget - 1))
+    shots = jnp.arange(1, budget)
+    _, (pts, vals, arr) = jax.lax.scan(body, (state, x0), (jax.random.split(k_loop, budget - 1), shots))
     return Trace(points=jnp.concatenate([x0[None], pts]), values=jnp.concatenate([v0[None], vals]),
                  arrived=jnp.concatenate([jnp.ones((1,), bool), arr]))
 
@@ -149,4 +176,8 @@ def run(method: Method, objective: Callable, problem, starts, key, budget: int, 
     starts = jnp.asarray(starts, jnp.zeros(()).dtype)
     if starts.ndim != 2 or starts.shape[1] != 3:
         raise ValueError(f"starts must be shaped (S, 3), got {starts.shape}")
+    if isinstance(problem, DriftingProblem):
+        shots = {np.shape(v)[0] if np.ndim(v) else None for v in jax.tree.leaves(problem.lasers)}
+        if shots != {budget}:
+            raise ValueError(f"a DriftingProblem needs one laser per shot: leaves ({budget},), got lengths {shots}")
     return _run_batch(method, objective, int(budget), bool(safe), problem, starts, key)

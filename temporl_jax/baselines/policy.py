@@ -18,6 +18,8 @@ import jax.numpy as jnp
 
 from .core import Trace, laser_x
 
+__all__ = ["rollout", "drift_rollout"]
+
 
 @functools.partial(jax.jit, static_argnames=("act", "budget", "objective"))
 def _rollout(act, budget, objective, agent_state, problem, starts, fraction):
@@ -47,3 +49,60 @@ def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_f
         action_fraction = 0.1 if params is None else float(params.action_fraction)
     starts = jnp.asarray(starts, jnp.float32)
     return _rollout(policy.trainer.act, int(budget), objective, policy.state, problem, starts, action_fraction)
+
+
+def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
+    """The state with its newest measurement read through the sensor's noise:
+    (log FWHM ratio, x) times (1 + noise_rel eps) each, or the FROG trace with
+    counting noise (``drift.frog_noise``); the knobs observation reads nothing."""
+    from ..drift import frog_noise
+    from ..envs.laser import MEASURED_LOG_FWHM, MEASURED_X
+
+    if env.observation == "measured":
+        u, x = state.history[-1, 0], state.history[-1, 1]
+        e = noise_rel * jax.random.normal(key, (2,), jnp.float32)
+        u = jnp.clip(u + jnp.log1p(jnp.maximum(e[0], -0.99)), *MEASURED_LOG_FWHM)  # FWHM (1 + e)
+        x = jnp.clip(x * (1 + e[1]), *MEASURED_X)
+        return state.replace(history=state.history.at[-1].set(jnp.stack([u, x]).astype(jnp.float32)))
+    if env.observation == "frog" and peak_counts > 0:  # 0: a noiseless camera
+        trace = frog_noise(key, state.trace, peak_counts, background_counts)
+        return state.replace(trace=trace.astype(jnp.float32))
+    return state
+
+
+def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_rel=0.0, peak_counts=1e4,
+                  background_counts=10.0):
+    """One run of a policy on a laser that moves from shot to shot.
+
+    ``env``, ``params``: the policy's (evaluation) env and params, any
+    observation; ``act(agent_state, obs) -> action``; ``lasers``: LaserParams
+    with leaves (shots,), the laser of each step; ``start``: (3,) knobs. The
+    policy observes what it observed in training (its first observation
+    holds no reading unless its env measures at reset), each reading with the
+    sensor's noise; nothing terminates (on a laser a long pulse is a weak
+    pulse, not the end). Returns per step (shots,): the knobs after the
+    action (shots, 3), the true x there, its FWHM (ps) and whether the
+    training env would have terminated. Pure: vmap over runs or seeds."""
+    from ..envs.laser import LaserEnvState
+
+    base = params.replace(xi_low=None, xi_high=None)  # each step's laser comes from ``lasers``
+    first = jax.tree.map(lambda a: a[0], lasers)
+    state = env.complete_state(LaserEnvState(state=jnp.asarray(start, jnp.float32), time=jnp.int32(0)),
+                               base.replace(laser=first))
+    if getattr(env, "measure_at_reset", False) and env.observation != "knobs":
+        state = env._measure(state, env._reading(state.state, None, base.replace(laser=first)))
+        state = _noisy_reading(env, state, jax.random.fold_in(key, 1 << 20), noise_rel, peak_counts,
+                               background_counts)
+
+    def step(state, inputs):
+        laser, k = inputs
+        p = base.replace(laser=laser)
+        k_step, k_noise = jax.random.split(k)
+        action = act(agent_state, env.get_obs(state, p))
+        _, state, _, terminated, info = env.step_env(k_step, state, action, p)
+        state = _noisy_reading(env, state, k_noise, noise_rel, peak_counts, background_counts)
+        return state, (state.state, info["x"], info["fwhm_ps"], terminated)
+
+    n = jax.tree.leaves(lasers)[0].shape[0]
+    _, (knobs, x, fwhm, terminated) = jax.lax.scan(step, state, (lasers, jax.random.split(key, n)))
+    return knobs, x, fwhm, terminated

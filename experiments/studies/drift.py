@@ -1,0 +1,423 @@
+"""Control a drifting laser, in laser shots (issue #26): every controller from the same starts on the same lasers.
+
+    python -m experiments.drift --out results/drift                          # safe baselines + the model-based controller
+    python -m experiments.drift --policies results/robust/... runs/robust-randomised-measured --out results/drift
+    python -m experiments.drift --b-grid 2 --gdd-grid -267.422 --drift none --noise 0 --shots 20 --out runs/drift-tiny
+
+Controllers (``--controllers``; RL policies with ``--policies``, sweep or checkpoint folders):
+
+- ``baseline:<method>``: each method of ``temporl_jax.baselines`` in its safe variant;
+- ``model:scalar``, ``model:frog``: the controller that calibrates the digital twin online
+  (``temporl_jax.baselines.model_based``) on (x, FWHM) readings or on SHG-FROG traces;
+- ``rl:<label>``: a trained policy (``baselines.policy.drift_rollout``), observing what it
+  observed in training; each of its training seeds is one run of the seed axis.
+
+Lasers: the cells B (``--b-grid``, rad) x compressor GDD (``--gdd-grid``, ps^2) x compressor TOD
+and FOD offsets from nominal (``--tod`` ps^3, ``--fod`` ps^4), and B outside the training range
+(``--b-out``, at the nominal compressor). Each cell runs still (``none``) and, for the grid cells,
+drifting (``--drift``): ``random_walk`` (per shot B by 0.05 rad and GDD by 1 ps^2 standard
+deviation, about 0.35 rad and 7 ps^2 over 50 shots) or ``ramp`` (a straight line to up to
++-0.5 rad and +-10 ps^2 after the last shot), each seed its own path. Every reading (x, FWHM) carries
+``--noise`` relative noise, a FROG trace counting noise (1e4 counts at its peak) where noise > 0.
+Nothing terminates (on a laser a long pulse is a weak pulse); for RL policies the paper's
+termination (FWHM >= 20 ps) is kept as a second column: its runs count as lost from then on.
+
+Every shot is scored against x*(xi_t) of the laser at that shot (``drift.table_x_star``:
+``find_optimum`` on a grid of B, cached in ``<out>/x_star_cache.json``). Every recorded move
+is checked: no knob moves more than 10 % of its range between shots. Per (controller, laser,
+drift, noise) one unit, ``units/<controller>/<unit>.json``: the quantiles of x / x*(xi_t) per shot
+over seeds x starts; a rerun skips the units already there with the same spec (resumable).
+``summary.json``: a row per (controller, laser, drift, noise, k) for k in ``KS``; ``report.md``:
+tables per k, x / x* against shots, heat maps and each goal's verdict (``experiments.reports.drift``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import sys
+import time
+
+import numpy as np
+
+from experiments.engine import folder
+from experiments.engine.overrides import positive_int
+from temporl_jax.files import inside, read_json, write_json
+
+VERSION = 1  # of a unit's computation: a change here recomputes every unit
+KS = (1, 5, 10, 20, 50)
+B_GRID = (1.0, 2.0, 3.5)
+GDD_GRID = (-287.0, -267.422, -247.0)
+B_OUT = (4.0, 5.0, 6.0)
+DRIFTS = ("none", "random_walk", "ramp")
+# xi = (B rad, compressor GDD ps^2, TOD ps^3, FOD ps^4): per shot for the walk, over the run for the ramp
+DRIFT_SCALE = {"random_walk": (0.05, 1.0, 0.0, 0.0), "ramp": (0.5, 10.0, 0.0, 0.0)}
+X_STAR_B_GRID = tuple(np.round(np.arange(0.25, 7.01, 0.25), 2))
+FROG_COUNTS = 1e4
+CONTROLLERS = tuple(f"baseline:{m}" for m in ("nelder_mead", "bo", "cmaes", "random", "fd_gradient", "gradient")) \
+    + ("model:scalar",)
+
+
+# ----------------------------------------------------------------------------- lasers and their schedules
+
+
+def laser_cells(b_grid, gdd_grid, tods, fods, b_out) -> list[dict]:
+    """The lasers of the study (``grid`` True for the B x GDD grid's cells, which also drift)."""
+    from temporl_jax import constants as K
+
+    nominal = dict(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), K.COMPRESSOR_PS))
+    cells = [{"b_integral": float(b), "compressor_gdd_ps2": float(g),
+              "compressor_tod_ps3": nominal["compressor_tod_ps3"] + float(t),
+              "compressor_fod_ps4": nominal["compressor_fod_ps4"] + float(f), "grid": True}
+             for b in b_grid for g in gdd_grid for t in tods for f in fods]
+    cells += [dict(nominal, b_integral=float(b), grid=False) for b in b_out
+              if not any(abs(c["b_integral"] - b) < 1e-9 and c["compressor_gdd_ps2"] == nominal["compressor_gdd_ps2"]
+                         for c in cells)]
+    return cells
+
+
+def cell_name(cell: dict) -> str:
+    return (f"B{cell['b_integral']:g}_gdd{cell['compressor_gdd_ps2']:g}_tod{cell['compressor_tod_ps3']:g}"
+            f"_fod{cell['compressor_fod_ps4']:g}")
+
+
+def schedules(cell: dict, drift: str, seeds: int, shots: int, seed: int):
+    """xi of every shot of every seed's run: LaserParams with leaves (seeds, shots); seed s's path
+    is a pure function of (``seed``, cell, drift, s)."""
+    import jax
+    import jax.numpy as jnp
+
+    from temporl_jax.drift import Drift, drift_schedule
+    from temporl_jax.physics import LaserParams
+
+    laser0 = LaserParams(**{k: jnp.asarray(v, jnp.float32) for k, v in cell.items() if k != "grid"})
+    spec = Drift(kind=drift, scale=DRIFT_SCALE.get(drift, (0.0, 0.0, 0.0, 0.0)))
+    keys = jax.random.split(_key(seed, f"drift/{cell_name(cell)}/{drift}"), seeds)
+    return jax.vmap(lambda k: drift_schedule(k, spec, laser0, shots))(keys)
+
+
+def _key(seed: int, name: str):
+    import zlib
+
+    import jax
+
+    return jax.random.fold_in(jax.random.key(seed), zlib.crc32(name.encode()) & 0x7FFFFFFF)
+
+
+# ----------------------------------------------------------------------------- controllers
+
+
+@functools.lru_cache(maxsize=None)
+def _true_x_program():
+    import jax
+
+    from temporl_jax.baselines import laser_x
+
+    def one_run(problem, lasers, points):  # points (starts, shots, 3); lasers leaves (shots,)
+        per_shot = jax.vmap(lambda laser, s: laser_x(problem._replace(laser=laser), s), in_axes=(0, 0))
+        return jax.vmap(per_shot, in_axes=(None, 0))(lasers, points)
+
+    return jax.jit(one_run)
+
+
+def run_baseline(method: str, setup, lasers, starts, key, noise: float) -> dict:
+    """A safe baseline on each seed's laser path: knobs (seeds, starts, shots, 3) and true x."""
+    import jax
+    import jax.numpy as jnp
+
+    from temporl_jax import baselines as BL
+
+    n_seeds, shots = np.shape(lasers.b_integral)
+    points, xs = [], []
+    for s in range(n_seeds):
+        path = jax.tree.map(lambda a: a[s], lasers)
+        problem = BL.DriftingProblem(setup["problem"], path, jnp.asarray(noise, jnp.float32))
+        tr = BL.run_method(method, BL.laser_x, problem, starts, jax.random.fold_in(key, s), shots, safe=True)
+        points.append(np.asarray(tr.points))
+        xs.append(np.asarray(_true_x_program()(setup["problem"], path, tr.points)))
+    return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+def run_model(readings: str, setup, lasers, starts, key, noise: float) -> dict:
+    """The model-based controller on each seed's path (``readings``: "scalar" or "frog")."""
+    import jax
+
+    from temporl_jax.baselines import model_based as MB
+
+    settings = MB.Settings(readings=readings, rel_noise=max(noise, 0.005))
+    sensor = MB.Sensor(rel_std=noise, peak_counts=FROG_COUNTS if noise > 0 else 0.0)
+    points, xs = [], []
+    for s in range(np.shape(lasers.b_integral)[0]):
+        path = jax.tree.map(lambda a: a[s], lasers)
+        tr = MB.run(settings, setup["model"], setup["table"], path, starts, jax.random.fold_in(key, s), sensor=sensor)
+        points.append(np.asarray(tr.points))
+        xs.append(np.asarray(tr.values))
+    return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+@functools.lru_cache(maxsize=8)
+def _policy_program(env, act, noise: float):
+    import jax
+
+    from temporl_jax.baselines.policy import drift_rollout
+
+    one = functools.partial(drift_rollout, env, act=act, noise_rel=noise,
+                            peak_counts=FROG_COUNTS if noise > 0 else 0.0)
+
+    def runs(params, states, lasers, starts, keys):  # seeds x starts
+        per_start = jax.vmap(lambda st, la, s0, k: one(params, agent_state=st, lasers=la, start=s0, key=k),
+                             in_axes=(None, None, 0, 0))
+        return jax.vmap(per_start, in_axes=(0, 0, None, 0))(states, lasers, starts, keys)
+
+    return jax.jit(runs)
+
+
+def run_policy(loaded, rows, setup, lasers, starts, key, noise: float) -> dict:
+    """An RL policy: its training seed i (``rows``) on seed i's laser path."""
+    import jax
+
+    states = jax.tree.map(lambda x: x[np.asarray(rows)], loaded.states)
+    n = len(rows)
+    lasers = jax.tree.map(lambda a: a[np.arange(n) % a.shape[0]], lasers)
+    keys = jax.vmap(lambda k: jax.random.split(k, starts.shape[0]))(jax.random.split(key, n))
+    prog = _policy_program(loaded.env, loaded.trainer.act, float(noise))
+    knobs, x, fwhm, term = jax.device_get(prog(loaded.env_params, states, lasers, starts, keys))
+    return {"points": np.concatenate([np.broadcast_to(np.asarray(starts)[None, :, None], knobs.shape[:2] + (1, 3)),
+                                      knobs], axis=2), "x": x, "terminated": term, "starts_in_points": True}
+
+
+# ----------------------------------------------------------------------------- one unit
+
+
+def summarise(result: dict, x_star) -> dict:
+    """Per-shot quantiles of x / x*(xi_t) over seeds x starts, the safety check, the drift metrics."""
+    from temporl_jax.baselines.core import SAFE_STEP
+
+    x = np.asarray(result["x"], np.float64)  # (seeds, starts, shots)
+    ratio = x / np.asarray(x_star, np.float64)[:, None, :]
+    pts = np.asarray(result["points"], np.float64)
+    max_step = float(np.max(np.abs(np.diff(pts, axis=2)))) if pts.shape[2] > 1 else 0.0
+    if max_step > SAFE_STEP + 1e-5:
+        raise AssertionError(f"a recorded move of {max_step:.4f} exceeds the safe step {SAFE_STEP}")
+    runs = ratio.reshape(-1, ratio.shape[-1])
+    q25, q50, q75 = np.percentile(runs, [25, 50, 75], axis=0)
+    late = runs[:, 9:] if runs.shape[1] > 10 else runs
+    out = {"median": q50, "q25": q25, "q75": q75, "below_0.9": float(np.mean(runs < 0.9)),
+           "late_mean": _quartiles(late.mean(axis=1)), "x_star": np.asarray(x_star).mean(axis=0),
+           "max_step": max_step, "seeds": int(ratio.shape[0]), "starts": int(ratio.shape[1])}
+    if "terminated" in result:  # the paper's rule: a run that terminates is lost from then on
+        lost = np.cumsum(np.asarray(result["terminated"]).reshape(runs.shape), axis=1) > 0
+        out["terminated"] = lost.mean(axis=0)
+        out["median_terminating"] = np.median(np.where(lost, 0.0, runs), axis=0)
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in out.items()}
+
+
+def _quartiles(v) -> dict:
+    q25, q50, q75 = np.percentile(np.asarray(v, np.float64), [25, 50, 75])
+    return {"median": float(q50), "q25": float(q25), "q75": float(q75)}
+
+
+def unit_path(out: str, controller: str, name: str) -> str:
+    return inside(out, "units", controller.replace(":", "-"), f"{name}.json", what="unit")
+
+
+def stored_unit(path: str, spec: dict) -> dict | None:
+    if not os.path.exists(path):
+        return None
+    try:
+        data = folder.read_versioned(path, "drift unit")
+    except (folder.FormatError, OSError):  # cut short by a kill, or an older version: computed again
+        return None
+    return data if data.get("spec") == spec else None
+
+
+# ----------------------------------------------------------------------------- the study
+
+
+def build_setup(out: str, log) -> dict:
+    import jax.numpy as jnp
+
+    import temporl_jax
+    from temporl_jax.baselines import laser_problem
+    from temporl_jax.drift import build_optimum_table
+
+    _, params = temporl_jax.make("TempoRL-MDP2")
+    table = build_optimum_table(params.model, X_STAR_B_GRID, cache=os.path.join(out, "x_star_cache.json"), log=log)
+    problem = laser_problem(params.model, params.laser, jnp.asarray(params.bounds_low_ps),
+                            jnp.asarray(params.bounds_high_ps))
+    return {"model": params.model, "table": table, "problem": problem, "params": params}
+
+
+def draw_starts(n: int, seed: int):
+    """Starts from rho_0 = N(0.5, 0.1 I) clipped to the cube (the agents' training starts)."""
+    import jax
+    import jax.numpy as jnp
+
+    return jnp.clip(0.5 + 0.1 * jax.random.normal(_key(seed, "starts"), (n, 3), jnp.float32), 0.0, 1.0)
+
+
+def units_of(args) -> list[tuple[dict, str, float]]:
+    cells = laser_cells(args.b_grid, args.gdd_grid, args.tod, args.fod, args.b_out)
+    return [(c, d, float(n)) for c in cells for d in args.drift if d == "none" or c["grid"] for n in args.noise]
+
+
+def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=None) -> dict:
+    import jax
+
+    from temporl_jax.drift import table_x_star
+
+    lasers = schedules(cell, drift, args.seeds, args.shots, args.seed)
+    key = _key(args.seed, f"{controller}/{cell_name(cell)}/{drift}/{noise:g}")
+    kind, _, name = controller.partition(":")
+    t0 = time.perf_counter()
+    if kind == "baseline":
+        res = run_baseline(name, setup, lasers, starts, key, noise)
+    elif kind == "model":
+        res = run_model(name, setup, lasers, starts, key, noise)
+    else:
+        policy, loaded_run = loaded
+        rows = policy.rows if policy.rows is not None else list(range(int(loaded_run.meta["num_seeds"])))
+        res = run_policy(loaded_run, rows, setup, lasers, starts, key, noise)
+        lasers = jax.tree.map(lambda a: a[np.arange(len(rows)) % a.shape[0]], lasers)
+    x_star = np.asarray(table_x_star(setup["table"], lasers))
+    return dict(summarise(res, x_star), wall_s=time.perf_counter() - t0)
+
+
+def controllers_of(args) -> list[tuple[str, object]]:
+    """(name, (Policy, LoadedRun) or None) of every controller asked for."""
+    found = [(c, None) for c in args.controllers]
+    if args.policies:
+        from temporl_jax.agents import runner
+
+        for policy in folder.discover(args.policies):
+            found.append((f"rl:{policy.label}", (policy, runner.load_run(policy.ckpt))))
+    return found
+
+
+def spec_of(controller, loaded, cell, drift, noise, args) -> dict:
+    spec = {"version": VERSION, "controller": controller, "cell": {k: v for k, v in cell.items() if k != "grid"},
+            "drift": drift, "noise": noise, "shots": args.shots, "seeds": args.seeds, "starts": args.starts,
+            "seed": args.seed}
+    if loaded is not None:
+        policy, run = loaded
+        spec.update(ckpt=os.path.abspath(policy.ckpt), rows=policy.rows, step=int(run.step))
+    return spec
+
+
+def run_study(args, log=print) -> list[dict]:
+    from tqdm import tqdm
+
+    from experiments.reports import drift as report
+
+    os.makedirs(args.out, exist_ok=True)
+    setup = build_setup(args.out, log)
+    starts = draw_starts(args.starts, args.seed)
+    ctrls = controllers_of(args)
+    units = units_of(args)
+    results = []
+    bar = tqdm(total=len(ctrls) * len(units), unit="unit", desc="drift", disable=args.no_progress, dynamic_ncols=True)
+    for controller, loaded in ctrls:
+        for cell, drift, noise in units:
+            spec = spec_of(controller, loaded, cell, drift, noise, args)
+            path = unit_path(args.out, controller, f"{cell_name(cell)}_{drift}_noise{noise:g}")
+            data = stored_unit(path, spec)
+            if data is None:
+                bar.set_postfix_str(f"{controller} {cell_name(cell)} {drift}")
+                data = dict(run_unit(controller, cell, drift, noise, setup, starts, args, loaded), spec=spec,
+                            obs=_obs_of(loaded), format_version=folder.FORMAT_VERSION)
+                write_json(path, data)
+            results.append(data)
+            bar.update()
+    bar.close()
+    rows = report.summary_rows(results, KS)
+    write_json(os.path.join(args.out, folder.SUMMARY), rows)
+    report.write_report(args.out, rows, results, command=" ".join(["python -m experiments.drift", *args.argv]))
+    return rows
+
+
+def _obs_of(loaded) -> str:
+    if loaded is None:
+        return "readings"
+    from temporl_jax import env_spec
+
+    return env_spec(loaded[1].meta["env_id"])[1]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m experiments.drift", description=__doc__.split("\n\n")[0],
+                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default=os.path.join("results", "drift"), help="output folder (default results/drift)")
+    p.add_argument("--controllers", nargs="*", default=list(CONTROLLERS), metavar="NAME",
+                   help="baseline:<method> and model:scalar / model:frog (default: every safe baseline and "
+                        "model:scalar); give the flag alone for none")
+    p.add_argument("--policies", nargs="+", metavar="DIR", help="RL checkpoint folders (sweep, group or ckpt folders)")
+    p.add_argument("--b-grid", nargs="+", type=_number("rad", 0.0, 7.0), default=list(B_GRID), help="B-integral (rad)")
+    p.add_argument("--gdd-grid", nargs="+", type=_number("ps^2", -300.0, -235.0), default=list(GDD_GRID),
+                   help="compressor GDD (ps^2)")
+    p.add_argument("--tod", nargs="+", type=_number("ps^3", -50.0, 50.0), default=[0.0],
+                   help="compressor TOD offsets from nominal (ps^3)")
+    p.add_argument("--fod", nargs="+", type=_number("ps^4", -1.0, 1.0), default=[0.0],
+                   help="compressor FOD offsets from nominal (ps^4)")
+    p.add_argument("--b-out", nargs="*", type=_number("rad", 0.0, 7.0), default=list(B_OUT),
+                   help="B outside the training range, at the nominal compressor (rad)")
+    p.add_argument("--drift", nargs="+", choices=DRIFTS, default=list(DRIFTS), help="drift schedules of the grid cells")
+    p.add_argument("--noise", nargs="+", type=_number("relative", 0.0, 0.2), default=[0.02],
+                   help="relative noise of the readings (default 0.02)")
+    p.add_argument("--shots", type=_shots, default=50, help="shots per run (default 50)")
+    p.add_argument("--seeds", type=positive_int, default=5, help="laser paths (and policy seeds) per unit (default 5)")
+    p.add_argument("--starts", type=positive_int, default=16, help="starts per seed, from N(0.5, 0.1 I) (default 16)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed of starts, paths, noise (default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _number(unit: str, low: float, high: float):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number ({unit}), got {text!r}") from None
+        if not (low <= v <= high):
+            raise argparse.ArgumentTypeError(f"{v:g} {unit} is outside what the study supports, [{low:g}, {high:g}]")
+        return v
+    return parse
+
+
+def _shots(text):
+    v = positive_int(text)
+    if not 2 <= v <= 1000:
+        raise argparse.ArgumentTypeError(f"shots must be in [2, 1000], got {v}")
+    return v
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.argv = argv
+    for name in ("b_grid", "gdd_grid", "tod", "fod", "b_out", "noise", "drift"):
+        values = getattr(args, name)
+        if len(set(values)) != len(values):
+            parser.error(f"--{name.replace('_', '-')} has duplicates: {values}")
+    unknown = [c for c in args.controllers if not (c.startswith("baseline:") or c in ("model:scalar", "model:frog"))]
+    from temporl_jax.baselines import METHODS
+
+    unknown += [c for c in args.controllers if c.startswith("baseline:") and c.split(":", 1)[1] not in METHODS]
+    if unknown:
+        parser.error(f"unknown controllers {unknown}; expected baseline:<{'|'.join(METHODS)}>, model:scalar, model:frog")
+    import temporl_jax
+
+    temporl_jax.configure_cpu()
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BO's LAPACK beside XLA on a small CPU
+    log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
+    try:
+        rows = run_study(args, log=log)
+    except (FileNotFoundError, ValueError) as e:
+        parser.error(str(e))
+    print(f"[drift] {len(rows)} rows in {os.path.join(args.out, folder.SUMMARY)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
