@@ -40,6 +40,10 @@ def resolve_hparams(config, hparams=None) -> dict:
     return {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
 
 
+def _is_leaf(x) -> bool:
+    return jax.tree.leaves(x) == [x]
+
+
 def _rows(base, overrides) -> int | None:
     """The batch size the overrides imply: the leading axis of any value
     that has one more axis than its hyperparameter."""
@@ -63,7 +67,9 @@ def batch_hparams(config, overrides=None, n: int | None = None) -> dict:
     per (gamma, seed), every other hyperparameter the config's.
     """
     base = _check_names(config, overrides)
-    overrides = dict(overrides or {})
+    # a list or tuple for a scalar hyperparameter is its per-row values, not a pytree
+    overrides = {k: np.asarray(v) if isinstance(v, (list, tuple)) and _is_leaf(base[k]) else v
+                 for k, v in (overrides or {}).items()}
     rows = _rows(base, overrides)
     if n is None:
         if rows is None:
