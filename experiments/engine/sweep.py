@@ -41,7 +41,6 @@ import os
 import platform
 import sys
 import time
-from typing import Sequence
 
 import numpy as np
 
@@ -92,25 +91,6 @@ def _batch_layout(group: Group, gdir: str, n_shards: int, is_main: bool, multi) 
     return layout
 
 
-def _hparams_for(cfg, gammas: Sequence[float]):
-    """config.hparams() with a batch axis on every leaf, gamma varying."""
-    import jax
-
-    base = cfg.hparams()
-    if "gamma" not in base:
-        raise ValueError(f"{type(cfg).__module__}.Config.hparams() has no 'gamma' to sweep")
-    n = len(gammas)
-
-    def batch(path, x):
-        dtype = np.asarray(jax.numpy.asarray(x)).dtype
-        top = getattr(path[0], "key", None) if path else None
-        if top == "gamma":
-            return np.asarray(gammas, dtype=dtype)
-        return np.full((n,) + np.shape(x), x, dtype=dtype)
-
-    return jax.tree_util.tree_map_with_path(batch, base)
-
-
 def _group_result(group: Group, layout: dict, res, metrics: dict, wall: float, n_dev: int, n_proc: int) -> dict:
     import jax
 
@@ -141,6 +121,7 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     from temporl_jax.agents import runner
+    from temporl_jax.agents.hparams import batch_hparams
 
     local = list(jax.local_devices()) if devices is None else list(devices)
     n_proc = 1 if multi is None else multi.count
@@ -156,7 +137,7 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
     mesh = Mesh(np.asarray(local[:n_dev]), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     keys = jax.random.wrap_key_data(np.stack([np.asarray(jax.random.key_data(jax.random.key(s))) for _, s in mine]))
-    hp = _hparams_for(group.config, [g for g, _ in mine])
+    hp = batch_hparams(group.config, {"gamma": [g for g, _ in mine]})  # a row per (gamma, seed)
     if n_dev > 1:
         # Sharded inputs: the runner's jit(vmap(init)) and jit(vmap(train_chunk))
         # follow their inputs' sharding, so each device trains its slice of runs.

@@ -287,6 +287,7 @@ def profile_rollouts(env, params_list, act, state, key, episodes: int, steps=PRO
     import jax
     import jax.numpy as jnp
 
+    from temporl_jax.agents import evaluate
     from temporl_jax.envs import episode_laser
     from temporl_jax.physics import profile_metrics, temporal_profile
 
@@ -299,23 +300,10 @@ def profile_rollouts(env, params_list, act, state, key, episodes: int, steps=PRO
 
     @jax.jit
     def run(state, key, params):
-        def episode(k):
-            obs, s = env.reset_env(k, params)
-
-            def body(carry, k_step):
-                obs, s, alive = carry
-                obs2, s2, _, term, _ = env.step_env(k_step, s, act(state, obs), params)
-                keep = lambda new, old: jnp.where(alive, new, old)
-                obs, s = keep(obs2, obs), jax.tree.map(keep, s2, s)
-                return (obs, s, alive & ~term), s.state
-
-            _, traj = jax.lax.scan(body, (obs, s, jnp.ones((), bool)), jax.random.split(k, horizon))
-            # (len(steps), 3): the knobs; and the laser of the episode (drawn at reset
-            # where the env randomises it, else params.laser)
-            return jnp.concatenate([s.state[None], traj])[take], episode_laser(s, params)
-
-        states, lasers = jax.vmap(episode)(jax.random.split(key, episodes))
-        if getattr(params, "xi_low", None) is None:  # a fixed laser: params.laser itself, as before
+        traj = evaluate.episode_states(env, params, lambda obs: act(state, obs), key, episodes, horizon)
+        # the laser of each episode (drawn at reset where the env randomises it, else params.laser)
+        lasers = jax.vmap(episode_laser, in_axes=(0, None))(jax.tree.map(lambda x: x[:, 0], traj), params)
+        if getattr(params, "xi_low", None) is None:  # a fixed laser: params.laser itself
             lasers = None
 
         def one(s01, laser):
@@ -325,7 +313,7 @@ def profile_rollouts(env, params_list, act, state, key, episodes: int, steps=PRO
             return prof[i0:i1], m.fwhm_ps, m.x
 
         prof, fwhm, x = jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(0, None if lasers is None else 0))(
-            states, lasers)
+            traj.state[:, take], lasers)
         return jnp.swapaxes(prof, 0, 1), fwhm.T, x.T
 
     results = [jax.device_get(run(state, key, p)) for p in params_list]

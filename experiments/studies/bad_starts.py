@@ -101,26 +101,16 @@ def main(argv=None) -> dict:
     }
 
     if args.checkpoint:
-        from temporl_jax.agents import runner
+        from temporl_jax.agents import evaluate, runner
 
         policy = runner.load_policy(args.checkpoint, args.seed_index)
         a0 = policy(s_bad)
         first_ok = np.asarray(jax.jit(jax.vmap(fwhm_after))(s_bad, a0)) < limit
 
-        def episode(s0):
-            def body(carry, k):
-                state, alive = carry
-                _, state2, _, term, _ = env.step_env(k, state, policy.trainer.act(policy.state, state.state), params)
-                keep = lambda new, old: jnp.where(alive, new, old)
-                state = jax.tree.map(keep, state2, state)
-                return (state, alive & ~term), None
-
-            init = (LaserEnvState(state=s0, time=jnp.zeros((), jnp.int32)), jnp.ones((), bool))
-            (_, alive), _ = jax.lax.scan(body, init, jax.random.split(jax.random.PRNGKey(0),
-                                                                       params.max_steps_in_episode))
-            return alive
-
-        survived = np.asarray(jax.jit(jax.vmap(episode))(s_bad))
+        starts = jax.vmap(lambda s: LaserEnvState(state=s, time=jnp.zeros((), jnp.int32)))(s_bad)
+        act = lambda obs: policy.trainer.act(policy.state, obs)
+        survived = np.asarray(jax.jit(lambda st: evaluate.survives(env, params, act, st.state, st,
+                                                                   jax.random.PRNGKey(0)))(starts))
         out["policy"] = {
             "checkpoint": os.path.abspath(args.checkpoint),
             "seed_index": args.seed_index,
