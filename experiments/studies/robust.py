@@ -230,7 +230,7 @@ def build_parser():
     p.add_argument("--gdd", nargs="+", type=float, metavar="PS2", default=list(COMPRESSOR_GDD_GRID),
                    help="compressor GDD grid (ps^2)")
     p.add_argument("--optimum", metavar="FILE", default=DEFAULT_OPTIMUM,
-                   help=f"x*(xi) table to use where it covers the grid (default {DEFAULT_OPTIMUM}; 'none': compute)")
+                   help=f"x*(xi) table read for the cells it has (default {DEFAULT_OPTIMUM}; 'none': compute all)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the episode starts (default 0)")
     p.add_argument("--fresh", action="store_true",
                    help="report only the policies given, not the earlier evaluations kept in OUT/policies")
