@@ -55,3 +55,51 @@ def test_an_older_folder_is_refused_by_name_then_migrated(tmp_path):
     for g in cfg["groups"]:
         ref = folder.read_done(folder.group_dir(str(src), g["name"]))
         assert folder.read_done(folder.group_dir(str(dst), g["name"]))["diverged_at"] == ref["diverged_at"]
+
+
+def _copy_small(tmp_path):
+    import shutil
+
+    dst = tmp_path / "f"
+    shutil.copytree(RESULTS / "paper-mdp2-onpolicy-lr1e-3", dst, ignore=shutil.ignore_patterns("figures"))
+    return dst
+
+
+def test_a_truncated_config_done_or_csv_names_the_file(tmp_path, capsys):
+    from experiments.reports import report
+
+    dst = _copy_small(tmp_path)
+    text = (dst / "config.json").read_text()
+    (dst / "config.json").write_text(text[: len(text) // 2])
+    with pytest.raises(folder.FormatError, match=r"config.json: not a readable sweep config \(JSONDecodeError"):
+        folder.read_config(str(dst))
+    with pytest.raises(SystemExit) as e:
+        report.main([str(dst), "--no-figures", "--no-test-time"])
+    assert e.value.code == 2 and "config.json: not a readable sweep config" in capsys.readouterr().err
+    done = next(dst.glob("groups/*/done.json"))
+    done.write_text(done.read_text()[:100])
+    with pytest.raises(folder.FormatError, match=r"done.json: not a readable finished group"):
+        folder.read_done(str(done.parent))
+    csv = next(dst.glob("groups/*/runs/*.csv"))
+    lines = csv.read_text().splitlines()
+    csv.write_text("\n".join(lines[:3] + [lines[3][: len(lines[3]) // 2]]) + "\n")
+    with pytest.raises(folder.FormatError, match=r"\.csv, line 4: not a run CSV row"):
+        folder.read_csv(str(csv))
+
+
+def test_a_report_into_a_read_only_folder_is_one_line(tmp_path, capsys):
+    import os
+
+    from experiments.reports import report
+
+    dst = _copy_small(tmp_path)
+    os.chmod(dst, 0o555)
+    try:
+        if os.access(dst, os.W_OK):  # root ignores the mode: nothing to test here
+            pytest.skip("running as a user who can write anywhere")
+        with pytest.raises(SystemExit) as e:
+            report.main([str(dst), "--no-figures", "--no-test-time"])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "cannot write the report into" in err and "Traceback" not in err
+    finally:
+        os.chmod(dst, 0o755)

@@ -1,1 +1,2 @@
-"""Reports of sweep folders: tables, the paper's claims checked with numbers, figures."""
+"""Reports: a sweep folder's (tables beside the paper's, its claims checked with numbers) and
+each study's (robust, baselines, drift), all drawing through ``figures``, the one plot helper."""

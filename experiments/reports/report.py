@@ -564,8 +564,13 @@ def main(argv=None) -> int:
             p.error(f"{args.dir} has no {f}: not a sweep folder (python -m experiments.sweep writes them)")
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
-    path = write_report(args.dir, figures=not args.no_figures, test_time=not args.no_test_time,
-                        episodes=args.episodes)
+    try:
+        path = write_report(args.dir, figures=not args.no_figures, test_time=not args.no_test_time,
+                            episodes=args.episodes)
+    except folder.FormatError as e:  # a truncated or older file: named, with what was expected
+        p.error(str(e))
+    except OSError as e:  # a full or read-only disk: one line, not the writer's traceback
+        p.error(f"cannot write the report into {args.dir}: {e.strerror or e} ({e.filename or ''})")
     print(path)
     return 0
 
