@@ -243,4 +243,8 @@ def main(argv=None):
         from .optimum_cli import main as optimum_main
 
         return optimum_main(argv[1:])
+    if argv[0] == "control":
+        from .control.cli import main as control_main
+
+        return control_main(argv[1:])
     raise SystemExit(f"error: unknown command {argv[0]!r}; expected 'pulse' or 'optimum'")

@@ -1,0 +1,167 @@
+"""``python -m temporl_jax control``: a controller on a laser, through the guard, into a shot log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+HELP = """\
+Run a controller on a laser for --shots shots: every setting passes the safety
+guard (knob bounds, at most 10 % of each knob's range per shot, NaN / late
+readings re-read then held, a stop when x collapses) and every shot is in the
+--log (JSON lines, fsynced per shot). Run the same command again to resume
+after a crash, a kill or a stop: nothing is lost and nothing fired twice.
+
+  --controller bo | nelder-mead | cmaes | random | fd-gradient   a safe baseline
+               policy:DIR[:SEED]   a trained RL policy (agents.runner checkpoint)
+               model | model-frog  the model-based controller (scalar or FROG readings)
+  --laser sim            the simulated laser in this process
+          epics:PREFIX   EPICS Channel Access PVs under PREFIX (e.g. the simulator:
+                         python -m temporl_jax.control.sim --prefix TEMPORL:), or a
+                         facility's names with --pv-map FILE.json (docs/control.md)
+"""
+
+
+def _parser():
+    ap = argparse.ArgumentParser(prog="python -m temporl_jax control", description=HELP,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--controller", required=True)
+    ap.add_argument("--laser", required=True, help="sim or epics:PREFIX")
+    ap.add_argument("--shots", type=int, required=True)
+    ap.add_argument("--log", required=True, metavar="FILE.jsonl")
+    ap.add_argument("--dry-run", action="store_true", help="write nothing to the laser: log what would be set")
+    ap.add_argument("--seed", type=int, default=0, help="the controller's seed")
+    ap.add_argument("--pv-map", metavar="FILE.json", help="{role: PV name} for a facility's laser (epics.ROLES)")
+    ap.add_argument("--pi-tl", type=float, default=None, help="W/m^2 of the transform limit, when only PEAK is read")
+    ap.add_argument("--timeout", type=float, default=5.0, help="seconds a shot's reading may take")
+    ap.add_argument("--retries", type=int, default=2, help="re-reads of a late or NaN reading")
+    ap.add_argument("--max-invalid", type=int, default=3, help="invalid shots in a row that stop the run")
+    ap.add_argument("--collapse-fraction", type=float, default=0.5)
+    ap.add_argument("--collapse-shots", type=int, default=5, help="shots below fraction x best that stop the run")
+    ap.add_argument("--optimum-table", metavar="FILE.json", default=os.path.join("results", "optimum", "summary.json"),
+                    help="x* table for the model-based controller (default: the committed one, if here)")
+    ap.add_argument("--sim-seed", type=int, default=0)
+    ap.add_argument("--sim-noise", type=float, default=0.0)
+    ap.add_argument("--sim-drift", default="none")
+    ap.add_argument("--sim-drift-scale", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0))
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def _model_table(model, path_table: str, log_path: str):
+    """The model-based controller's OptimumTable on B = 1 .. 3.5 (the committed x* table where present)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from .. import constants as K
+    from ..drift import OptimumTable
+    from ..optimum import x_star_lookup
+    from ..physics import LaserParams
+
+    b = np.arange(1.0, 3.51, 0.5)
+    table = None
+    if path_table and os.path.exists(path_table):
+        with open(path_table) as f:
+            table = json.load(f)
+    c = K.COMPRESSOR_PS
+    lasers = LaserParams(b_integral=b, compressor_gdd_ps2=np.full(b.shape, c[0]),
+                         compressor_tod_ps3=np.full(b.shape, c[1]), compressor_fod_ps4=np.full(b.shape, c[2]))
+    got = x_star_lookup(model, lasers, table=table, cache=log_path + ".x_star.json",
+                        log=lambda m: print(m, file=sys.stderr))
+    f32 = jnp.float32
+    return OptimumTable(jnp.asarray(b, f32), jnp.asarray(got.x_star, f32), jnp.asarray(got.state, f32),
+                        jnp.asarray(c, f32), jnp.asarray(K.BOUNDS_LOW_PS, f32), jnp.asarray(K.BOUNDS_HIGH_PS, f32))
+
+
+def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path: str = "", log_path: str = ""):
+    """The controller named on the command line (HELP)."""
+    from .controllers import SAFE_METHODS, MethodController, PolicyController
+
+    name = spec.replace("-", "_")
+    if name in SAFE_METHODS:
+        return MethodController(name, shots, seed)
+    if spec.startswith("policy:"):
+        from ..agents.runner import load_policy
+
+        rest = spec[len("policy:"):]
+        path, sep, index = rest.rpartition(":")
+        if not sep or not index.isdigit():
+            path, index = rest, "0"
+        if not os.path.isdir(path):
+            raise SystemExit(f"error: --controller {spec}: no checkpoint folder {path!r}")
+        return PolicyController(load_policy(path, int(index or 0)), name=f"policy:{path}")
+    if spec in ("model", "model-frog"):
+        from ..baselines import model_based as MB
+        from .twin import ModelBasedController
+
+        table = _model_table(model, table_path, log_path)
+        return ModelBasedController(model, table, shots, seed=seed,
+                                    settings=MB.Settings(readings="frog" if spec == "model-frog" else "scalar"))
+    raise SystemExit(f"error: --controller {spec!r}: expected one of {', '.join(s.replace('_', '-') for s in SAFE_METHODS)}, "
+                     "policy:DIR[:SEED], model or model-frog")
+
+
+def _laser(args, needs_frog: bool, physics):
+    if args.laser == "sim":
+        from .simlaser import SimLaser, SimSettings
+
+        try:
+            settings = SimSettings(seed=args.sim_seed, noise_rel=args.sim_noise, drift=args.sim_drift,
+                                   drift_scale=tuple(args.sim_drift_scale), frog=needs_frog)
+        except ValueError as e:
+            raise SystemExit(f"error: {e}")
+        return SimLaser(settings, physics), {"laser": "sim", "sim": settings.to_json()}
+    if args.laser.startswith("epics:"):
+        from .epics import EpicsLaser, address_list
+        from .protocol import DeviceError
+
+        pv_map = None
+        if args.pv_map:
+            with open(args.pv_map) as f:
+                pv_map = json.load(f)
+        print(f"Channel Access searches {address_list()}", file=sys.stderr)
+        try:
+            laser = EpicsLaser(args.laser[len("epics:"):], pv_map=pv_map, frog=needs_frog, pi_tl=args.pi_tl,
+                               timeout_s=min(args.timeout, 5.0))
+        except (DeviceError, ValueError) as e:
+            raise SystemExit(f"error: --laser {args.laser}: {e}")
+        return laser, {"laser": args.laser, "pv_map": pv_map}
+    raise SystemExit(f"error: --laser {args.laser!r}: expected sim or epics:PREFIX")
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    from .guard import GuardSettings
+    from .loop import run_control
+    from .shotlog import LogError
+
+    if args.shots < 1:
+        raise SystemExit(f"error: --shots must be >= 1, got {args.shots}")
+    try:
+        settings = GuardSettings(timeout_s=args.timeout, retries=args.retries, max_invalid=args.max_invalid,
+                                 collapse_fraction=args.collapse_fraction, collapse_shots=args.collapse_shots,
+                                 dry_run=args.dry_run)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
+    physics = None
+    if args.laser == "sim" or args.controller.startswith("model"):
+        from .simlaser import SimPhysics
+
+        physics = SimPhysics()
+    controller = make_controller(args.controller, args.shots, args.seed, model=None if physics is None else physics.model,
+                                 table_path=args.optimum_table, log_path=args.log)
+    laser, laser_spec = _laser(args, controller.needs_frog, physics)
+    spec = {"controller": args.controller, "seed": args.seed, **laser_spec}
+    try:
+        out = run_control(controller, laser, args.log, args.shots, spec=spec, settings=settings,
+                          progress=not args.no_progress)
+    except LogError as e:
+        raise SystemExit(f"error: --log {args.log}: {e}")
+    finally:
+        laser.close()
+    best = max(out.xs) if out.xs else float("nan")
+    print(f"{out.fired} of {args.shots} shots fired; best x {best:.4f}; "
+          + (f"stopped: {out.stopped}" if out.stopped else "done") + f"; log {args.log}")
+    return 0 if out.stopped is None else 1

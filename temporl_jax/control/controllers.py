@@ -1,0 +1,189 @@
+"""Controllers behind the ``Controller`` protocol: the safe baselines and trained RL policies.
+
+``MethodController``: a ``baselines`` Method (pure ask/tell over [0, 1]^3)
+driven one shot at a time exactly as ``baselines.core.run`` drives it from
+one start with ``safe=True``: shot 1 measures the start, every later ask is
+ramped (at most ``SAFE_LIMIT`` per knob towards the method's target), the
+method is told the point the shot was really fired at (the guard may have
+moved it) with ``arrived`` True only where that is its own target. Its
+keys are ``core.run``'s for a batch of one start, so on the same laser
+the same seed gives the same shots as the batched program.
+
+``PolicyController``: a policy from ``agents.runner.load_policy``, observing
+what it observed in training (``envs.laser``): the knobs (normalised,
+float32) of where the stretcher is, with "measured" the last ``history``
+readings (log(FWHM / FWHM_TL), x) clipped as the env clips them, oldest
+first, blank (0, 0) before the first; with "frog" the last FROG trace (all
+zeros before the first). Its action a in [-1, 1]^3 moves each knob by
+a * action_fraction of its range (the env's step, computed in float64 ps);
+a non-finite action is passed on as a non-finite wish, which the guard
+refuses (the knobs hold). Shot k is the setting after the k-th action, as
+in ``baselines.policy``; a policy trained with ``measure_at_reset`` first
+measures the start.
+"""
+
+from __future__ import annotations
+
+import functools
+import types
+
+import numpy as np
+
+from .protocol import HIGH_PS, LOW_PS, RANGE_PS, Reading, as_knobs, from_unit, to_unit, tree_digest
+
+__all__ = ["MethodController", "PolicyController", "SAFE_METHODS"]
+
+SAFE_METHODS = ("bo", "nelder_mead", "cmaes", "random", "fd_gradient")  # need no model gradient
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(method):
+    import jax
+
+    return jax.jit(method.init), jax.jit(method.ask), jax.jit(method.tell)
+
+
+@functools.lru_cache(maxsize=None)
+def _ramp_program():
+    import jax
+    import jax.numpy as jnp
+
+    from ..baselines.core import SAFE_LIMIT
+
+    @jax.jit
+    def ramp(target, prev):
+        # core._run_one's safe step, op for op
+        target = jnp.clip(target, 0.0, 1.0).astype(prev.dtype)
+        d = target - prev
+        arrived = jnp.all(jnp.abs(d) <= SAFE_LIMIT)
+        point = jnp.where(arrived, target, jnp.clip(prev + jnp.clip(d, -SAFE_LIMIT, SAFE_LIMIT), 0.0, 1.0))
+        return point, arrived, target
+
+    return ramp
+
+
+class MethodController:
+    """A safe baseline, shot by shot (module docstring)."""
+
+    needs_frog = False
+
+    def __init__(self, method: str, budget: int, seed: int = 0, **options):
+        import jax
+
+        from .. import baselines as BL
+
+        if method not in SAFE_METHODS:
+            raise ValueError(f"method must be one of {SAFE_METHODS} (a shot-by-shot baseline), got {method!r}")
+        self.name = method
+        self.method = BL.make_method(method, budget, True, **options)
+        self._init, self._ask, self._tell = _jitted(self.method)
+        key = jax.random.split(jax.random.key(seed), 1)[0]  # core.run: start i gets split(key, S)[i]
+        self._k_init, k_loop = jax.random.split(key)
+        self._keys = jax.random.split(k_loop, budget - 1)
+        self.budget = budget
+        self.state = None
+        self.prev = None  # normalised point of the last shot told
+        self.asks = 0  # asks after the first shot (the index of the next key)
+        self._pending = None  # (point, arrived, target) of the last ask
+
+    def _unit(self, knobs_ps):
+        import jax.numpy as jnp
+
+        return jnp.clip(jnp.asarray(to_unit(knobs_ps), jnp.float32), 0.0, 1.0)
+
+    def ask(self, current_ps) -> np.ndarray:
+        current_ps = as_knobs(current_ps)
+        if self.state is None:
+            self._pending = None
+            return current_ps.copy()  # shot 1 measures the start
+        if self.asks >= self.budget - 1:
+            raise RuntimeError(f"{self.name}: asked for more than its budget of {self.budget} shots")
+        target = self._ask(self.state, self.prev, self._keys[self.asks])
+        point, arrived, target = _ramp_program()(target, self.prev)
+        self._pending = (point, arrived, target)
+        self.asks += 1
+        return from_unit(np.asarray(point, np.float64))
+
+    def tell(self, reading: Reading) -> None:
+        import jax.numpy as jnp
+
+        point = self._unit(reading.knobs_ps)
+        value = jnp.asarray(reading.x, jnp.float32)
+        grad = jnp.zeros_like(point)
+        if self.state is None:
+            self.state = self._init(self._k_init, point, value, grad)
+        else:
+            asked, arrived, target = self._pending
+            # the guard may have moved the shot: the method learns where it really was
+            arrived = jnp.where(jnp.all(point == asked), arrived, jnp.all(point == target))
+            self.state = self._tell(self.state, point, value, grad, arrived)
+        self.prev = point
+        self._pending = None
+
+    def digest(self) -> str:
+        return tree_digest((self.state, self.prev, np.int64(self.asks)))
+
+
+def _measurement(reading: Reading, tl_fwhm_ps):
+    """The env's ``measurement`` of a reading: (log(FWHM / FWHM_TL), x), clipped, float32."""
+    import jax.numpy as jnp
+
+    from ..envs.laser import measurement
+
+    m = types.SimpleNamespace(fwhm_ps=jnp.asarray(reading.fwhm_ps, jnp.float32), x=jnp.asarray(reading.x, jnp.float32))
+    return np.asarray(measurement(m, types.SimpleNamespace(tl_fwhm_ps=tl_fwhm_ps)))
+
+
+class PolicyController:
+    """A trained RL policy (module docstring)."""
+
+    def __init__(self, policy, name: str = "policy"):
+        import jax.numpy as jnp
+
+        env, params = policy.env, policy.env_params
+        self.name = name
+        self.policy = policy
+        self.observation = getattr(env, "observation", "knobs")
+        self.needs_frog = self.observation == "frog"
+        self.fraction = float(params.action_fraction)
+        self.tl_fwhm_ps = jnp.asarray(params.model.tl_fwhm_ps, jnp.float32)
+        self.measure_first = bool(getattr(env, "measure_at_reset", False)) and self.observation != "knobs"
+        low, high = np.asarray(params.bounds_low_ps, np.float64), np.asarray(params.bounds_high_ps, np.float64)
+        if not (np.allclose(low, LOW_PS) and np.allclose(high, HIGH_PS)):
+            raise ValueError(f"the policy was trained on knob bounds {low.tolist()} .. {high.tolist()}, "
+                             f"not the stretcher's {LOW_PS.tolist()} .. {HIGH_PS.tolist()}")
+        shape = env.observation_space(params).shape
+        self.history = np.zeros((int(getattr(env, "history", 1)), 2), np.float32)
+        self.trace = np.zeros(shape if self.needs_frog else (1, 1), np.float32)
+        self.told = 0
+        self._identity = tree_digest(policy.state)
+
+    def observe(self, current_ps) -> np.ndarray:
+        knobs = np.asarray(np.clip(to_unit(current_ps), 0.0, 1.0), np.float32)
+        if self.observation == "knobs":
+            return knobs
+        if self.observation == "measured":
+            return np.concatenate([knobs, self.history.reshape(-1)])
+        return self.trace
+
+    def ask(self, current_ps) -> np.ndarray:
+        current_ps = as_knobs(current_ps)
+        if self.measure_first and self.told == 0:
+            return current_ps.copy()
+        a = np.asarray(self.policy(self.observe(current_ps)), np.float64).reshape(-1)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            return np.full(3, np.nan)  # the guard holds the knobs
+        return np.clip(current_ps + np.clip(a, -1.0, 1.0) * self.fraction * RANGE_PS, LOW_PS, HIGH_PS)
+
+    def tell(self, reading: Reading) -> None:
+        if self.observation == "measured":
+            self.history = np.concatenate([self.history[1:], _measurement(reading, self.tl_fwhm_ps)[None]])
+        elif self.observation == "frog":
+            if reading.frog is None or reading.frog.shape != self.trace.shape:
+                raise ValueError(f"a FROG policy needs a FROG trace {self.trace.shape} in every reading, got "
+                                 f"{None if reading.frog is None else reading.frog.shape}")
+            self.trace = np.asarray(reading.frog, np.float32)
+        self.told += 1
+
+    def digest(self) -> str:
+        return tree_digest((self._identity.encode(), self.history, self.trace, np.int64(self.told)))

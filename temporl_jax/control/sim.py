@@ -1,0 +1,242 @@
+"""The simulated laser as an EPICS Channel Access device (caproto), loopback only.
+
+    python -m temporl_jax.control.sim --prefix TEMPORL: [--port 5090] [--seed 0] [--drift random_walk ...]
+
+serves ``simlaser.SimLaser`` under these process variables (``epics.PV_NAMES``):
+
+=============================  ==============================================
+``<P>GDD_SP`` ``TOD_SP`` ``FOD_SP``  stretcher setpoints, ps^2, ps^3, ps^4 (a put outside
+                               the feasible region is refused)
+``<P>GDD_RBV`` ... ``FOD_RBV``   readbacks
+``<P>FIRE``                    put 1: fire one shot; the put completes when its
+                               reading is posted
+``<P>SHOT``                    shots fired so far (posted last, after the reading)
+``<P>FWHM`` ``X`` ``PEAK``       FWHM ps, x = PI / PI_TL, peak intensity W/m^2
+``<P>FROG``                    SHG-FROG trace, 64 x 64 float32 row by row (``--frog``)
+``<P>SHOT_KNOBS``              the knobs the last shot was fired at
+``<P>SHOT_TIME``               its time, unix seconds
+``<P>SIM:NAN`` ``SIM:DELAY``     faults: the next n shots read NaN; each reading is
+                               posted d seconds late (the put of FIRE waits too)
+``<P>SIM:X_TRUE``              the noiseless x of the last shot (simulation only)
+=============================  ==============================================
+
+Every byte stays on 127.0.0.1: the server binds its TCP and UDP sockets to
+127.0.0.1 only and sends beacons to 127.0.0.1 only (``loopback_environment``
+sets the EPICS_CAS_* variables before caproto reads them; a non-loopback
+value given is refused). ``--rate HZ`` makes it free-running (a shot every
+1/HZ s, as a facility laser; FIRE still works); ``--lifetime S`` ends it
+after S seconds (tests bound every server that way). It prints
+``READY <prefix> port=<port>`` on stdout once it serves, after the physics
+compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["loopback_environment", "make_ioc", "main"]
+
+N_FROG = 64 * 64
+
+
+def loopback_environment(server_port: int, repeater_port: int | None = None) -> dict:
+    """The EPICS variables that keep Channel Access on 127.0.0.1 for a server on ``server_port``
+    (UDP name search and TCP) and beacons/repeater on ``repeater_port`` (default server_port + 1)."""
+    for name, p in (("server_port", server_port), ("repeater_port", repeater_port)):
+        if p is not None and (isinstance(p, bool) or not isinstance(p, int) or not 1024 <= p <= 65535):
+            raise ValueError(f"{name} must be an integer port in 1024..65535, got {p!r}")
+    rep = server_port + 1 if repeater_port is None else repeater_port
+    return {
+        "EPICS_CA_AUTO_ADDR_LIST": "NO", "EPICS_CA_ADDR_LIST": "127.0.0.1",
+        "EPICS_CA_SERVER_PORT": str(server_port), "EPICS_CA_REPEATER_PORT": str(rep),
+        "EPICS_CAS_SERVER_PORT": str(server_port), "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
+        "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO", "EPICS_CAS_BEACON_ADDR_LIST": "127.0.0.1",
+        "EPICS_CAS_BEACON_PORT": str(rep), "EPICS_CA_MAX_ARRAY_BYTES": str(4 * N_FROG + 4096),
+    }
+
+
+def _check_loopback_server():
+    import caproto as ca
+
+    intf = ca.get_server_address_list()
+    beacons = ca.get_beacon_address_list()
+    bad = [a for a in intf if a != "127.0.0.1"] + [h for h, _ in beacons if not h.startswith("127.")]
+    if bad:
+        raise SystemExit(f"error: the simulated laser serves on 127.0.0.1 only; the environment names {bad}")
+
+
+def make_ioc(prefix: str, sim, *, rate_hz: float = 0.0):
+    """A caproto PVGroup serving ``sim`` (a SimLaser) under ``prefix``."""
+    from caproto import ChannelType
+    from caproto.server import PVGroup, pvproperty
+
+    from .protocol import HIGH_PS, LOW_PS
+
+    def knob(i, name, unit):
+        return pvproperty(name=f"{name}_SP", value=float(sim.knobs()[i]), dtype=float, precision=6, units=unit,
+                          lower_ctrl_limit=float(LOW_PS[i]), upper_ctrl_limit=float(HIGH_PS[i]))
+
+    def readback(i, name, unit):
+        return pvproperty(name=f"{name}_RBV", value=float(sim.knobs()[i]), dtype=float, precision=6, units=unit,
+                          read_only=True)
+
+    class LaserIOC(PVGroup):
+        gdd_sp, tod_sp, fod_sp = knob(0, "GDD", "ps^2"), knob(1, "TOD", "ps^3"), knob(2, "FOD", "ps^4")
+        gdd_rbv, tod_rbv, fod_rbv = readback(0, "GDD", "ps^2"), readback(1, "TOD", "ps^3"), readback(2, "FOD", "ps^4")
+        fire = pvproperty(name="FIRE", value=0, dtype=int)
+        shot = pvproperty(name="SHOT", value=0, dtype=int, read_only=True)
+        fwhm = pvproperty(name="FWHM", value=float("nan"), dtype=float, units="ps", read_only=True)
+        x = pvproperty(name="X", value=float("nan"), dtype=float, read_only=True)
+        peak = pvproperty(name="PEAK", value=float("nan"), dtype=float, units="W/m^2", read_only=True)
+        frog = pvproperty(name="FROG", value=[0.0] * N_FROG, dtype=ChannelType.FLOAT, max_length=N_FROG,
+                          read_only=True)
+        shot_knobs = pvproperty(name="SHOT_KNOBS", value=[float("nan")] * 3, dtype=float, max_length=3,
+                                read_only=True)
+        shot_time = pvproperty(name="SHOT_TIME", value=0.0, dtype=float, units="s", read_only=True)
+        sim_nan = pvproperty(name="SIM:NAN", value=0, dtype=int)
+        sim_delay = pvproperty(name="SIM:DELAY", value=0.0, dtype=float, units="s")
+        sim_x_true = pvproperty(name="SIM:X_TRUE", value=float("nan"), dtype=float, read_only=True)
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.sim = sim
+            self.lock = asyncio.Lock()
+            self.delay_s = 0.0
+
+        async def _set_knob(self, i, value):
+            wanted = self.sim.knobs()
+            wanted[i] = float(value)
+            self.sim.set_knobs(wanted)  # a DeviceError refuses the put
+            await (self.gdd_rbv, self.tod_rbv, self.fod_rbv)[i].write(float(self.sim.knobs()[i]))
+            return float(value)
+
+        @gdd_sp.putter
+        async def gdd_sp(self, instance, value):
+            return await self._set_knob(0, value)
+
+        @tod_sp.putter
+        async def tod_sp(self, instance, value):
+            return await self._set_knob(1, value)
+
+        @fod_sp.putter
+        async def fod_sp(self, instance, value):
+            return await self._set_knob(2, value)
+
+        async def shoot(self):
+            async with self.lock:
+                reading = await asyncio.get_running_loop().run_in_executor(None, self.sim.measure)
+                if self.delay_s > 0:
+                    await asyncio.sleep(self.delay_s)
+                ts = reading.t_device
+                await self.fwhm.write(reading.fwhm_ps, timestamp=ts)
+                await self.x.write(reading.x, timestamp=ts)
+                await self.peak.write(reading.peak_intensity, timestamp=ts)
+                if reading.frog is not None:
+                    await self.frog.write(np.asarray(reading.frog, np.float32).reshape(-1).tolist(), timestamp=ts)
+                await self.shot_knobs.write(list(reading.knobs_ps), timestamp=ts)
+                await self.shot_time.write(ts, timestamp=ts)
+                await self.sim_x_true.write(self.sim.true_x[-1], timestamp=ts)
+                await self.shot.write(reading.shot, timestamp=ts)  # last: a client sees the counter move after all
+
+        @fire.putter
+        async def fire(self, instance, value):
+            if int(value) == 1:
+                await self.shoot()
+            return 0
+
+        @sim_nan.putter
+        async def sim_nan(self, instance, value):
+            self.sim.inject(nan_shots=int(value))
+            return int(value)
+
+        @sim_delay.putter
+        async def sim_delay(self, instance, value):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"SIM:DELAY must be >= 0 s, got {value}")
+            self.delay_s = float(value)
+            return float(value)
+
+        @shot.startup
+        async def shot(self, instance, async_lib):
+            while rate_hz > 0 and self.sim.shot_count() < self.sim.settings.max_shots:
+                await asyncio.sleep(1.0 / rate_hz)
+                await self.shoot()
+
+    return LaserIOC(prefix=prefix)
+
+
+def _parser():
+    ap = argparse.ArgumentParser(prog="python -m temporl_jax.control.sim", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--prefix", default="TEMPORL:", help="PV name prefix (default TEMPORL:)")
+    ap.add_argument("--port", type=int, default=5090, help="Channel Access server port on 127.0.0.1 (default 5090)")
+    ap.add_argument("--repeater-port", type=int, default=None, help="beacon/repeater port (default port + 1)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--b-integral", type=float, default=2.0, help="B at shot 0, rad")
+    ap.add_argument("--drift", default="none", help="none, random_walk or ramp (temporl_jax.drift)")
+    ap.add_argument("--drift-scale", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
+                    metavar=("B", "GDD", "TOD", "FOD"), help="per shot (random walk) or in all (ramp)")
+    ap.add_argument("--noise", type=float, default=0.0, help="relative noise of FWHM and x (e.g. 0.02)")
+    ap.add_argument("--frog", action="store_true", help="serve an SHG-FROG trace with every shot")
+    ap.add_argument("--peak-counts", type=float, default=0.0, help="FROG camera counts at the maximum (0: noiseless)")
+    ap.add_argument("--start", type=float, nargs=3, default=None, metavar=("GDD", "TOD", "FOD"),
+                    help="the stretcher at power-on, ps^2 ps^3 ps^4 (default: the centre)")
+    ap.add_argument("--max-shots", type=int, default=10_000)
+    ap.add_argument("--rate", type=float, default=0.0, help="free-running at this many shots per second (0: on FIRE)")
+    ap.add_argument("--lifetime", type=float, default=None, help="exit after this many seconds")
+    return ap
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
+    os.environ.update(loopback_environment(args.port, args.repeater_port))
+    import temporl_jax
+
+    temporl_jax.configure_cpu()
+    _check_loopback_server()
+    from .simlaser import SimLaser, SimSettings
+
+    try:
+        settings = SimSettings(seed=args.seed, b_integral=args.b_integral, drift=args.drift,
+                               drift_scale=tuple(args.drift_scale), noise_rel=args.noise, frog=args.frog,
+                               peak_counts=args.peak_counts, start_ps=None if args.start is None else tuple(args.start),
+                               max_shots=args.max_shots)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
+    sim = SimLaser(settings)
+    sim.warm_up()
+    ioc = make_ioc(args.prefix, sim, rate_hz=args.rate)
+
+    async def serve():
+        from caproto.asyncio.server import start_server
+
+        async def ready(async_lib):
+            await asyncio.sleep(0.2)  # the sockets are bound before the startup hooks run
+            print(f"READY {args.prefix} port={args.port}", flush=True)
+
+        server = asyncio.ensure_future(start_server(ioc.pvdb, interfaces=["127.0.0.1"], startup_hook=ready))
+        try:
+            if args.lifetime is None:
+                await server
+            else:
+                await asyncio.wait_for(server, args.lifetime)
+        except asyncio.TimeoutError:
+            print(f"lifetime of {args.lifetime:g} s over: exiting", file=sys.stderr, flush=True)
+
+    t0 = time.time()
+    try:
+        asyncio.run(serve())
+    except KeyboardInterrupt:
+        pass
+    print(f"served {sim.shot_count()} shots in {time.time() - t0:.1f} s", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

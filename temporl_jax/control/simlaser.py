@@ -1,0 +1,232 @@
+"""The simulated laser in-process: the physics with drift and noise behind the ``Laser`` protocol.
+
+Shot t (0-based: the device's counter before it) fires at the laser
+xi_t = ``drift.drift_schedule(fold_in(key, 1), drift, laser0, max_shots)[t]``
+with the stretcher's setpoint, and is read through
+``drift.scalar_noise`` (FWHM and x, ``noise_rel``; the peak intensity is
+the noisy x times PI_TL) and, with ``frog``, ``drift.frog_noise``
+(``peak_counts`` > 0; 0: a noiseless camera), the noise drawn from
+``fold_in(fold_in(key, 2), t)``: a run of the simulator is a pure function
+of its seed and the setpoints it is given, in-process as over the wire
+(``control.sim`` serves this object). Faults for tests, as an operator
+would see them: ``inject(nan_shots=n)`` makes the next n shots read NaN,
+``inject(delay_s=d)`` publishes every reading d seconds after its shot.
+The physics computes in float32 (``physics``); setpoints and readbacks
+are float64 as written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import threading
+import time
+
+import numpy as np
+
+from .protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_knobs
+
+__all__ = ["SimSettings", "SimPhysics", "SimLaser"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    seed: int = 0
+    b_integral: float = 2.0  # rad, at shot 0
+    compressor_ps: tuple = (-267.422, 2.384, -0.0954893)  # ps^2, ps^3, ps^4 at shot 0
+    drift: str = "none"  # drift.DRIFT_KINDS
+    drift_scale: tuple = (0.0, 0.0, 0.0, 0.0)  # B rad, GDD ps^2, TOD ps^3, FOD ps^4 (drift.Drift.scale)
+    noise_rel: float = 0.0  # relative std of the FWHM and x readings
+    frog: bool = False  # the diagnostics include an SHG-FROG trace
+    peak_counts: float = 0.0  # FROG camera counts at the maximum (0: noiseless)
+    background_counts: float = 10.0
+    start_ps: tuple | None = None  # the stretcher at power-on (default: the centre of the region)
+    max_shots: int = 10_000  # length of the drift schedule (later shots stay at its last laser)
+
+    def __post_init__(self):
+        from ..drift import DRIFT_KINDS
+
+        if self.drift not in DRIFT_KINDS:
+            raise ValueError(f"drift must be one of {DRIFT_KINDS}, got {self.drift!r}")
+        if len(self.drift_scale) != 4:
+            raise ValueError(f"drift_scale must hold 4 numbers (B, GDD, TOD, FOD), got {self.drift_scale!r}")
+        if not (self.noise_rel >= 0 and self.peak_counts >= 0):
+            raise ValueError(f"noise_rel and peak_counts must be >= 0, got {self.noise_rel!r}, {self.peak_counts!r}")
+        if isinstance(self.max_shots, bool) or not isinstance(self.max_shots, int) or self.max_shots < 1:
+            raise ValueError(f"max_shots must be an integer >= 1, got {self.max_shots!r}")
+        if self.start_ps is not None:
+            s = as_knobs(self.start_ps, "start_ps")
+            if not np.all((s >= LOW_PS) & (s <= HIGH_PS)):
+                raise ValueError(f"start_ps {s.tolist()} lies outside the stretcher's region "
+                                 f"{LOW_PS.tolist()} .. {HIGH_PS.tolist()}")
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _shot_program(frog: bool):
+    import jax
+    import jax.numpy as jnp
+
+    from .. import frog as F
+    from ..drift import frog_noise, scalar_noise
+    from ..physics import pulse_metrics
+
+    def shot(model, laser, knobs, key, noise_rel, peak_counts, background_counts):
+        if frog:
+            met, trace = F.pulse_frog_trace(model, laser, knobs, with_l1=False)
+        else:
+            met, trace = pulse_metrics(model, laser, knobs, with_l1=False), None
+        k_scalar, k_frog = jax.random.split(key)
+        fwhm, x = scalar_noise(k_scalar, jnp.stack([met.fwhm_ps, met.x]), noise_rel)
+        if frog:
+            noisy = frog_noise(k_frog, trace, jnp.maximum(peak_counts, 1.0), background_counts)
+            trace = jnp.where(peak_counts > 0, noisy, trace)
+        return fwhm, x, x * model.tl_peak_intensity, met.x, trace
+
+    return jax.jit(shot)
+
+
+class SimPhysics:
+    """The pulse model and the jitted shot (built once: seconds; share it between simulators)."""
+
+    def __init__(self, model=None):
+        from ..physics import build_pulse_model
+        from ..spectra import default_spectrum
+
+        self.model = build_pulse_model(default_spectrum()) if model is None else model
+
+    @functools.lru_cache(maxsize=2)
+    def program(self, frog: bool):
+        return _shot_program(frog)
+
+
+class SimLaser:
+    """``SimSettings`` behind the ``Laser`` protocol (module docstring)."""
+
+    needs_trigger = True
+
+    def __init__(self, settings: SimSettings = SimSettings(), physics: SimPhysics | None = None):
+        import jax
+
+        from ..drift import Drift, drift_schedule, laser_vector
+        from ..physics import LaserParams
+
+        self.settings = settings
+        self.physics = SimPhysics() if physics is None else physics
+        key = jax.random.key(settings.seed)
+        laser0 = LaserParams(b_integral=settings.b_integral, compressor_gdd_ps2=settings.compressor_ps[0],
+                             compressor_tod_ps3=settings.compressor_ps[1], compressor_fod_ps4=settings.compressor_ps[2])
+        drift = Drift(scale=tuple(float(v) for v in settings.drift_scale), kind=settings.drift)
+        self._xi = np.asarray(laser_vector(drift_schedule(jax.random.fold_in(key, 1), drift, laser0, settings.max_shots)))
+        self._noise_key = jax.random.fold_in(key, 2)
+        start = (LOW_PS + HIGH_PS) / 2 if settings.start_ps is None else as_knobs(settings.start_ps)
+        self._setpoint = np.array(start, np.float64)
+        self._count = 0
+        self._published: list[tuple[float, Reading]] = []  # (time it is readable, reading)
+        self._nan_shots = 0
+        self._delay_s = 0.0
+        self._lock = threading.Lock()
+        self.closed = False
+        self.true_x: list[float] = []  # the noiseless x of every shot (what a scorer compares with)
+
+    # ------------------------------------------------------------------ faults
+    def inject(self, *, nan_shots: int | None = None, delay_s: float | None = None):
+        with self._lock:
+            if nan_shots is not None:
+                self._nan_shots = int(nan_shots)
+            if delay_s is not None:
+                self._delay_s = float(delay_s)
+
+    # ------------------------------------------------------------------ Laser
+    def _check_open(self):
+        if self.closed:
+            raise DeviceError("the simulated laser is closed")
+
+    def knobs(self) -> np.ndarray:
+        self._check_open()
+        return self._setpoint.copy()
+
+    def set_knobs(self, knobs_ps) -> None:
+        self._check_open()
+        k = as_knobs(knobs_ps)
+        if not np.all(np.isfinite(k)) or not np.all((k >= LOW_PS) & (k <= HIGH_PS)):
+            raise DeviceError(f"the stretcher refuses {k.tolist()}: outside {LOW_PS.tolist()} .. {HIGH_PS.tolist()}")
+        self._setpoint = k.copy()
+
+    def shot_count(self) -> int:
+        self._check_open()
+        return self._count
+
+    def warm_up(self):
+        """Compile the shot's program (seconds) without firing: the first real shot is then on time."""
+        import jax
+        import jax.numpy as jnp
+
+        from ..drift import vector_laser
+
+        s = self.settings
+        out = self.physics.program(s.frog)(self.physics.model, vector_laser(jnp.asarray(self._xi[0])),
+                                           jnp.asarray(self._setpoint, jnp.float32), self._noise_key, s.noise_rel,
+                                           s.peak_counts, s.background_counts)
+        jax.block_until_ready(out)
+
+    def measure(self) -> Reading:
+        """Fire one shot now and publish its reading (after the injected delay); the reading."""
+        import jax
+        import jax.numpy as jnp
+
+        from ..drift import vector_laser
+
+        with self._lock:
+            t = self._count
+            xi = self._xi[min(t, len(self._xi) - 1)]
+            s = self.settings
+            fwhm, x, peak, x_true, trace = self.physics.program(s.frog)(
+                self.physics.model, vector_laser(jnp.asarray(xi)), jnp.asarray(self._setpoint, jnp.float32),
+                jax.random.fold_in(self._noise_key, t), s.noise_rel, s.peak_counts, s.background_counts)
+            values = [float(v) for v in (fwhm, x, peak)]
+            if self._nan_shots > 0:
+                self._nan_shots -= 1
+                values = [float("nan")] * 3
+            now = time.time()
+            reading = Reading(shot=t + 1, knobs_ps=tuple(float(v) for v in self._setpoint), fwhm_ps=values[0],
+                              x=values[1], peak_intensity=values[2],
+                              frog=None if trace is None else np.asarray(trace, np.float32), t_device=now)
+            self._count = t + 1
+            self.true_x.append(float(x_true))
+            self._published.append((now + self._delay_s, reading))
+            del self._published[:-2]
+            return reading
+
+    def latest(self) -> Reading | None:
+        self._check_open()
+        now = time.time()
+        ready = [r for when, r in self._published if when <= now]
+        return dataclasses.replace(ready[-1], t_read=now) if ready else None
+
+    def _await(self, after: int, timeout_s: float) -> Reading:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.latest()
+            if r is not None and r.shot > after:
+                return r
+            if time.monotonic() >= deadline:
+                raise LateReading(f"no reading of shot {after + 1} within {timeout_s:g} s")
+            time.sleep(min(0.01, max(deadline - time.monotonic(), 0.0)))
+
+    def fire(self, timeout_s: float) -> Reading:
+        self._check_open()
+        before = self._count
+        self.measure()
+        return self._await(before, timeout_s)
+
+    def wait_shot(self, after: int, timeout_s: float) -> Reading:
+        """A free-running laser in-process: the next shot happens when it is waited for."""
+        self._check_open()
+        if self._count <= after:
+            self.measure()
+        return self._await(after, timeout_s)
+
+    def close(self) -> None:
+        self.closed = True
