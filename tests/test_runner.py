@@ -215,7 +215,7 @@ def test_batch_hparams_rows_and_dtypes():
     s = hparams_lib.batch_hparams(sac.Config(), {"gamma": np.asarray([0.7, 0.9])})
     assert s["bootstrap_truncation"].dtype == bool and s["gamma"].dtype == np.float32
     assert np.all(np.isnan(s["target_entropy"])) and s["tau"].shape == (2,)
-    np.testing.assert_array_equal(hparams_lib.batch_hparams(cfg, n=2)["learning_rate"], [1e-3, 1e-3])
+    np.testing.assert_array_equal(hparams_lib.batch_hparams(cfg, n=2)["learning_rate"], np.full(2, 1e-3, np.float32))
     with pytest.raises(ValueError, match="number of rows"):
         hparams_lib.batch_hparams(cfg, {"gamma": 0.7})  # no per-row value and no n
     with pytest.raises(ValueError, match=r"\['gama'\]"):
