@@ -23,6 +23,7 @@ against the stretcher's readback then.
 
 from __future__ import annotations
 
+import json
 import time
 from typing import NamedTuple
 
@@ -156,7 +157,8 @@ def _read_shot(laser: Laser, guard: Guard, device_shot: int, set_ps, needs_frog:
 
 
 def _header(spec: dict, shots: int, settings: GuardSettings) -> dict:
-    return {"type": "header", "version": LOG_VERSION, **spec, "shots": int(shots), "guard": settings.to_json()}
+    header = {"type": "header", "version": LOG_VERSION, **spec, "shots": int(shots), "guard": settings.to_json()}
+    return json.loads(json.dumps(header))  # as it reads back from the log (tuples are lists there)
 
 
 def _progress(total, initial, enabled):

@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import socket
 import sys
 import time
 
@@ -229,6 +230,13 @@ def main(argv=None):
         except asyncio.TimeoutError:
             print(f"lifetime of {args.lifetime:g} s over: exiting", file=sys.stderr, flush=True)
 
+    # Beacons go to 127.0.0.1:<repeater port>; caproto's beacon socket is connected, so with no one
+    # listening every beacon comes back refused and is logged as an error: listen (and drop them) here.
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sink.bind(("127.0.0.1", int(os.environ["EPICS_CAS_BEACON_PORT"])))
+    except OSError:  # a repeater already listens there
+        sink.close()
     t0 = time.time()
     try:
         asyncio.run(serve())
