@@ -15,6 +15,9 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional
 
+# The paper's tables list PPO, TRPO, SAC: our tables keep that order (other algorithms after them).
+ALGO_ORDER = ("ppo", "trpo", "sac")
+
 # The best the model allows at B = 2 (PHYSICS.md section 12), for reference lines.
 X_STAR = 0.8697
 X_STAR_FWHM_PS = 1.556

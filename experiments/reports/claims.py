@@ -31,7 +31,23 @@ import math
 from experiments.engine import paper
 from temporl_jax.files import fmt_number as _fmt
 
-ALGO_NAMES = {"ppo": "PPO", "trpo": "TRPO", "sac": "SAC"}
+
+
+def algo_label(algo: str) -> str:
+    """An algorithm's name in tables and text: its table name in capitals (a new agent needs no entry)."""
+    return algo.upper()
+
+
+def table_algos(table: dict) -> set:
+    return {a for t in table.values() for a in t}
+
+
+def algo_order(algos) -> list:
+    """The paper's order (PPO, TRPO, SAC), then any other algorithm by name."""
+    algos = set(algos)
+    return [a for a in paper.ALGO_ORDER if a in algos] + sorted(algos - set(paper.ALGO_ORDER))
+
+
 QUASI_TL = 0.98  # x >= 0.98 x*: "quasi transform-limited"
 QUASI_TL_STEPS = 10  # "in less than 10 interactions"
 PAPER_RUN_S = 3 * 3600.0  # "three hours of simulation" per training run
@@ -89,7 +105,7 @@ def gamma_lines(rows: list[dict]) -> list[str]:
                 paper_note = f"; the paper's best: γ {_fmt(pbest)} (" + ", ".join(
                     f"{v:.4g}" for _, v in pub) + ")"
         out.append(f"- MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}){' ' + variant if variant else ''}, "
-                   f"{ALGO_NAMES.get(algo, algo)}: {metric} " + ", ".join(f"{v:.4g} (γ {_fmt(g)})" for g, v in vals)
+                   f"{algo_label(algo)}: {metric} " + ", ".join(f"{v:.4g} (γ {_fmt(g)})" for g, v in vals)
                    + f"; smaller γ better: {verdict}{paper_note}")
     return out or ["- smaller γ better: not checkable yet (no algorithm has two finished gammas)"]
 
@@ -192,7 +208,7 @@ def written_reward_lines(rows: list[dict]) -> list[str]:
     for r in sorted((r for r in mdp1 if (r["c1"], r["c2"]) != (1.0, 1.0)),
                     key=lambda r: (r["algo"], r["gamma"], -r["c1"], -r["c2"])):
         base = ref.get((r["algo"], r["gamma"]))
-        name = f"{ALGO_NAMES.get(r['algo'], r['algo'])} γ {_fmt(r['gamma'])}, c = ({_fmt(r['c1'])}, {_fmt(r['c2'])})"
+        name = f"{algo_label(r['algo'])} γ {_fmt(r['gamma'])}, c = ({_fmt(r['c1'])}, {_fmt(r['c2'])})"
         ours = f"L1_T {r['l1_T_median']:.4g}" + (f", x_T {r['x_T_median']:.4g}" if r.get("x_T_median") else "")
         if base is None:
             out.append(f"- {name}: {ours}; c = (1, 1) at the same γ not finished yet, nothing to compare")
@@ -227,7 +243,7 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
     for mdp, table in ((1, paper.MDP1), (2, paper.MDP2)):
         metric, lower = _metric(mdp)
         pick = min if lower else max
-        for algo in ("ppo", "trpo", "sac"):
+        for algo in algo_order(table_algos(table) | {r["algo"] for r in plain}):
             pub = [(g, t[algo][metric].median) for g, t in sorted(table.items()) if algo in t and metric in t[algo]]
             ours = _finished([r for r in plain if r["mdp"] == mdp and r["algo"] == algo], metric)
             if not pub or not ours:
@@ -238,7 +254,7 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
             beat = v < pv if lower else v > pv
             seen = ", ".join(_fmt(g) for g in sorted(r["gamma"] for r in ours))
             of_all = {r["gamma"] for r in ours} >= (grid or {g for g, _ in pub})
-            out.append(f"- MDP-{mdp} {ALGO_NAMES[algo]}: our best row {metric.replace('l1', 'L1')} {v:.4g} (γ {_fmt(best['gamma'])}, of "
+            out.append(f"- MDP-{mdp} {algo_label(algo)}: our best row {metric.replace('l1', 'L1')} {v:.4g} (γ {_fmt(best['gamma'])}, of "
                        f"γ {seen}{'' if of_all else ' finished so far'}) against the paper's best {pv:.4g} "
                        f"(γ {_fmt(pg)}): **{'better' if beat else 'not better'}**")
     return out or ["- goals beyond the paper: not checkable (no c = (1, 1) rows without a variant, beside a paper row)"]

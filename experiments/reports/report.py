@@ -48,9 +48,7 @@ from experiments.engine.folder import read_csv, run_csv_name
 ALPHA = 0.18  # exponential smoothing of the training curves
 PROFILE_STEPS = (0, 5, 10, 50)
 WINDOW_PS = (-10.0, 10.0)
-ALGO_NAMES = {"ppo": "PPO", "trpo": "TRPO", "sac": "SAC"}
-ALGO_ORDER = ("ppo", "trpo", "sac")
-COLORS = {"ppo": "tab:blue", "trpo": "tab:orange", "sac": "tab:green"}
+COLORS = {"ppo": "tab:blue", "trpo": "tab:orange", "sac": "tab:green"}  # the paper's three; others: the cycle
 # metric -> (label with units, lower is better)
 METRICS = {
     "fwhm_T": ("FWHM$_T$ (ps)", True),
@@ -90,14 +88,19 @@ def _best(values, lower: bool):
     return min(vals) if lower else max(vals)
 
 
+def _color(algo: str, rows) -> str:
+    others = sorted({r["algo"] for r in rows} - set(COLORS))
+    return COLORS.get(algo) or f"C{3 + others.index(algo) % 7}"
+
+
 def _sort_rows(rows):
-    order = {a: i for i, a in enumerate(ALGO_ORDER)}
-    return sorted(rows, key=lambda r: (r["gamma"], order.get(r["algo"], 99)))  # stable: variants in preset order
+    order = {a: i for i, a in enumerate(claims.algo_order({r["algo"] for r in rows}))}
+    return sorted(rows, key=lambda r: (r["gamma"], order[r["algo"]]))  # stable: variants in preset order
 
 
 def _label(r: dict) -> str:
     """The algorithm's name, with the row's variant where the preset has a variant axis."""
-    name = ALGO_NAMES.get(r["algo"], r["algo"])
+    name = claims.algo_label(r["algo"])
     return f"{name} {r['variant']}" if r.get("variant") else name
 
 
@@ -197,7 +200,7 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             for m, ax in panels:
                 if m not in series:
                     continue
-                color = f"C{i % 10}" if variants else COLORS.get(r["algo"])
+                color = f"C{i % 10}" if variants else _color(r["algo"], rows)
                 _plot_mean(ax, steps, series[m], color, f"{_label(r)} ({r['seeds']} seeds)")
         for m, ax in panels:
             label, _ = METRICS[m]
@@ -236,7 +239,8 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
     paths = []
     for mdp, c1, c2 in sorted({(r["mdp"], r["c1"], r["c2"]) for r in plain}):
         block = [r for r in plain if (r["mdp"], r["c1"], r["c2"]) == (mdp, c1, c2)]
-        algos = [a for a in ALGO_ORDER if len({r["gamma"] for r in block if r["algo"] == a}) >= 2]
+        algos = [a for a in claims.algo_order({r["algo"] for r in block})
+                 if len({r["gamma"] for r in block if r["algo"] == a}) >= 2]
         if not algos:
             continue
         headline = "x_T" if mdp == 2 else "l1_T"
@@ -252,7 +256,7 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
                     _plot_mean(ax, steps, series[m], color, f"γ {_fmt(r['gamma'])} ({r['seeds']} seeds)")
             for m, ax in zip(("return", headline), axes[i]):
                 ax.set_ylabel(METRICS[m][0])
-                ax.set_title(f"{ALGO_NAMES.get(algo, algo)}: " + ("evaluation return" if m == "return" else
+                ax.set_title(f"{claims.algo_label(algo)}: " + ("evaluation return" if m == "return" else
                              {"x_T": "terminal peak-intensity ratio", "l1_T": "terminal L1 to the TL target"}[m]))
                 ax.grid(alpha=0.3)
                 ax.legend(loc="best", fontsize=8)
@@ -360,7 +364,7 @@ def _test_time_figure(plt, model, t, res, res_ood, row: dict, mdp: int, seed: in
                 ax.set_ylabel("intensity (normalised to peak)")
     axes[0, 0].legend(fontsize=8, loc="upper left")
     fig.suptitle(
-        f"Best agent on MDP-{mdp}: {ALGO_NAMES.get(row['algo'], row['algo'])}, γ = {_fmt(row['gamma'])}, "
+        f"Best agent on MDP-{mdp}: {claims.algo_label(row['algo'])}, γ = {_fmt(row['gamma'])}, "
         f"c = ({_fmt(row['c1'])}, {_fmt(row['c2'])}), seed {seed}, {row['steps']:,} steps: "
         f"temporal profiles over {episodes} deterministic episodes"
     )
@@ -506,9 +510,9 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
     md = [
         f"# Sweep `{spec['preset']}`",
         "",
-        f"Algorithms {', '.join(ALGO_NAMES.get(a, a) for a in spec['algos'])}; MDPs {spec['mdps']}; "
+        f"Algorithms {', '.join(claims.algo_label(a) for a in spec['algos'])}; MDPs {spec['mdps']}; "
         f"γ {spec['gammas']}; c {[tuple(c) for c in spec['coefs']]}; seeds {spec['seeds']}"
-        + "".join(f"; plus {', '.join(ALGO_NAMES.get(a, a) for a in b['algos'])} at c "
+        + "".join(f"; plus {', '.join(claims.algo_label(a) for a in b['algos'])} at c "
                   f"{[tuple(c) for c in b['coefs']]}, γ {list(b['gammas'])}" for b in spec.get("extra") or []) + ". "
         f"Created {cfg.get('created', '?')}; report {time.strftime('%Y-%m-%dT%H:%M:%S')}.",
         "",

@@ -28,8 +28,8 @@ the sweep and the notebooks rely on it and nothing else:
     * ``train_chunk(state) -> (state, metrics)``: pure; advances
       ``config.steps_per_chunk`` environment steps per seed (all parallel
       envs together), then evaluates ``config.eval_episodes`` deterministic
-      episodes with ``agents.common.evaluate``. ``metrics`` is a flat dict of
-      scalars: the ``EVAL_KEYS`` of common.evaluate, ``ood_<key>`` for the
+      episodes with ``agents.evaluate.evaluate``. ``metrics`` is a flat dict of
+      scalars: the ``EVAL_KEYS`` of agents.evaluate, ``ood_<key>`` for the
       same from Sigma_test = 50 Sigma when ``config.eval_ood``, ``env_steps``
       (cumulative per seed) and a few training diagnostics.
     * ``num_chunks``: ``config.num_chunks``.

@@ -30,10 +30,6 @@ from gymnax.environments import environment, spaces
 from temporl_jax.agents import evaluate as evaluation
 from temporl_jax.agents import hparams as hparams_lib
 
-# The network code lives in agents.networks; these names are re-exported for
-# the modules and tests that import them from here.
-from temporl_jax.agents.networks import MLP, ConvEncoder, pooled_statistics, resolve_encoder  # noqa: F401
-
 # ---------------------------------------------------------------- the contract
 
 
