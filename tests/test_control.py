@@ -215,3 +215,49 @@ def test_crash_between_fire_and_result_resumes_without_refiring(physics, tmp_pat
     assert again.fired == 7 and laser.shot_count() == 7  # a finished log fires nothing more
     with pytest.raises(LogError, match="another controller"):
         run_control(MethodController("nelder_mead", 7, seed=5, size=0.03), laser, p, 7)  # another simplex
+
+
+def test_dry_run_writes_nothing_and_logs_what_would_be_set(physics, tmp_path):
+    laser = SimLaser(SimSettings(), physics)
+    start = laser.knobs()
+    p = str(tmp_path / "dry.jsonl")
+    out = run_control(Jumper(HIGH_PS), laser, p, 3, settings=GuardSettings(dry_run=True))
+    assert np.array_equal(laser.knobs(), start) and out.fired == 3
+    intents = _records(p, "intent")
+    assert all(r["dry_run"] and r["clamped"] == [True, True, True] for r in intents)
+    np.testing.assert_allclose(np.array(intents[0]["set"]) - start, 0.1 * RANGE_PS, rtol=1e-9)  # what it would set
+    assert all(r["reading"]["knobs_ps"] == list(start) for r in _records(p, "result"))  # read where it really is
+
+
+@pytest.mark.slow
+def test_model_based_shot_by_shot_follows_its_scan(physics, tmp_path):
+    """The model-based adapter, told the readings baselines.model_based computes itself (noiseless, fixed laser),
+    fires run's first shots; later ones differ by float rounding amplified by its probe thresholds (the per-shot
+    programs and the scanned batch fuse differently), so those are only held to the same neighbourhood."""
+    from temporl_jax.baselines import model_based as MB
+    from temporl_jax.control.cli import _model_table
+    from temporl_jax.control.protocol import to_unit
+    from temporl_jax.control.twin import ModelBasedController
+    from temporl_jax.drift import linear_ramp
+    from temporl_jax.physics import LaserParams
+
+    table = _model_table(physics.model, os.path.join(os.path.dirname(__file__), "..", "results", "optimum",
+                                                     "summary.json"), str(tmp_path / "log"))
+    shots, start = 5, jnp.asarray([[0.45, 0.55, 0.5]], jnp.float32)
+    tr = MB.run(MB.Settings(), physics.model, table, linear_ramp(LaserParams(), jnp.zeros(4), shots), start,
+                jax.random.key(7))
+    shoot = jax.jit(lambda s: MB.reading(physics.model, LaserParams(), s, table.low_ps, table.high_ps, "scalar")[0])
+    ctl, current, points, xs = ModelBasedController(physics.model, table, shots, seed=7), from_unit(
+        np.asarray(start[0], np.float64)), [], []
+    for k in range(shots):
+        knobs = ctl.ask(current)
+        s = jnp.asarray(to_unit(knobs), jnp.float32)
+        y = np.asarray(shoot(s))
+        ctl.tell(Reading(shot=k + 1, knobs_ps=tuple(knobs), x=float(y[0]), fwhm_ps=float(y[1])))
+        points.append(np.asarray(s))
+        xs.append(float(y[0]))
+        current = knobs
+    np.testing.assert_array_equal(np.array(points[:2]), np.asarray(tr.points[0, :2]))
+    np.testing.assert_allclose(xs[:2], np.asarray(tr.values[0, :2]), rtol=1e-6)
+    np.testing.assert_allclose(np.array(points), np.asarray(tr.points[0]), atol=2e-3)
+    assert min(xs[2:]) > 0.8 and np.max(np.abs(np.array(points[1:]) - np.array(points[:-1]))) <= 0.1

@@ -27,7 +27,7 @@ import functools
 
 import numpy as np
 
-from .protocol import Reading, from_unit, to_unit, tree_digest
+from .protocol import HIGH_PS, LOW_PS, Reading, from_unit, to_unit, tree_digest
 
 __all__ = ["ModelBasedController"]
 
@@ -57,10 +57,13 @@ def _programs(settings, backend: str):
     def ask(twin, carry, t, key):
         predict = MB._predictor(settings, twin)
         _, k_seed = jax.random.split(key)
+        prior0 = MB._initial_prior(settings, idx, carry.state.dtype)
         fit = MB.fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
-                            settings.iterations, settings.trust, settings.robust)
-        hyps, i = MB._reseed(settings, twin, idx, fit, carry.state, carry.prior, k_seed, t)
-        state, _, _ = MB._move(settings, twin, idx, carry.state, fit.theta[i], jnp.linalg.inv(fit.hess[i]), t)
+                            settings.iterations, settings.trust, settings.robust, MB._box(settings, twin, idx))
+        hyps, i = MB._reseed(settings, twin, idx, fit, carry.state, prior0, k_seed, t)
+        n_read = jnp.sum(carry.window.valid) * fit.residuals.shape[-1]
+        state, _, _ = MB._move(settings, twin, idx, carry.state, fit.theta[i], jnp.linalg.inv(fit.hess[i]),
+                               fit.loss[i] / n_read, t)
         return state, (fit, i, hyps)
 
     def tell(twin, carry, pending, point, raw):
@@ -103,7 +106,11 @@ class ModelBasedController:
         base = laser_vector(LaserParams() if belief is None else belief)
         scale = jnp.asarray(np.asarray(settings.prior_std, np.float64)[MB._fit_index(settings)], base.dtype)
         self.twin = MB._Twin(model, table, base, scale, MB.Sensor(*(jnp.asarray(v, base.dtype) for v in MB.Sensor())))
-        self.low, self.high = np.asarray(table.low_ps, np.float64), np.asarray(table.high_ps, np.float64)
+        if not (np.allclose(table.low_ps, LOW_PS, rtol=1e-6) and np.allclose(table.high_ps, HIGH_PS, rtol=1e-6)):
+            raise ValueError(f"the optimum table's knob bounds {np.asarray(table.low_ps).tolist()} .. "
+                             f"{np.asarray(table.high_ps).tolist()} are not the stretcher's")
+        # the stretcher's float64 bounds, not the table's float32 copies: the cube <-> ps maps stay exact inverses
+        self.low, self.high = LOW_PS, HIGH_PS
         self._init, self._ask, self._tell = _programs(settings, jax.default_backend())
         key = jax.random.split(jax.random.key(seed), 1)[0]
         _, k_loop = jax.random.split(key)
