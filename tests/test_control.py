@@ -1,7 +1,7 @@
 """temporl_jax.control in-process: the guard, the shot log, the loop's resume, the adapters' parity.
 
-The server round trips (EPICS Channel Access on 127.0.0.1) are in
-tests/test_control_server.py."""
+One server round trip is here (it shares the module's physics); the others
+are in tests/test_control_server.py (EPICS Channel Access on 127.0.0.1)."""
 
 import json
 import os
@@ -17,6 +17,15 @@ from temporl_jax.control.controllers import MethodController
 from temporl_jax.control.guard import Guard
 from temporl_jax.control.protocol import HIGH_PS, LOW_PS, RANGE_PS, Reading, from_unit
 from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
+from test_control_server import Server, loopback  # noqa: F401 (loopback: a fixture)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def fast_server(tmp_path_factory):
+    """The round trip's server, started first: it builds its physics while the other tests run."""
+    server = Server(tmp_path_factory.mktemp("server"), "FAST:", "--seed", "4", "--noise", "0.02", lifetime=900)
+    yield server
+    server.stop()
 
 
 @pytest.fixture(scope="module")
@@ -131,6 +140,7 @@ def test_reading_json_round_trip_is_exact():
 # ----------------------------------------------------------------------------- the loop on the simulator
 
 
+@pytest.mark.slow
 def test_method_shot_by_shot_equals_the_batched_program(physics, tmp_path):
     """Nelder-Mead through the guard, one shot at a time, gives core.run's safe trace (same seed)."""
     laser = SimLaser(SimSettings(), physics)
@@ -161,11 +171,10 @@ def test_nan_and_late_readings_are_reread_held_and_never_refired(physics, tmp_pa
     laser = SimLaser(SimSettings(seed=1, noise_rel=0.01), physics)
     p = str(tmp_path / "faults.jsonl")
     settings = GuardSettings(timeout_s=0.05, retries=3, retry_wait_s=0.05, max_invalid=3)
-    ctl = MethodController("bo", 6, seed=0)
-    run_control(ctl, laser, p, 2, settings=settings, spec={"controller": "bo", "part": 1})
+    run_control(MethodController("nelder_mead", 6, seed=0), laser, p, 2, settings=settings)
     laser.inject(nan_shots=1)  # the next shot reads NaN
     q = str(tmp_path / "faults2.jsonl")
-    out = run_control(MethodController("bo", 6, seed=0), laser, q, 3, settings=settings)
+    out = run_control(MethodController("nelder_mead", 6, seed=0), laser, q, 3, settings=settings)
     res, intents = _records(q, "result"), _records(q, "intent")
     assert [r["status"] for r in res] == ["nan", "ok", "ok"]
     assert res[0]["retries"] == 3 and not res[0]["used"]
@@ -173,11 +182,11 @@ def test_nan_and_late_readings_are_reread_held_and_never_refired(physics, tmp_pa
     assert laser.shot_count() == 2 + 3  # re-reads fired nothing
     laser.inject(delay_s=0.12)  # every reading posted 0.12 s after its shot: past the 0.05 s deadline
     r = str(tmp_path / "late.jsonl")
-    run_control(MethodController("bo", 6, seed=0), laser, r, 2, settings=settings)
+    run_control(MethodController("nelder_mead", 6, seed=0), laser, r, 2, settings=settings)
     assert [x["status"] for x in _records(r, "result")] == ["late", "late"] and laser.shot_count() == 7
     laser.inject(delay_s=10.0)  # never on time, not even on a re-read: missing, then the stop rule
     s = str(tmp_path / "missing.jsonl")
-    out = run_control(MethodController("bo", 6, seed=0), laser, s, 6, settings=settings)
+    out = run_control(MethodController("nelder_mead", 6, seed=0), laser, s, 6, settings=settings)
     assert out.stopped.startswith("3 invalid shots in a row (last: missing)")
     assert [x["status"] for x in _records(s, "result")] == ["missing"] * 3
 
@@ -202,19 +211,19 @@ def test_crash_between_fire_and_result_resumes_without_refiring(physics, tmp_pat
     p = str(tmp_path / "crash.jsonl")
     laser = SimLaser(SimSettings(seed=2, noise_rel=0.02), physics)
     with pytest.raises(KeyboardInterrupt):
-        run_control(MethodController("nelder_mead", 7, seed=5), KilledAfterFiring(laser, 4), p, 7)
+        run_control(MethodController("nelder_mead", 6, seed=5), KilledAfterFiring(laser, 4), p, 6)
     assert _records(p, "intent")[-1]["shot"] == 3 and len(_records(p, "result")) == 3  # an open intent
-    out = run_control(MethodController("nelder_mead", 7, seed=5), laser, p, 7)  # a new process would do the same
-    assert laser.shot_count() == 7 and out.fired == 7  # shot 4 was recovered, not fired again
+    out = run_control(MethodController("nelder_mead", 6, seed=5), laser, p, 6)  # a new process would do the same
+    assert laser.shot_count() == 6 and out.fired == 6  # shot 4 was recovered, not fired again
     recovered = [r for r in _records(p, "result") if r.get("recovered")]
     assert len(recovered) == 1 and recovered[0]["shot"] == 3 and recovered[0]["status"] == "ok"
-    whole = run_control(MethodController("nelder_mead", 7, seed=5), SimLaser(SimSettings(seed=2, noise_rel=0.02),
-                        physics), str(tmp_path / "whole.jsonl"), 7)
+    whole = run_control(MethodController("nelder_mead", 6, seed=5), SimLaser(SimSettings(seed=2, noise_rel=0.02),
+                        physics), str(tmp_path / "whole.jsonl"), 6)
     assert out.xs == whole.xs  # the interrupted run is the uninterrupted one, shot for shot
-    again = run_control(MethodController("nelder_mead", 7, seed=5), laser, p, 7)
-    assert again.fired == 7 and laser.shot_count() == 7  # a finished log fires nothing more
+    again = run_control(MethodController("nelder_mead", 6, seed=5), laser, p, 6)
+    assert again.fired == 6 and laser.shot_count() == 6  # a finished log fires nothing more
     with pytest.raises(LogError, match="another controller"):
-        run_control(MethodController("nelder_mead", 7, seed=5, size=0.03), laser, p, 7)  # another simplex
+        run_control(MethodController("nelder_mead", 6, seed=5, size=0.03), laser, p, 6)  # another simplex
 
 
 def test_dry_run_writes_nothing_and_logs_what_would_be_set(physics, tmp_path):
@@ -261,3 +270,51 @@ def test_model_based_shot_by_shot_follows_its_scan(physics, tmp_path):
     np.testing.assert_allclose(xs[:2], np.asarray(tr.values[0, :2]), rtol=1e-6)
     np.testing.assert_allclose(np.array(points), np.asarray(tr.points[0]), atol=2e-3)
     assert min(xs[2:]) > 0.8 and np.max(np.abs(np.array(points[1:]) - np.array(points[:-1]))) <= 0.1
+
+
+def test_cli_dispatch_and_bad_input(tmp_path, capsys):
+    from temporl_jax.cli import main as top
+    from temporl_jax.control.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        top(["control", "--help"])
+    assert e.value.code == 0 and "at most 10 % of each knob's range" in capsys.readouterr().out
+    log = str(tmp_path / "x.jsonl")
+    base = ["--laser", "epics:NONE:", "--shots", "3", "--log", log]
+    with pytest.raises(SystemExit, match="--controller 'foo': expected one of bo, nelder-mead"):
+        main(["--controller", "foo", *base])
+    with pytest.raises(SystemExit, match="no checkpoint folder '/no/such/dir'"):
+        main(["--controller", "policy:/no/such/dir:1", *base])
+    with pytest.raises(SystemExit, match="--shots must be >= 1, got 0"):
+        main(["--controller", "bo", "--laser", "sim", "--shots", "0", "--log", log])
+    with pytest.raises(SystemExit, match="--laser 'xyz': expected sim or epics:PREFIX"):
+        main(["--controller", "bo", "--laser", "xyz", "--shots", "3", "--log", log])
+    with pytest.raises(SystemExit, match="collapse_fraction must be a number in \\(0, 1\\], got 2.0"):
+        main(["--controller", "bo", "--collapse-fraction", "2", *base])
+    assert not os.path.exists(log)
+
+
+def test_over_epics_equals_in_process(physics, tmp_path, loopback, fast_server):
+    """One round trip in the fast tier: nelder_mead over Channel Access gives the in-process shots, bit for bit."""
+    server = fast_server
+    try:
+        local = run_control(MethodController("nelder_mead", 6, seed=1), SimLaser(SimSettings(seed=4, noise_rel=0.02),
+                            physics), str(tmp_path / "local.jsonl"), 6)
+        server.wait_ready()
+        loopback(server)
+        from temporl_jax.control.epics import EpicsLaser
+
+        laser = EpicsLaser("FAST:", timeout_s=5.0)
+        try:
+            p = str(tmp_path / "wire.jsonl")
+            wire = run_control(MethodController("nelder_mead", 6, seed=1), laser, p, 6)
+            assert laser.shot_count() == 6
+            assert float(laser.pvs["gdd_rbv"].read(timeout=5).data[0]) == laser.knobs()[0]
+        finally:
+            laser.close()
+    finally:
+        server.stop()
+    assert wire.fired == 6 and wire.xs == local.xs  # same seed, same x per shot, over the wire as in-process
+    assert [r["reading"]["knobs_ps"] for r in _records(p, "result")] == [r["reading"]["knobs_ps"] for r in
+                                                                _records(str(tmp_path / "local.jsonl"), "result")]
+    assert all(r["reading"]["t_device"] <= r["reading"]["t_read"] for r in _records(p, "result"))

@@ -88,33 +88,6 @@ def _results(path):
     return [r for r in read_log(path)[0] if r["type"] == "result"]
 
 
-def test_over_epics_equals_in_process(tmp_path, loopback):
-    """One round trip in the fast tier: nelder_mead over Channel Access gives the in-process shots, bit for bit."""
-    server = Server(tmp_path, "FAST:", "--seed", "4", "--noise", "0.02")
-    try:
-        physics = SimPhysics()  # while the server starts
-        local = run_control(MethodController("nelder_mead", 5, seed=1), SimLaser(SimSettings(seed=4, noise_rel=0.02),
-                            physics), str(tmp_path / "local.jsonl"), 5)
-        server.wait_ready()
-        loopback(server)
-        from temporl_jax.control.epics import EpicsLaser
-
-        laser = EpicsLaser("FAST:", timeout_s=5.0)
-        try:
-            p = str(tmp_path / "wire.jsonl")
-            wire = run_control(MethodController("nelder_mead", 5, seed=1), laser, p, 5)
-            assert laser.shot_count() == 5
-            assert float(laser.pvs["gdd_rbv"].read(timeout=5).data[0]) == laser.knobs()[0]
-        finally:
-            laser.close()
-    finally:
-        server.stop()
-    assert wire.fired == 5 and wire.xs == local.xs  # same seed, same x per shot, over the wire as in-process
-    assert [r["reading"]["knobs_ps"] for r in _results(p)] == [r["reading"]["knobs_ps"] for r in
-                                                                _results(str(tmp_path / "local.jsonl"))]
-    assert all(r["reading"]["t_device"] <= r["reading"]["t_read"] for r in _results(p))
-
-
 # ----------------------------------------------------------------------------- slow tier
 
 
@@ -252,3 +225,29 @@ def test_nan_and_late_readings_over_epics(tmp_path, loopback):
             laser.close()
     finally:
         server.stop()
+
+
+@pytest.mark.slow
+def test_policy_through_the_loop_follows_its_env(tiny_policy, tmp_path):
+    """The RL adapter (measured observation) on a noiseless fixed laser makes the env's moves: drift_rollout's x."""
+    import jax
+    import jax.numpy as jnp
+
+    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.baselines.policy import drift_rollout
+    from temporl_jax.control.controllers import PolicyController
+    from temporl_jax.control.protocol import from_unit, to_unit
+    from temporl_jax.drift import linear_ramp
+    from temporl_jax.physics import LaserParams
+
+    pol = load_policy(tiny_policy, 0)
+    start = np.array([0.3, 0.6, 0.5])
+    laser = SimLaser(SimSettings(start_ps=tuple(from_unit(start))), SimPhysics(pol.env_params.model))
+    p = str(tmp_path / "policy.jsonl")
+    out = run_control(PolicyController(pol), laser, p, 5)
+    knobs, x, _, _ = drift_rollout(pol.env, pol.env_params, pol.trainer.act, pol.state,
+                                   linear_ramp(LaserParams(), jnp.zeros(4), 5), jnp.asarray(start, jnp.float32),
+                                   jax.random.key(0))
+    sets = np.array([to_unit(r["reading"]["knobs_ps"]) for r in _results(p)])
+    np.testing.assert_allclose(sets, np.asarray(knobs), atol=1e-5)
+    np.testing.assert_allclose(out.xs, np.asarray(x), rtol=1e-4)

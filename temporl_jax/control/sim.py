@@ -72,6 +72,32 @@ def _check_loopback_server():
         raise SystemExit(f"error: the simulated laser serves on 127.0.0.1 only; the environment names {bad}")
 
 
+async def _set_knob(ioc, i, value):
+    wanted = ioc.sim.knobs()
+    wanted[i] = float(value)
+    ioc.sim.set_knobs(wanted)  # a DeviceError refuses the put
+    await (ioc.gdd_rbv, ioc.tod_rbv, ioc.fod_rbv)[i].write(float(ioc.sim.knobs()[i]))
+    return float(value)
+
+
+async def _shoot(ioc):
+    """One shot of the simulator, its reading posted (after the injected delay), the counter last."""
+    async with ioc.lock:
+        reading = await asyncio.get_running_loop().run_in_executor(None, ioc.sim.measure)
+        if ioc.delay_s > 0:
+            await asyncio.sleep(ioc.delay_s)
+        ts = reading.t_device
+        await ioc.fwhm.write(reading.fwhm_ps, timestamp=ts)
+        await ioc.x.write(reading.x, timestamp=ts)
+        await ioc.peak.write(reading.peak_intensity, timestamp=ts)
+        if reading.frog is not None:
+            await ioc.frog.write(np.asarray(reading.frog, np.float32).reshape(-1).tolist(), timestamp=ts)
+        await ioc.shot_knobs.write(list(reading.knobs_ps), timestamp=ts)
+        await ioc.shot_time.write(ts, timestamp=ts)
+        await ioc.sim_x_true.write(ioc.sim.true_x[-1], timestamp=ts)
+        await ioc.shot.write(reading.shot, timestamp=ts)  # last: a client sees the counter move after all
+
+
 def make_ioc(prefix: str, sim, *, rate_hz: float = 0.0):
     """A caproto PVGroup serving ``sim`` (a SimLaser) under ``prefix``."""
     from caproto import ChannelType
@@ -110,45 +136,22 @@ def make_ioc(prefix: str, sim, *, rate_hz: float = 0.0):
             self.lock = asyncio.Lock()
             self.delay_s = 0.0
 
-        async def _set_knob(self, i, value):
-            wanted = self.sim.knobs()
-            wanted[i] = float(value)
-            self.sim.set_knobs(wanted)  # a DeviceError refuses the put
-            await (self.gdd_rbv, self.tod_rbv, self.fod_rbv)[i].write(float(self.sim.knobs()[i]))
-            return float(value)
-
         @gdd_sp.putter
         async def gdd_sp(self, instance, value):
-            return await self._set_knob(0, value)
+            return await _set_knob(self, 0, value)
 
         @tod_sp.putter
         async def tod_sp(self, instance, value):
-            return await self._set_knob(1, value)
+            return await _set_knob(self, 1, value)
 
         @fod_sp.putter
         async def fod_sp(self, instance, value):
-            return await self._set_knob(2, value)
-
-        async def shoot(self):
-            async with self.lock:
-                reading = await asyncio.get_running_loop().run_in_executor(None, self.sim.measure)
-                if self.delay_s > 0:
-                    await asyncio.sleep(self.delay_s)
-                ts = reading.t_device
-                await self.fwhm.write(reading.fwhm_ps, timestamp=ts)
-                await self.x.write(reading.x, timestamp=ts)
-                await self.peak.write(reading.peak_intensity, timestamp=ts)
-                if reading.frog is not None:
-                    await self.frog.write(np.asarray(reading.frog, np.float32).reshape(-1).tolist(), timestamp=ts)
-                await self.shot_knobs.write(list(reading.knobs_ps), timestamp=ts)
-                await self.shot_time.write(ts, timestamp=ts)
-                await self.sim_x_true.write(self.sim.true_x[-1], timestamp=ts)
-                await self.shot.write(reading.shot, timestamp=ts)  # last: a client sees the counter move after all
+            return await _set_knob(self, 2, value)
 
         @fire.putter
         async def fire(self, instance, value):
             if int(value) == 1:
-                await self.shoot()
+                await _shoot(self)
             return 0
 
         @sim_nan.putter
@@ -167,7 +170,7 @@ def make_ioc(prefix: str, sim, *, rate_hz: float = 0.0):
         async def shot(self, instance, async_lib):
             while rate_hz > 0 and self.sim.shot_count() < self.sim.settings.max_shots:
                 await asyncio.sleep(1.0 / rate_hz)
-                await self.shoot()
+                await _shoot(self)
 
     return LaserIOC(prefix=prefix)
 
