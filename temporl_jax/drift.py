@@ -106,8 +106,9 @@ def _check_drift(drift: Drift, n_shots):
         raise ValueError(f"drift kind must be one of {DRIFT_KINDS}, got {drift.kind!r}")
     if isinstance(n_shots, bool) or not isinstance(n_shots, (int, np.integer)) or n_shots < 1:
         raise ValueError(f"n_shots must be an integer >= 1, got {n_shots!r}")
-    if np.shape(drift.scale) != (4,):
-        raise ValueError(f"drift scale must hold 4 numbers (B, GDD, TOD, FOD), got shape {np.shape(drift.scale)}")
+    shape = jnp.asarray(drift.scale).shape  # (jnp: the scale may be traced)
+    if shape != (4,):
+        raise ValueError(f"drift scale must hold 4 numbers (B, GDD, TOD, FOD), got shape {shape}")
 
 
 def linear_ramp(laser0: LaserParams, change, n_shots: int) -> LaserParams:
