@@ -41,14 +41,14 @@ Observations (constructor ``observation=``; registered ids in brackets):
 - "frog" ("TempoRL-MDP*-FROG"): the SHG-FROG trace of the compressed pulse
   from its complex field (``temporl_jax.frog``), (64, 64) float32, max 1,
   rows frequency, columns delay.
-The first observation of an episode holds no measurement yet (gymnax
-evaluates ``reset_env`` on every step for its auto-reset, so a measurement
-there would cost a second pulse evaluation per step): "measured" fills its
-history with the sentinel pair (0, 0) (x = 0 never occurs), "frog" gives an
-all-zero trace (a real one has max 1). ``measure_at_reset=True`` measures s0
-instead, at that price (see ``experiments/bench.py --robust``); its step
-orders the reset's pulse evaluation after the step's (two independent FFT
-chains in one program can deadlock jaxlib 0.11's CPU FFTs).
+By default the first observation of an episode holds no measurement yet:
+"measured" fills its history with the sentinel pair (0, 0) (x = 0 never
+occurs), "frog" gives an all-zero trace (a real one has max 1).
+``measure_at_reset=True`` measures s0 instead. gymnax's auto-reset builds
+a reset state on every step; the step takes the new episode's measurement
+only where an episode ended (``envs.rows.cond_rows``: under vmap, on those
+rows alone), so it costs a few percent per step, not a second pulse
+evaluation, and every row's reading is the one a fresh reset gives.
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ from .. import constants as K
 from .. import frog as F
 from ..physics import LaserParams, PulseModel, build_pulse_model, denormalise, pulse_metrics
 from ..spectra import Spectrum, default_spectrum
+from .rows import cond_rows
 
 # termination_cause codes in ``info``
 NOT_TERMINATED, L1_LIMIT, FWHM_LIMIT, INVALID_ACTION = 0, 1, 2, 3
@@ -257,14 +258,26 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
     # --- gymnax API ---------------------------------------------------------
     def reset_env(self, key, params):
         # No physics here (unless measure_at_reset): gymnax evaluates reset_env on every step.
+        state = self._reset_state(key, params)
+        if self._measures_resets:
+            state = self._measure(state, self._reading(state.state, state.xi, params))
+        return self.get_obs(state, params), state
+
+    def _reset_state(self, key, params):
+        """The new episode's state, measurements blank."""
         std = jnp.sqrt(jnp.asarray(params.init_variance, jnp.float32))
         s0 = params.init_mean + std * jax.random.normal(key, (3,), jnp.float32)
         s0 = jnp.clip(s0, 0.0, 1.0).astype(jnp.float32)
         state = LaserEnvState(state=s0, time=jnp.zeros((), jnp.int32), xi=sample_xi(key, params))
-        state = self._blank_measurements(state)
-        if self.measure_at_reset and self.observation != "knobs":
-            state = self._measure(state, self._evaluate(s0, episode_laser(state, params), params)[1])
-        return self.get_obs(state, params), state
+        return self._blank_measurements(state)
+
+    @property
+    def _measures_resets(self) -> bool:
+        return self.measure_at_reset and self.observation != "knobs"
+
+    def _reading(self, s, xi, params):
+        """What the observation measures of knobs ``s`` at laser ``xi``."""
+        return self._evaluate(s, _laser_at(xi, params), params)[1]
 
     def step(self, key, state, action, params=None):
         """gymnax's auto-resetting step, on a state completed first (a state
@@ -272,24 +285,26 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
         if params is None:
             params = self.default_params
         state = self.complete_state(state, params)
-        if not (self.measure_at_reset and self.observation != "knobs"):
+        if not self._measures_resets:
             return super().step(key, state, action, params)
         return self._step_measuring_resets(key, state, action, params)
 
     @functools.partial(jax.jit, static_argnames=("self",))
     def _step_measuring_resets(self, key, state, action, params):
-        # The gymnax auto-reset protocol (same keys, outputs and info), with one
-        # change: the reset's pulse evaluation waits for the step's. Two
-        # independent FFT chains in one program can deadlock jaxlib 0.11's CPU
-        # FFTs (they fan out into XLA's thread pool and block; seen here as a
-        # hang at 0 % CPU), so the barrier below makes the reset's input
-        # depend on the step's output.
+        # The gymnax auto-reset protocol (same keys, outputs and info), with the
+        # new episode's first measurement taken only where an episode ended:
+        # under vmap, cond_rows evaluates that pulse on those rows alone (a few
+        # percent of them; envs.rows), not on every row as gymnax's select
+        # would. Its rows depend on `done`, so the reset's FFTs run after the
+        # step's (two independent FFT chains in one program can deadlock
+        # jaxlib 0.11's CPU FFTs: seen as a hang at 0 % CPU).
         key_step, key_reset = jax.random.split(key)
         obs_st, state_st, reward, terminated, info = self.step_env(key_step, state, action, params)
         truncated = self.is_truncated(state_st, params)
         done = jnp.logical_or(terminated, truncated)
-        (obs_st, state_st, reward), key_reset = jax.lax.optimization_barrier(((obs_st, state_st, reward), key_reset))
-        obs_re, state_re = self.reset_env(key_reset, params)
+        state_re = self._reset_state(key_reset, params)
+        state_re = self._measure(state_re, cond_rows(done, self._reading, state_re.state, state_re.xi, params))
+        obs_re = self.get_obs(state_re, params)
         pick = lambda new, old: jax.lax.select(done, new, old)
         info = {**info, "terminated": terminated, "truncated": truncated, "final_observation": obs_st}
         return (jax.tree.map(pick, obs_re, obs_st), jax.tree.map(pick, state_re, state_st), reward, terminated,
