@@ -58,7 +58,8 @@ from ..optimum import LASER_FIELDS
 from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
 from .core import SAFE_LIMIT
 
-__all__ = ["Settings", "Sensor", "ControlTrace", "run", "fit_window", "reading", "READINGS"]
+__all__ = ["Settings", "Sensor", "ControlTrace", "run", "fit_window", "Fit", "Window", "Prior", "predictor", "reading",
+           "READINGS"]
 
 READINGS = ("scalar", "frog")
 
@@ -84,7 +85,10 @@ class Settings(NamedTuple):
     probe: tuple = (0.004, 0.002)  # largest probe, normalised GDD, TOD
     probe_gain: float = 1.0  # probe = min(probe, probe_gain * target std)
     trust: float = 1.0  # largest LM step per unknown, in prior standard deviations
+    xi_low: tuple = (0.1, -300.0, -50.0, -1.0)  # the fit's bounds on xi
+    xi_high: tuple = (6.0, -235.0, 50.0, 1.0)
     robust: float = float("inf")  # residuals beyond a few sigma grow as c asinh(r / c) (inf: least squares)
+    probe_chi2: float = 4.0  # chi^2 per reading above which the controller probes (the fit is in doubt)
     consistency: float = 25.0  # chi^2 per reading above which a fit is out of line with its readings
 
 
@@ -225,10 +229,12 @@ class Fit(NamedTuple):
 
 
 def fit_window(predict, thetas, window: Window, prior: Prior, base, scale, idx, drift: bool, iterations: int,
-               trust: float = 1.0, robust: float = np.inf) -> Fit:
+               trust: float = 1.0, robust: float = np.inf, box=None) -> Fit:
     """Levenberg-Marquardt from every row of ``thetas`` (M, p) on the window and the
     prior, ``iterations`` evaluations each (the start is the first);
-    ``predict(xi (4,), state (3,)) -> transformed reading``."""
+    ``predict(xi (4,), state (3,)) -> fitted reading``; ``box``: (low, high) (p,)
+    bounds of theta, each candidate clipped into them (default: none)."""
+    lo, hi = (-jnp.inf, jnp.inf) if box is None else box
     eq = functools.partial(_normal_equations, predict, window=window, prior=prior, base=base, scale=scale, idx=idx,
                            drift=drift, robust=robust)
 
@@ -249,7 +255,7 @@ def fit_window(predict, thetas, window: Window, prior: Prior, base, scale, idx, 
             grad = pick(gc, grad)
             mu = jnp.where(better, mu / 3, mu * 4)
             step = -jnp.linalg.solve(best.hess + mu * jnp.diag(jnp.diag(best.hess)), grad)
-            return (best.theta + jnp.clip(step, -trust, trust), best, grad, mu), None
+            return (jnp.clip(best.theta + jnp.clip(step, -trust, trust), lo, hi), best, grad, mu), None
 
         init = (theta0, empty, jnp.zeros((p,), dt), jnp.asarray(1e-3, dt))
         (_, best, _, _), _ = jax.lax.scan(body, init, None, length=iterations)
@@ -346,10 +352,11 @@ class _Twin(NamedTuple):
     sensor: Sensor
 
 
-def _predictor(settings: Settings, twin: _Twin):
+def predictor(settings: Settings, model: PulseModel, low_ps, high_ps):
+    """The twin's reading as the fit sees it: ``predict(xi (4,), state (3,))`` ->
+    log x (and log FWHM) or the FROG trace, for ``fit_window``."""
     def predict(xi, state):
-        y, _ = reading(twin.model, vector_laser(xi), state, twin.table.low_ps, twin.table.high_ps, settings.readings,
-                       settings.use_fwhm)
+        y, _ = reading(model, vector_laser(xi), state, low_ps, high_ps, settings.readings, settings.use_fwhm)
         return _fitted(settings, y)
 
     return predict
@@ -372,26 +379,49 @@ def _target(settings: Settings, twin: _Twin, idx, theta):
     return table_state(twin.table, vector_laser(xi))
 
 
-def _move(settings: Settings, twin: _Twin, idx, state, theta, cov, t):
+def _move(settings: Settings, twin: _Twin, idx, state, theta, cov, chi2, t):
     """The next shot's knobs: safely towards the optimum at the predicted xi, with
-    a probe where the target is uncertain. Returns (knobs, probed, target std)."""
+    a probe where the target is uncertain, or of the largest size in both knobs
+    while the fit disagrees with its readings (chi^2 per reading above
+    ``probe_chi2``: the readings so far do not tell the truth from a wrong xi,
+    new ones elsewhere may). Returns (knobs, probed, target std)."""
     f, q = _dynamics(settings, idx, theta.dtype)
     theta, cov = f @ theta, f @ cov @ f.T + q
     target = _target(settings, twin, idx, theta)
     jac = jax.jacfwd(functools.partial(_target, settings, twin, idx))(theta)  # (3, p)
     sd = jnp.sqrt(jnp.maximum(jnp.einsum("ip,pq,iq->i", jac, cov, jac), 0.0))[:2]
-    need = sd > jnp.asarray(settings.probe_threshold, sd.dtype)
+    doubt = chi2 > settings.probe_chi2
+    need = (sd > jnp.asarray(settings.probe_threshold, sd.dtype)) | doubt
     signs = jnp.stack([jnp.where(t % 2 == 0, 1.0, -1.0), jnp.where((t // 2) % 2 == 0, 1.0, -1.0)]).astype(sd.dtype)
-    amp = jnp.minimum(jnp.asarray(settings.probe, sd.dtype), settings.probe_gain * sd)
+    largest = jnp.asarray(settings.probe, sd.dtype)
+    amp = jnp.where(doubt, largest, jnp.minimum(largest, settings.probe_gain * sd))
     probe = jnp.where(need, signs * amp, 0.0)
     dest = jnp.clip(target + jnp.concatenate([probe, jnp.zeros((1,), sd.dtype)]), 0.0, 1.0)
     step = jnp.clip(dest - state, -SAFE_LIMIT, SAFE_LIMIT)
     return jnp.clip(state + step, 0.0, 1.0), jnp.any(need), sd
 
 
-def _reseed(settings: Settings, twin: _Twin, idx, fit: Fit, newest_state, prior: Prior, key, t):
+def _box(settings: Settings, twin: _Twin, idx):
+    """Bounds of theta: the fitted components within [xi_low, xi_high] (B also
+    within the table's grid, outside which the target would not move), any
+    velocity within 3 prior standard deviations."""
+    low = np.asarray(settings.xi_low, np.float64)[idx]
+    high = np.asarray(settings.xi_high, np.float64)[idx]
+    lo, hi = jnp.asarray(low, twin.base.dtype), jnp.asarray(high, twin.base.dtype)
+    if "b_integral" in settings.fit:
+        col = list(settings.fit).index("b_integral")
+        lo = lo.at[col].max(twin.table.b_grid[0])
+        hi = hi.at[col].min(twin.table.b_grid[-1])
+    lo, hi = (lo - twin.base[idx]) / twin.scale, (hi - twin.base[idx]) / twin.scale
+    if settings.drift:
+        v = 3 * jnp.asarray((np.asarray(settings.velocity_std) / np.asarray(settings.prior_std))[idx], lo.dtype)
+        lo, hi = jnp.concatenate([lo, -v]), jnp.concatenate([hi, v])
+    return lo, hi
+
+
+def _reseed(settings: Settings, twin: _Twin, idx, fit: Fit, newest_state, prior0: Prior, key, t):
     """The next fit's starts: every start's best, the worst replaced (by the best's
-    mirror in GDD on even shots, a draw from the prior on odd ones)."""
+    mirror in GDD on even shots, a draw from the weak prior ``prior0`` on odd ones)."""
     i_best, i_worst = jnp.argmin(fit.loss), jnp.argmax(fit.loss)
     best = fit.theta[i_best]
     mirror = best
@@ -401,9 +431,8 @@ def _reseed(settings: Settings, twin: _Twin, idx, fit: Fit, newest_state, prior:
         span = twin.table.high_ps[0] - twin.table.low_ps[0]
         d = (newest_state[0] - _target(settings, twin, idx, best)[0]) * span  # ps^2 off the crest
         mirror = best.at[col].add(-2 * d / twin.scale[col])
-    chol = jnp.linalg.cholesky(prior.cov + 1e-9 * jnp.eye(prior.cov.shape[0], dtype=prior.cov.dtype))
-    draw = prior.mean + chol @ jax.random.normal(key, prior.mean.shape, prior.mean.dtype)
-    seed = jnp.where(t % 2 == 0, mirror, draw)
+    draw = prior0.mean + jnp.sqrt(jnp.diag(prior0.cov)) * jax.random.normal(key, best.shape, best.dtype)
+    seed = jnp.clip(jnp.where(t % 2 == 0, mirror, draw), *_box(settings, twin, idx))
     return fit.theta.at[i_worst].set(jnp.where(i_worst == i_best, fit.theta[i_worst], seed)), i_best
 
 
@@ -424,7 +453,7 @@ def _initial_carry(settings: Settings, twin: _Twin, idx, predict, lasers, x0, ke
 
 def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
     idx = _fit_index(settings)
-    predict = _predictor(settings, twin)
+    predict = predictor(settings, twin.model, twin.table.low_ps, twin.table.high_ps)
     k0, k_loop = jax.random.split(key)
     carry0, raw0, v0 = _initial_carry(settings, twin, idx, predict, lasers, x0, k0)
     f, q = _dynamics(settings, idx, x0.dtype)
@@ -434,13 +463,14 @@ def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
         t, laser, k = inp  # t: the shot about to be fired (0-based)
         k_shot, k_seed = jax.random.split(k)
         fit = fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
-                         settings.iterations, settings.trust, settings.robust)
-        hyps, i = _reseed(settings, twin, idx, fit, carry.state, carry.prior, k_seed, t)
+                         settings.iterations, settings.trust, settings.robust, _box(settings, twin, idx))
+        hyps, i = _reseed(settings, twin, idx, fit, carry.state, prior0, k_seed, t)
         best = fit.theta[i]
         xi_hat = _xi_of(best, 0.0, twin.base, twin.scale, idx, settings.drift)
-        state, probed, sd = _move(settings, twin, idx, carry.state, best, jnp.linalg.inv(fit.hess[i]), t)
-        y, sig, raw, x = _shoot(settings, twin, laser, state, k_shot)
         n_read = jnp.sum(carry.window.valid) * fit.residuals.shape[-1]
+        state, probed, sd = _move(settings, twin, idx, carry.state, best, jnp.linalg.inv(fit.hess[i]),
+                                  fit.loss[i] / n_read, t)
+        y, sig, raw, x = _shoot(settings, twin, laser, state, k_shot)
         prior = _update_prior(settings, carry.prior, fit, i, carry.window.valid[-1], fit.loss[i] / n_read, prior0)
         prior = Prior(f @ prior.mean, f @ prior.cov @ f.T + q)  # to the new shot's time
         shift = lambda a, new: jnp.concatenate([new[None], a[:-1]])
