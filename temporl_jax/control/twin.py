@@ -43,7 +43,7 @@ def _programs(settings, backend: str):
     idx = MB._fit_index(settings)
 
     def init(twin, x0, raw0):
-        predict = MB._predictor(settings, twin)
+        predict = MB.predictor(settings, twin.model, twin.table.low_ps, twin.table.high_ps)
         y0, s0 = MB._fitted(settings, raw0), MB._sigma(settings, raw0)
         w, dtype = settings.window, x0.dtype
         window = MB.Window(jnp.zeros((w, 3), dtype).at[0].set(x0), jnp.zeros((w,) + y0.shape, dtype).at[0].set(y0),
@@ -55,7 +55,7 @@ def _programs(settings, backend: str):
         return MB._Carry(x0, window, prior, grid[jnp.argsort(losses)[: settings.hypotheses]])
 
     def ask(twin, carry, t, key):
-        predict = MB._predictor(settings, twin)
+        predict = MB.predictor(settings, twin.model, twin.table.low_ps, twin.table.high_ps)
         _, k_seed = jax.random.split(key)
         prior0 = MB._initial_prior(settings, idx, carry.state.dtype)
         fit = MB.fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
