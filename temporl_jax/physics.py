@@ -161,7 +161,10 @@ def compressed_spectrum(model: PulseModel, laser: LaserParams, control_ps):
     e1 = jnp.fft.ifft(model.amplitude * _cis(phi_s))  # to time, no shift
     i1 = _abs2(e1)
     # DIRA self-phase modulation: B radians at the peak of the stretched pulse.
-    e2 = e1 * jnp.exp(1j * (laser.b_integral / jnp.max(i1)) * i1)
+    # cos + i sin of the real phase, bit for bit exp(i phase): XLA's complex
+    # exp also evaluates exp(0) twice and selects for overflow on every sample.
+    spm = (laser.b_integral / jnp.max(i1)) * i1
+    e2 = e1 * jax.lax.complex(jnp.cos(spm), jnp.sin(spm))
     phi_c = spectral_phase(w, laser.compressor_gdd_ps2, laser.compressor_tod_ps3, laser.compressor_fod_ps4)
     return jnp.fft.fft(e2) * _cis(phi_c)
 
@@ -184,9 +187,13 @@ def _field_layout(model: PulseModel, spectrum_e3):
     return jnp.fft.ifft(spectrum_e3 * model.twiddle[0], n=model.m)[..., None, :]
 
 
-def _raw_layout(model: PulseModel, spectrum_e3):
+def _raw_layout(model: PulseModel, spectrum_e3, materialise: bool = True):
     """Unnormalised |e(t)|^2 in (R, L) layout: natural index n = R * l + r."""
     e = _field_layout(model, spectrum_e3)
+    if not materialise:
+        # Without L1 only two passes read the whole profile (column max and
+        # sum): fused into them, |e|^2 costs less than its own write and read.
+        return _abs2(e)
     # Materialise |e|^2 once: left free, XLA fuses the |.|^2 into every
     # consumer (max, sum, L1, ...), each then re-reading the complex field
     # (twice the bytes) and redoing the arithmetic (measured: +7 ms per batch
@@ -344,7 +351,7 @@ def pulse_metrics(model: PulseModel, laser: LaserParams, control_ps, *, with_l1=
     ``with_l1`` / ``with_fwhm`` (static) skip what a caller does not need:
     L1 is the only metric that must see the profile in natural order.
     """
-    lay = _raw_layout(model, compressed_spectrum(model, laser, control_ps))
+    lay = _raw_layout(model, compressed_spectrum(model, laser, control_ps), materialise=with_l1)
     return _metrics_from_layout(model, lay, with_l1, with_fwhm)
 
 
