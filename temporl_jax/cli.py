@@ -37,6 +37,69 @@ Settings outside the feasible region are computed, with a warning.
 TL pulse peaks at 1, a profile at its x), FWHM and x in the legend.
 """
 
+class UsageError(SystemExit):
+    """A bad value on the command line: ``main`` prints "error: <message>" on
+    stderr and exits 2, as argparse does (``str(e)`` is the message)."""
+
+    def __init__(self, message: str):
+        super().__init__(2)
+        self.message = message
+
+    def __str__(self):
+        return self.message
+
+
+# A pulse is measured only while it fits well inside the model's time window
+# (35000 samples, +-1285 ps): its wings wrap around the FFT's period beyond
+# that, and the FWHM, x and L1 printed are capped by the window, not physical
+# (B = 1e6 rad gave "FWHM 2541.6 ps" of a 2570 ps window, exit 0).
+WINDOW_FRACTION = 0.25
+
+
+def window_warnings(time_ps, fwhm_ps, settings) -> list[str]:
+    """A warning line per pulse whose FWHM is NaN or above ``WINDOW_FRACTION``
+    of the time window ``time_ps`` spans; ``settings``: a text per pulse
+    naming the laser and knobs that gave it."""
+    import numpy as np
+
+    t = np.asarray(time_ps, np.float64)
+    window = float(t[-1] - t[0])
+    limit = WINDOW_FRACTION * window
+    lines = []
+    for f, what in zip(np.asarray(fwhm_ps, np.float64).reshape(-1), settings):
+        if not np.isfinite(f) or f > limit:
+            got = "a non-finite FWHM (the values overflow float32)" if not np.isfinite(f) else f"FWHM {f:.1f} ps"
+            lines.append(f"warning: {what}: {got}, beyond what the model resolves: it holds pulses up to "
+                         f"FWHM {limit:.0f} ps ({WINDOW_FRACTION:g} of its {window:.0f} ps time window); FWHM, x "
+                         "and L1 there are capped by the window, not physical. Keep B and the compressor near "
+                         "the defaults (B 2 rad, compressor GDD -267.422 ps^2).")
+    return lines
+
+
+def check_laser(b_integral=None, compressor=None, what="") -> None:
+    """The laser values as the environments take them (``envs.make_params``:
+    finite, B >= 0, and whatever range it supports); UsageError naming the
+    option otherwise."""
+    from .envs import LaserEnvParams, make_params
+
+    values = {} if b_integral is None else {"b_integral": b_integral}
+    if compressor is not None:
+        values.update(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), compressor))
+    try:
+        make_params(LaserEnvParams(), **values)
+    except ValueError as e:
+        raise UsageError(f"{what}{e}") from None
+
+
+def run(command, argv) -> int:
+    """``command(argv)``'s exit status, a UsageError printed as one line (exit 2)."""
+    try:
+        return command(argv)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
 # A number that argparse would otherwise read as an option (-1e6, -.5e-3, -inf).
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
@@ -51,15 +114,15 @@ def _check_plot_path(path):
     """Before any computing: the folder exists and matplotlib knows the format."""
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
-        raise SystemExit(f"error: --plot {path}: folder {folder} does not exist")
+        raise UsageError(f"--plot {path}: folder {folder} does not exist")
     if not os.access(folder, os.W_OK):
-        raise SystemExit(f"error: --plot {path}: folder {folder} is not writable")
+        raise UsageError(f"--plot {path}: folder {folder} is not writable")
     from matplotlib.figure import Figure
 
     formats = Figure().canvas.get_supported_filetypes()
     ext = os.path.splitext(path)[1].lstrip(".").lower()
     if ext not in formats:
-        raise SystemExit(f"error: --plot {path}: unknown image format {ext!r}; use one of {', '.join(sorted(formats))}")
+        raise UsageError(f"--plot {path}: unknown image format {ext!r}; use one of {', '.join(sorted(formats))}")
 
 
 def _outside_feasible(controls, low, high):
@@ -79,9 +142,9 @@ def _finite_triple(values, what):
     try:
         v = [float(x) for x in values]
     except (TypeError, ValueError):
-        raise SystemExit(f"error: {what} must be 3 numbers, got {values!r}")
+        raise UsageError(f"{what} must be 3 numbers, got {values!r}")
     if len(v) != 3 or not all(math.isfinite(x) for x in v):
-        raise SystemExit(f"error: {what} must be 3 finite numbers, got {values!r}")
+        raise UsageError(f"{what} must be 3 finite numbers, got {values!r}")
     return v
 
 
@@ -90,11 +153,11 @@ def _load_states_file(path):
         with open(path) as fh:
             data = json.load(fh)
     except FileNotFoundError:
-        raise SystemExit(f"error: --states file {path!r} does not exist")
+        raise UsageError(f"--states file {path!r} does not exist")
     except json.JSONDecodeError as e:
-        raise SystemExit(f"error: --states file {path!r} is not valid JSON: {e}")
+        raise UsageError(f"--states file {path!r} is not valid JSON: {e}")
     if not isinstance(data, list) or not data:
-        raise SystemExit(f"error: --states file {path!r} must hold a non-empty JSON list of [GDD, TOD, FOD] triples")
+        raise UsageError(f"--states file {path!r} must hold a non-empty JSON list of [GDD, TOD, FOD] triples")
     return [_finite_triple(t, f"entry {i} of {path}") for i, t in enumerate(data)]
 
 
@@ -177,24 +240,26 @@ def pulse_main(argv):
         states += _load_states_file(args.states)
     for s in states:
         if not all(0.0 <= x <= 1.0 for x in s):
-            raise SystemExit(f"error: normalised state {s} must lie in [0, 1]^3 (use --knobs for physical units)")
+            raise UsageError(f"normalised state {s} must lie in [0, 1]^3 (use --knobs for physical units)")
     knobs = [_finite_triple(k, "--knobs") for k in args.knobs]
     if not states and not knobs:
         states = [[0.5, 0.5, 0.5]]
     if bool(args.spectrum) != bool(args.gain):
-        raise SystemExit("error: give both --spectrum and --gain (or neither, for the embedded default)")
+        raise UsageError("give both --spectrum and --gain (or neither, for the embedded default)")
     parity = not args.correct
     try:
         spec = load_spectrum(args.spectrum, args.gain, parity=parity) if args.spectrum else default_spectrum(parity=parity)
     except SpectrumError as e:
-        raise SystemExit(f"error: {e}")
+        raise UsageError(f"{e}")
     laser = P.LaserParams()
     if args.b_integral is not None:
         if not math.isfinite(args.b_integral) or args.b_integral < 0:
-            raise SystemExit(f"error: --b-integral must be a finite number >= 0 (rad), got {args.b_integral}")
+            raise UsageError(f"--b-integral must be a finite number >= 0 (rad), got {args.b_integral}")
+        check_laser(b_integral=args.b_integral, what="--b-integral: ")
         laser = laser.replace(b_integral=args.b_integral)
     if args.compressor:
         c = _finite_triple(args.compressor, "--compressor")
+        check_laser(compressor=c, what="--compressor: ")
         laser = laser.replace(compressor_gdd_ps2=c[0], compressor_tod_ps3=c[1], compressor_fod_ps4=c[2])
 
     model = P.build_pulse_model(spec)
@@ -214,6 +279,11 @@ def pulse_main(argv):
         for i in range(len(controls))
     ]
     out = {"tl_fwhm_ps": float(model.tl_fwhm_ps), "results": results}
+    laser_text = (f"B {float(laser.b_integral):g} rad, compressor {float(laser.compressor_gdd_ps2):g} ps^2 "
+                  f"{float(laser.compressor_tod_ps3):g} ps^3 {float(laser.compressor_fod_ps4):g} ps^4")
+    for line in window_warnings(model.time_ps, [r["fwhm_ps"] for r in results],
+                                [f"{laser_text}, knobs " + " ".join(f"{v:g}" for v in r["control"]) for r in results]):
+        print(line, file=sys.stderr)
     if args.json:
         print(json.dumps(out))
     else:
@@ -226,25 +296,31 @@ def pulse_main(argv):
     return out
 
 
+def _pulse_command(argv) -> int:
+    pulse_main(argv)
+    return 0
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     import temporl_jax
 
     temporl_jax.configure_cpu()  # before jax runs anything
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: python -m temporl_jax {pulse,optimum} [options]   (see: python -m temporl_jax pulse --help)")
+        print("usage: python -m temporl_jax {pulse,optimum,control} [options]   (see: python -m temporl_jax pulse --help)")
         print("\ncommands:\n  pulse     pulse metrics (FWHM ps, x, L1) for stretcher settings; --plot draws them"
-              "\n  optimum   the best pulse over the control cube (x*, its knobs, FWHM, L1, L1*) per laser setting")
+              "\n  optimum   the best pulse over the control cube (x*, its knobs, FWHM, L1, L1*) per laser setting"
+              "\n  control   a controller on a laser (simulated, or EPICS process variables) behind the safety guard")
         return 0
     if argv[0] == "pulse":
-        pulse_main(argv[1:])
-        return 0
+        return run(_pulse_command, argv[1:])
     if argv[0] == "optimum":
         from .optimum_cli import main as optimum_main
 
-        return optimum_main(argv[1:])
+        return run(optimum_main, argv[1:])
     if argv[0] == "control":
         from .control.cli import main as control_main
 
         return control_main(argv[1:])
-    raise SystemExit(f"error: unknown command {argv[0]!r}; expected 'pulse' or 'optimum'")
+    print(f"error: unknown command {argv[0]!r}; expected 'pulse', 'optimum' or 'control'", file=sys.stderr)
+    return 2

@@ -7,6 +7,8 @@ import json
 import math
 import sys
 
+from .cli import UsageError, check_laser, run, window_warnings
+
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
 xi = (B, compressor GDD, TOD, FOD): x* = max of the peak-intensity ratio
@@ -66,23 +68,24 @@ def _settings(args) -> list[dict]:
         with open(args.xi) as f:
             items = json.load(f)
     except (OSError, json.JSONDecodeError) as e:
-        raise SystemExit(f"error: --xi {args.xi}: cannot read a JSON list ({e})")
+        raise UsageError(f"--xi {args.xi}: cannot read a JSON list ({e})")
     if not isinstance(items, list) or not items:
-        raise SystemExit(f"error: --xi {args.xi}: expected a non-empty JSON list of objects, got {type(items).__name__}")
+        raise UsageError(f"--xi {args.xi}: expected a non-empty JSON list of objects, got {type(items).__name__}")
     out = []
     for i, item in enumerate(items):
         if not isinstance(item, dict):
-            raise SystemExit(f"error: --xi {args.xi}: item {i} must be an object, got {item!r}")
+            raise UsageError(f"--xi {args.xi}: item {i} must be an object, got {item!r}")
         unknown = sorted(set(item) - set(_KEYS))
         if unknown:
-            raise SystemExit(f"error: --xi {args.xi}: item {i} has unknown keys {unknown}; expected some of {list(_KEYS)}")
+            raise UsageError(f"--xi {args.xi}: item {i} has unknown keys {unknown}; expected some of {list(_KEYS)}")
         row = dict(base)
         for k, v in item.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SystemExit(f"error: --xi {args.xi}: item {i}: {k} must be a finite number, got {v!r}")
+                raise UsageError(f"--xi {args.xi}: item {i}: {k} must be a finite number, got {v!r}")
             row[k] = float(v)
         if row["b_integral"] < 0:
-            raise SystemExit(f"error: --xi {args.xi}: item {i}: b_integral must be >= 0 rad, got {row['b_integral']}")
+            raise UsageError(f"--xi {args.xi}: item {i}: b_integral must be >= 0 rad, got {row['b_integral']}")
+        check_laser(row["b_integral"], [row[k] for k in _KEYS[1:]], what=f"--xi {args.xi}: item {i}: ")
         out.append(row)
     return out
 
@@ -90,9 +93,11 @@ def _settings(args) -> list[dict]:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if bool(args.spectrum) != bool(args.gain):
-        raise SystemExit("error: give both --spectrum and --gain (measured spectrum and gain files)")
+        raise UsageError("give both --spectrum and --gain (measured spectrum and gain files)")
     if args.b_integral is not None and args.b_integral < 0:
-        raise SystemExit(f"error: --b-integral must be >= 0 rad, got {args.b_integral}")
+        raise UsageError(f"--b-integral must be >= 0 rad, got {args.b_integral}")
+    if args.xi is None:
+        check_laser(args.b_integral, args.compressor, what="--b-integral / --compressor: ")
     settings = _settings(args)
     import jax
 
@@ -102,10 +107,14 @@ def main(argv=None) -> int:
 
     from . import physics as P
     from .optimum import find_optimum
-    from .spectra import default_spectrum, load_spectrum
+    from .spectra import SpectrumError, default_spectrum, load_spectrum
 
     parity = not args.correct
-    spectrum = load_spectrum(args.spectrum, args.gain, parity=parity) if args.spectrum else default_spectrum(parity=parity)
+    try:
+        spectrum = (load_spectrum(args.spectrum, args.gain, parity=parity) if args.spectrum
+                    else default_spectrum(parity=parity))
+    except SpectrumError as e:
+        raise UsageError(str(e)) from None
     model = P.build_pulse_model(spectrum)
     laser = P.LaserParams(**{k: np.asarray([s[k] for s in settings]) for k in _KEYS})
     opt = jax.device_get(find_optimum(model, laser))
@@ -123,6 +132,11 @@ def main(argv=None) -> int:
             "l1": float(opt.l1[i]),
             "l1_min": float(opt.l1_min[i]),
         })
+    for line in window_warnings(model.time_ps, [r["fwhm_ps"] for r in results],
+                                [f"B {r['b_integral']:g} rad, compressor {r['compressor_gdd_ps2']:g} ps^2 "
+                                 f"{r['compressor_tod_ps3']:g} ps^3 {r['compressor_fod_ps4']:g} ps^4 (x*)"
+                                 for r in results]):
+        print(line, file=sys.stderr)
     if args.json:
         json.dump({"results": results}, sys.stdout, indent=1)
         print()
@@ -138,4 +152,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(main, sys.argv[1:]))

@@ -64,7 +64,9 @@ def test_negative_numbers_in_any_form_are_values(capsys):
     assert out["results"][0]["control"] == [1e6, -1e6, 1e3]
     assert out["results"][1]["control"] == [268.19, -2.97, 0.0983]
     assert "warning: GDD 1e+06, TOD -1e+06, FOD 1000 outside the feasible region (GDD 235.22..299.624 ps^2" in captured.err
-    assert captured.err.count("warning:") == 1  # the feasible setting does not warn
+    # the far setting's pulse is also capped by the time window: a second warning; the feasible one gives none
+    assert captured.err.count("warning:") == 2 and "capped by the window" in captured.err
+    assert "268.19" not in captured.err
 
 
 @pytest.mark.parametrize("name, msg", [("missing/p.png", "folder .*missing does not exist"),

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from experiments.engine import presets, sweep
+from experiments.engine import folder, presets, sweep
 from experiments.engine.folder import read_csv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -107,7 +107,7 @@ def resumed(killed, reference):
 def test_a_killed_sweep_leaves_a_consistent_folder(killed):
     assert (killed / "config.json").exists()
     assert not (killed / "groups" / GROUPS[0] / "done.json").exists()
-    assert sweep._latest_checkpoint(str(killed / "groups" / GROUPS[0] / "ckpt")) >= 1
+    assert folder.latest_checkpoint(str(killed / "groups" / GROUPS[0] / "ckpt")) >= 1
     # Every file is whole (the kill may leave the temporary file of an interrupted
     # write, e.g. of a run CSV, which are now written after every chunk: the
     # resume removes those).
@@ -359,7 +359,9 @@ def test_presets_resolve_to_the_paper_grid():
     quick = presets.resolve("quick", algos=("sac",), seeds=3, gammas=(0.7, 0.9))
     (g,) = sweep.make_groups(quick)
     assert g.rows == [(0.7, 0), (0.7, 1), (0.7, 2), (0.9, 0), (0.9, 1), (0.9, 2)]
-    hp = sweep._hparams_for(g.config, [r[0] for r in g.rows])
+    from temporl_jax.agents.hparams import batch_hparams
+
+    hp = batch_hparams(g.config, {"gamma": [r[0] for r in g.rows]})  # the sweep's batch (train_group)
     np.testing.assert_allclose(hp["gamma"], [0.7, 0.7, 0.7, 0.9, 0.9, 0.9], rtol=1e-6)
     assert hp["learning_rate"].shape == (6,)
     assert presets.default_out("quick") == "runs/quick" and presets.default_out("paper-mdp2") == "results/paper-mdp2"

@@ -25,8 +25,10 @@ from __future__ import annotations
 import glob
 import json
 import os
+import errno
 import socket
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -125,6 +127,20 @@ def latest_checkpoint(ckpt: str) -> int:
     return max((int(d) for d in os.listdir(ckpt) if d.isdigit()), default=0)
 
 
+def resume_step(ckpt: str) -> int:
+    """The chunk a resume restores: the newest step whose checksums match (or
+    that has none recorded), as ``agents.checkpoint.restore_intact`` picks it;
+    0 where no step is left (a broken newer one is set aside by the runner)."""
+    from temporl_jax.agents.checkpoint import UNRECORDED, verify_checksums
+
+    if not os.path.isdir(ckpt):
+        return 0
+    for step in sorted((int(d) for d in os.listdir(ckpt) if d.isdigit()), reverse=True):
+        if verify_checksums(ckpt, step) in (None, UNRECORDED):
+            return step
+    return 0
+
+
 def has_checkpoint(ckpt: str) -> bool:
     return os.path.isdir(ckpt) and any(n.isdigit() for n in os.listdir(ckpt))
 
@@ -197,6 +213,16 @@ class FolderLocked(ValueError):
     """The folder is in use by another process (it is named, with its pid and host)."""
 
 
+# link() errors of file systems without hard links (the lock then falls back to an exclusive create)
+_NO_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK, errno.ENOSYS}
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _process_start(pid: int):
     """Start time of a process in clock ticks since boot (Linux), else None:
     tells a live lock holder from a new process that reuses its pid."""
@@ -226,7 +252,7 @@ class FolderLock:
             return None
 
     def _stale(self, holder) -> bool:
-        if holder is None:  # being written, or garbage: stale once it is old
+        if holder is None:  # garbage (or, without hard links, being written): stale once it is old
             try:
                 return time.time() - os.path.getmtime(self.path) > 60
             except OSError:
@@ -245,37 +271,75 @@ class FolderLock:
         start = _process_start(pid)
         return holder.get("pid_start") is not None and start is not None and start != holder["pid_start"]
 
+    def _create(self, me: dict) -> bool:
+        """Create the lock holding ``me``, whole or not at all (False: a lock
+        exists). The holder is written to a temporary file beside it and
+        hard-linked to the lock's name, which fails where a lock exists: no
+        other process ever reads a lock half written, and a full disk raises
+        OSError leaving no file (an empty lock used to refuse every rerun for
+        60 s)."""
+        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(self.path), prefix=".tmp-",
+                                   suffix="-" + os.path.basename(self.path))
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.chmod(tmp, 0o666 & ~_umask())
+            try:
+                os.link(tmp, self.path)
+            except FileExistsError:
+                return False
+            except OSError as e:
+                if e.errno not in _NO_LINKS:
+                    raise
+                return self._create_exclusive(me)  # a file system without hard links
+            return True
+        finally:
+            try:
+                os.remove(tmp)
+            except FileNotFoundError:
+                pass
+
+    def _create_exclusive(self, me: dict) -> bool:
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+        except FileExistsError:
+            return False
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+                f.flush()
+                os.fsync(f.fileno())
+        except BaseException:
+            os.remove(self.path)
+            raise
+        return True
+
     def acquire(self) -> str | None:
         me = {"pid": os.getpid(), "host": socket.gethostname(), "pid_start": _process_start(os.getpid()),
               "since": time.strftime("%Y-%m-%dT%H:%M:%S"), "command": " ".join(sys.argv)}
         note = None
         for _ in range(5):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-            except FileExistsError:
-                holder = self._holder()
-                if not self._stale(holder):
-                    h = holder or {}
-                    raise FolderLocked(
-                        f"{os.path.dirname(self.path)} is in use by another sweep (pid {h.get('pid', '?')} on "
-                        f"{h.get('host', '?')} since {h.get('since', '?')}: {h.get('command', '?')!r}); wait for "
-                        f"it or use another --out. If that process is gone, delete {self.path}") from None
-                aside = f"{self.path}.stale-{os.getpid()}"
-                try:  # one taker wins the rename; the others find the new lock
-                    os.rename(self.path, aside)
-                    os.remove(aside)
-                except FileNotFoundError:
-                    continue
+            if self._create(me):
+                self.held = True
+                return note
+            holder = self._holder()
+            if not self._stale(holder):
                 h = holder or {}
-                note = (f"took over {self.path}, left by pid {h.get('pid', '?')} on {h.get('host', '?')} "
-                        f"(since {h.get('since', '?')}), which no longer runs")
+                raise FolderLocked(
+                    f"{os.path.dirname(self.path)} is in use by another sweep (pid {h.get('pid', '?')} on "
+                    f"{h.get('host', '?')} since {h.get('since', '?')}: {h.get('command', '?')!r}); wait for "
+                    f"it or use another --out. If that process is gone, delete {self.path}") from None
+            aside = f"{self.path}.stale-{os.getpid()}"
+            try:  # one taker wins the rename; the others find the new lock
+                os.rename(self.path, aside)
+                os.remove(aside)
+            except FileNotFoundError:
                 continue
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
-                f.flush()
-                os.fsync(f.fileno())
-            self.held = True
-            return note
+            h = holder or {}
+            note = (f"took over {self.path}, left by pid {h.get('pid', '?')} on {h.get('host', '?')} "
+                    f"(since {h.get('since', '?')}), which no longer runs")
         raise FolderLocked(f"could not take {self.path}: other processes keep taking it")
 
     def release(self):
@@ -339,6 +403,32 @@ def checkpoints_in(path: str) -> list[str]:
         return [p]
     raise FileNotFoundError(f"{p}: no checkpoint (expected a sweep folder with groups/*/ckpt, a group "
                             "folder with ckpt/, or a checkpoint folder)")
+
+
+def checkpoint_meta(ckpt: str) -> dict:
+    """The run metadata (algo, env_id, num_seeds, ...) of the newest step of
+    a checkpoint folder whose metadata reads, without restoring its states;
+    ``CheckpointError`` naming the folder and each step's problem otherwise."""
+    from temporl_jax.agents import checkpoint as ck
+
+    if not has_checkpoint(ckpt):
+        raise FileNotFoundError(f"{ckpt}: no checkpoint (no step folder)")
+    mngr = ck.manager(ckpt, None, read_only=True)
+    problems = []
+    try:
+        for step in sorted(mngr.all_steps(), reverse=True):
+            try:
+                meta = ck.restore_meta(mngr, step)
+            except Exception as e:  # any unreadable step: the next older one
+                problems.append(f"step {step}: {type(e).__name__}")
+                continue
+            if isinstance(meta, dict) and isinstance(meta.get("num_seeds"), int):
+                return meta
+            problems.append(f"step {step}: metadata without num_seeds")
+    finally:
+        mngr.close()
+    raise ck.CheckpointError(f"{ckpt}: no readable checkpoint" + (f" ({'; '.join(problems)})" if problems else
+                                                                  " (its step folders hold no orbax step)"))
 
 
 def discover(paths) -> list[Policy]:

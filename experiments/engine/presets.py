@@ -11,7 +11,6 @@ they are, and what else was tried, is the study log in results/README.md.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import itertools
 import json
 
@@ -429,38 +428,32 @@ def agent_config(spec: Spec, algo: str, variant: dict | None = None):
 
 def check_env(spec: Spec, variant: dict | None = None):
     """Check the env settings as ``temporl_jax.make`` will use them, without
-    building a pulse model: parameter overrides through ``envs.make_params``,
-    make's own keywords (measured spectrum files, parity) as make reads them
-    (with ``variant``: the spec's env updated by the variant's)."""
+    building a pulse model (with ``variant``: the spec's env updated by the
+    variant's): the sweep's own rules first (reward coefficients come from
+    --coefs, the observation from the variant), then every env id of the grid
+    through ``temporl_jax.check_make_args``, make's own rules (parameter
+    ranges, observation options, measured spectrum files, parity), so that a
+    value make() would refuse, or one it accepts but the physics cannot hold,
+    is refused before config.json is written."""
     import temporl_jax
-    from temporl_jax.envs import LaserEnvParams, make_params
-    from temporl_jax.envs.laser import OBSERVATION_OPTIONS, check_observation_options
 
     env = dict(spec.env, **(variant or {}).get("env", {}))
-    own = {k for k, p in inspect.signature(temporl_jax.make).parameters.items() if p.kind is p.KEYWORD_ONLY}
     for k in ("reward_coefficients", "c1", "c2"):
         if k in env:
             raise ValueError(f"env.{k}: set reward coefficients with --coefs, not --env")
     if "observation" in env:
         raise ValueError("env.observation: the observation comes with the environment id (a variant's obs), "
                          "not --env")
-    # the laser env's own keywords (make passes them on to its constructor), checked as it checks them
-    options = {k: v for k, v in env.items() if k in OBSERVATION_OPTIONS}
-    try:
-        check_observation_options(**options)
-    except ValueError as e:
-        raise ValueError(f"env.{e}") from None
-    make_kw = {k: v for k, v in env.items() if k in own}
-    params = {k: v for k, v in env.items() if k not in own and k not in options}
     for k in ("parity", "full_info"):
-        if k in make_kw and not isinstance(make_kw[k], bool):
-            raise ValueError(f"env.{k} must be true or false, got {make_kw[k]!r}")
-    if "spectrum" in make_kw:
+        if k in env and not isinstance(env[k], bool):
+            raise ValueError(f"env.{k} must be true or false, got {env[k]!r}")
+    if "spectrum" in env:
         raise ValueError("env.spectrum: give measured files as spectrum_path=... and gain_path=...")
-    if make_kw.get("spectrum_path") or make_kw.get("gain_path"):
-        if not (make_kw.get("spectrum_path") and make_kw.get("gain_path")):
-            raise ValueError("env: give both spectrum_path and gain_path (measured spectrum and gain files)")
-        from temporl_jax.spectra import load_spectrum
-
-        load_spectrum(make_kw["spectrum_path"], make_kw["gain_path"], parity=make_kw.get("parity", True))
-    make_params(LaserEnvParams(), **params)
+    for mdp in spec.mdps:
+        env_id = env_id_of(mdp, (variant or {}).get("obs", "knobs"))
+        try:
+            temporl_jax.check_make_args(env_id, **env)
+        except TypeError as e:  # a keyword make() does not take
+            raise ValueError(f"env: {e}") from None
+        except ValueError as e:
+            raise ValueError(f"env ({env_id}): {e}") from None

@@ -45,7 +45,7 @@ import time
 import numpy as np
 
 import temporl_jax
-from experiments.engine import folder, live_log, multiprocess, summary
+from experiments.engine import folder, interrupt, live_log, multiprocess, summary
 from experiments.engine.groups import Group, describe, group_name, make_groups  # noqa: F401 (group_name: the sweep's API)
 from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, run_csv_name
 from experiments.engine.overrides import parse_pair, parse_seeds, text_overrides
@@ -147,11 +147,16 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
         hp = jax.device_put(hp, sharding)
 
     rows = layout["rows"]
-    on_chunk = live_log.GroupLog(
+    chunk_log = live_log.GroupLog(
         os.path.dirname(os.path.dirname(gdir)), gdir, group.name,
         [(j, *rows[lo + j]) for j in range(per_proc) if lo + j < len(rows)], live,
         config={"group": group.name, "algo": group.algo, "env_id": group.env_id, "env_kwargs": group.env_kwargs,
                 "config": runner.config_to_dict(group.config), "rows": rows})
+
+    def on_chunk(chunk, metrics, env_steps):
+        chunk_log(chunk, metrics, env_steps)
+        interrupt.STOP.check()  # a signal's stop, right after this chunk's checkpoint
+
     try:
         res = runner.run(
             group.algo, group.config, (group.env_id, group.env_kwargs), keys, hparams=hp, progress=progress,
@@ -159,7 +164,7 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
             on_chunk=on_chunk,
         )
     finally:
-        on_chunk.close()
+        chunk_log.close()
     metrics = {k: np.asarray(v) for k, v in res.metrics.items()}
     wall = float(res.meta.get("wall_time_total", res.wall_time))
     if multi is not None:
@@ -283,8 +288,9 @@ def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log,
                 if is_main:
                     log(f"[sweep] {g.name}: not in --only, left for another run")
                 continue
+            interrupt.STOP.check()
             if is_main:
-                start = folder.latest_checkpoint(os.path.join(gdir, folder.CKPT))
+                start = folder.resume_step(os.path.join(gdir, folder.CKPT))  # the step the runner restores
                 what = f"resuming from chunk {start}" if start else "training"
                 log(f"[sweep] {g.name}: {what} ({len(g.rows)} runs x {g.budget:,} steps)")
             results[g.name] = train_group(g, gdir, devices=local, progress=progress and is_main,
@@ -367,6 +373,7 @@ def run_sweep(spec: Spec, out: str, *, devices: int | None = None, progress: boo
             log(f"process 0 of {multi.count}: {len(local)} local device(s) each")
         results = _train_all(groups, done, out, local, multi, progress, checkpoint_every, log, live, only)
         rows = summary.write_summary(out, groups, results) if is_main else []
+        interrupt.STOP.check()
         if report and is_main:
             from experiments.reports import report as report_mod
 
@@ -490,6 +497,38 @@ def overrides_from_args(args) -> dict:
                 group_by_gamma=True if args.group_by_gamma else None)
 
 
+def _run_from_cli(parser, args, spec: Spec, out: str):
+    """``run_sweep`` for the command line: (rows, None), or (None, exit status)
+    where it stopped. The first SIGINT / SIGTERM stops it after the current
+    chunk's checkpoint, a second at once; either way it waits for the
+    checkpoint writers, releases the folder and exits 130 / 143
+    (``engine.interrupt``). A full or read-only disk is one line, exit 2."""
+    interrupt.QuietStorageErrors().install()  # orbax's traceback per thread and array of a full disk
+    single = not args.distributed and (args.num_processes or 1) == 1  # (several: stopped together or not at all)
+    if single:
+        interrupt.STOP.install(log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    try:
+        return run_sweep(spec, out, devices=args.devices, progress=not args.no_progress, report=not args.no_report,
+                         checkpoint_every=args.checkpoint_every, report_episodes=args.report_episodes, live=args.log,
+                         only=args.only), None
+    except KeyboardInterrupt as e:
+        still = interrupt.wait_for_threads()
+        how = f"stopped by {e}" if isinstance(e, interrupt.Stopped) else "interrupted"
+        print(f"\n[sweep] {how}; run the same command again (--out {out}) to resume"
+              + (f" (threads still running: {still})" if still else ""), file=sys.stderr)
+        return None, e.exit_status if isinstance(e, interrupt.Stopped) else 130
+    except (OSError, ValueError) as e:
+        problem = interrupt.storage_problem(e)
+        if problem is None and not isinstance(e, OSError):
+            parser.error(str(e))
+        print(f"{parser.prog}: error: " + (f"{problem}: free space (or make {out} writable) and run the same "
+                                           "command again to resume" if problem else f"{e}"), file=sys.stderr)
+        return None, 2
+    finally:
+        if single:
+            interrupt.STOP.uninstall()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -514,17 +553,9 @@ def main(argv=None) -> int:
         parser.error(str(e))
     out = args.out or default_out(args.preset)
     t0 = time.perf_counter()
-    try:
-        rows = run_sweep(
-            spec, out, devices=args.devices, progress=not args.no_progress, report=not args.no_report,
-            checkpoint_every=args.checkpoint_every, report_episodes=args.report_episodes, live=args.log,
-            only=args.only,
-        )
-    except KeyboardInterrupt:
-        print(f"\n[sweep] interrupted; run the same command again (--out {out}) to resume")
-        return 130
-    except ValueError as e:
-        parser.error(str(e))
+    rows, status = _run_from_cli(parser, args, spec, out)
+    if status is not None:
+        return status
     import jax
 
     if jax.process_index() != 0:

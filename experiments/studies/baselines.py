@@ -51,6 +51,8 @@ from experiments.engine.folder import FORMAT_VERSION
 from experiments.engine.overrides import positive_int
 from experiments.reports import baselines as report
 from experiments.reports.baselines import START_SET_LABELS, START_SETS, VARIANTS, policy_label
+from experiments.studies.limits import check_memory
+from temporl_jax.cli import UsageError
 
 BASELINES_VERSION = 1  # bump when a method's behaviour changes: stored units are recomputed
 PRESETS = {
@@ -107,20 +109,47 @@ def parse_args(argv=None):
     args.out = args.out or preset["out"]
     if args.figure_budget is None:
         args.figure_budget = FIGURE_BUDGET if FIGURE_BUDGET in args.budgets else args.budgets[0]
+    try:  # every unit runs its starts side by side, each with its whole trace
+        check_memory(f"--starts {args.starts} x --budgets {max(args.budgets)}", args.starts, max(args.budgets))
+    except ValueError as e:
+        p.error(str(e))
     return args
 
 
 def parse_policy_specs(specs):
     """``DIR[:SEED]`` -> [(ckpt_dir, seed_index or None)], one per checkpoint
-    folder DIR means (``folder.checkpoints_in``); FileNotFoundError for a DIR without one."""
+    folder DIR means (``folder.checkpoints_in``); FileNotFoundError for a DIR
+    without one, ValueError for a negative seed index (``DIR:-1`` was taken
+    as seed -1, the last one, and recorded so)."""
     out = []
     for spec in specs:
         path, seed = spec, None
         head, sep, tail = spec.rpartition(":")
         if sep and tail.lstrip("-").isdigit():
+            if tail.startswith("-"):
+                raise ValueError(f"--policies {spec}: a seed index is an integer >= 0 (DIR:0 is the first seed), "
+                                 f"got {tail}")
             path, seed = head, int(tail)
         out += [(ckpt, seed) for ckpt in folder.checkpoints_in(path)]
     return out
+
+
+def check_policies(policies):
+    """Every (ckpt, seed index) readable, its seed index one of its seeds, and
+    no two of them sharing a unit file name (``policy_label``: the folder's
+    last names); ValueError naming the folder otherwise. Reads each
+    checkpoint's metadata only (``folder.checkpoint_meta``)."""
+    names = {}
+    for path, seed in policies:
+        n = folder.checkpoint_meta(path)["num_seeds"]
+        if seed is not None and not seed < n:
+            raise ValueError(f"--policies {path}:{seed}: seed index {seed} is out of range: this checkpoint holds "
+                             f"{n} seed(s), 0..{n - 1}")
+        name = f"rl_{policy_label(path)}" + ("" if seed is None else f"_seed{seed}")
+        other = names.setdefault(name, path)
+        if os.path.abspath(other) != os.path.abspath(path):
+            raise ValueError(f"--policies {other} and {path} would share the unit name {name!r} (the folders' last "
+                             "names are the label): give folders whose last names differ")
 
 
 def discover_policies(sweep=DEFAULT_SWEEP):
@@ -132,7 +161,8 @@ def discover_policies(sweep=DEFAULT_SWEEP):
 
 def choose_policies(specs):
     """(policies, the report's note where there are none) for ``--policies``
-    (None: the default sweep's); SystemExit naming a folder without a checkpoint."""
+    (None: the default sweep's); UsageError (exit 2) naming a folder without a
+    readable checkpoint, a seed index out of range or two folders of one label."""
     if specs is None:
         policies = discover_policies()
         return policies, None if policies else (
@@ -141,9 +171,10 @@ def choose_policies(specs):
             "--gammas 0.7 --algos sac --group-by-gamma --out DIR`, and pass --policies "
             "DIR/groups/sac_mdp2_c1-1_gamma0.7/ckpt): the RL rows are left out.")
     try:
-        policies = parse_policy_specs(specs)
-    except FileNotFoundError as e:
-        raise SystemExit(f"experiments.baselines: {e}") from None
+        policies = list(dict.fromkeys(parse_policy_specs(specs)))  # the same folder and seed twice: once
+        check_policies(policies)
+    except (FileNotFoundError, ValueError) as e:  # CheckpointError: a folder without a readable step
+        raise UsageError(f"experiments.baselines: {e}") from None
     return policies, None if policies else "RL policies switched off (--policies given without folders)."
 
 
@@ -184,8 +215,12 @@ def optimum(out: str, model, params, spectrum_name: str, log) -> dict:
             "bounds_high_ps": [float(v) for v in np.asarray(params.bounds_high_ps)]}
     path = os.path.join(out, "optimum.json")
     if os.path.exists(path):
-        stored = read_json(path)
-        if stored.get("spec") == spec:
+        try:
+            stored = read_json(path)
+        except (OSError, ValueError) as e:  # a cache a kill cut short: computed again
+            log(f"note: {path} is not readable ({type(e).__name__}); x* is computed again")
+            stored = {}
+        if isinstance(stored, dict) and stored.get("spec") == spec:
             return stored
     t0 = time.perf_counter()
     xs = x_star_lookup(model, params.laser, bounds_low_ps=params.bounds_low_ps, bounds_high_ps=params.bounds_high_ps)
@@ -328,7 +363,6 @@ def method_unit(args, st: Setting, start_set, method, variant, budget, bar) -> d
 
 def policy_unit(args, st: Setting, path, seed, start_set, bar) -> dict:
     """One policy folder's unit (its seeds pooled, or seed index ``seed``): stored, or rolled out and stored."""
-    from temporl_jax.agents.runner import load_run
     from temporl_jax.baselines import metrics as M
     from temporl_jax.files import write_json
 
@@ -338,9 +372,12 @@ def policy_unit(args, st: Setting, path, seed, start_set, bar) -> dict:
     data = _stored(upath, spec)
     if data is None:
         bar.set_postfix_str(f"{start_set} rl {label}")
-        seeds = list(range(load_run(path).meta["num_seeds"])) if seed is None else [seed]
-        res = run_policy_unit(path, seeds, args.budgets, st.starts[start_set], problem=st.problem,
-                              x_star=st.opt["x_star"], low=st.low, high=st.high)
+        seeds = list(range(folder.checkpoint_meta(path)["num_seeds"])) if seed is None else [seed]
+        try:
+            res = run_policy_unit(path, seeds, args.budgets, st.starts[start_set], problem=st.problem,
+                                  x_star=st.opt["x_star"], low=st.low, high=st.high)
+        except (FileNotFoundError, ValueError) as e:  # CheckpointError: no intact step left
+            raise UsageError(f"experiments.baselines: policy {path}: {e}") from None
         data = {"spec": spec, "label": f"RL {res['algo'] or ''} ({label})".replace("  ", " "),
                 "seeds": seeds, **M.clean(res)}
         write_json(upath, dict(data, format_version=FORMAT_VERSION))
@@ -386,9 +423,9 @@ def study(argv=None) -> dict:
     from temporl_jax.files import write_atomic, write_json
 
     log = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    policies, policy_note = choose_policies(args.policies)  # a bad folder is refused before anything runs
     os.makedirs(args.out, exist_ok=True)
     st = setting_of(args, log)
-    policies, policy_note = choose_policies(args.policies)
     results, policy_results, wall = run_all(args, st, policies)
     summary = build_summary(args, st.opt, results, policy_results, policy_note, wall)
     write_json(os.path.join(args.out, "summary.json"), summary)
@@ -399,7 +436,11 @@ def study(argv=None) -> dict:
 
 
 def main(argv=None) -> int:
-    study(argv)
+    try:
+        study(argv)
+    except UsageError as e:  # a bad folder or value named in one line, exit 2 (argparse's)
+        print(e, file=sys.stderr)
+        return 2
     return 0
 
 
@@ -466,8 +507,14 @@ def rebuild_report(out: str) -> dict:
 
     path = os.path.join(out, "summary.json")
     if not os.path.exists(path):
-        raise SystemExit(f"experiments.baselines: no {path} to rebuild the report from (run the study first)")
-    summary = read_json(path)
+        raise UsageError(f"experiments.baselines: no {path} to rebuild the report from (run the study first)")
+    try:
+        summary = read_json(path)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"experiments.baselines: {path}: not a readable summary ({type(e).__name__}: {e}); "
+                         "run the study again to rebuild it") from None
+    if not isinstance(summary, dict) or not isinstance(summary.get("rows"), list):
+        raise UsageError(f"experiments.baselines: {path}: not a baselines summary (a JSON object with 'rows')")
     summary["rl_reference"] = rl_reference()
     write_json(path, summary)
     write_atomic(os.path.join(out, "report.md"), report.report_md(summary, report.figure_paths(summary, out)))

@@ -43,6 +43,7 @@ import numpy as np
 
 from experiments.engine import folder
 from experiments.engine.overrides import positive_int
+from experiments.studies.limits import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, bounded_int, check_memory, grid_value
 from temporl_jax.files import inside, read_json, write_json
 
 VERSION = 1  # of a unit's computation: a change here recomputes every unit
@@ -352,36 +353,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="baseline:<method> and model:scalar / model:frog (default: every safe baseline and "
                         "model:scalar); give the flag alone for none")
     p.add_argument("--policies", nargs="+", metavar="DIR", help="RL checkpoint folders (sweep, group or ckpt folders)")
-    p.add_argument("--b-grid", nargs="+", type=_number("rad", 0.0, 7.0), default=list(B_GRID), help="B-integral (rad)")
-    p.add_argument("--gdd-grid", nargs="+", type=_number("ps^2", -300.0, -235.0), default=list(GDD_GRID),
+    p.add_argument("--b-grid", nargs="+", type=grid_value("rad", *B_RANGE_RAD), default=list(B_GRID),
+                   help="B-integral (rad)")
+    p.add_argument("--gdd-grid", nargs="+", type=grid_value("ps^2", *COMPRESSOR_GDD_RANGE_PS2), default=list(GDD_GRID),
                    help="compressor GDD (ps^2)")
-    p.add_argument("--tod", nargs="+", type=_number("ps^3", -50.0, 50.0), default=[0.0],
+    p.add_argument("--tod", nargs="+", type=grid_value("ps^3", -50.0, 50.0), default=[0.0],
                    help="compressor TOD offsets from nominal (ps^3)")
-    p.add_argument("--fod", nargs="+", type=_number("ps^4", -1.0, 1.0), default=[0.0],
+    p.add_argument("--fod", nargs="+", type=grid_value("ps^4", -1.0, 1.0), default=[0.0],
                    help="compressor FOD offsets from nominal (ps^4)")
-    p.add_argument("--b-out", nargs="*", type=_number("rad", 0.0, 7.0), default=list(B_OUT),
+    p.add_argument("--b-out", nargs="*", type=grid_value("rad", *B_RANGE_RAD), default=list(B_OUT),
                    help="B outside the training range, at the nominal compressor (rad)")
     p.add_argument("--drift", nargs="+", choices=DRIFTS, default=list(DRIFTS), help="drift schedules of the grid cells")
-    p.add_argument("--noise", nargs="+", type=_number("relative", 0.0, 0.2), default=[0.02],
+    p.add_argument("--noise", nargs="+", type=grid_value("relative", 0.0, 0.2), default=[0.02],
                    help="relative noise of the readings (default 0.02)")
     p.add_argument("--shots", type=_shots, default=50, help="shots per run (default 50)")
-    p.add_argument("--seeds", type=positive_int, default=5, help="laser paths (and policy seeds) per unit (default 5)")
-    p.add_argument("--starts", type=positive_int, default=16, help="starts per seed, from N(0.5, 0.1 I) (default 16)")
+    p.add_argument("--seeds", type=bounded_int(1, 10_000, "--seeds"), default=5,
+                   help="laser paths (and policy seeds) per unit (default 5)")
+    p.add_argument("--starts", type=bounded_int(1, 100_000, "--starts"), default=16,
+                   help="starts per seed, from N(0.5, 0.1 I) (default 16)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of starts, paths, noise (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
-
-
-def _number(unit: str, low: float, high: float):
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number ({unit}), got {text!r}") from None
-        if not (low <= v <= high):
-            raise argparse.ArgumentTypeError(f"{v:g} {unit} is outside what the study supports, [{low:g}, {high:g}]")
-        return v
-    return parse
 
 
 def _shots(text):
@@ -400,6 +392,11 @@ def main(argv=None) -> int:
         values = getattr(args, name)
         if len(set(values)) != len(values):
             parser.error(f"--{name.replace('_', '-')} has duplicates: {values}")
+    try:  # side by side: x* of every (start, shot) of a laser path, and a policy's (seed, start) pairs
+        check_memory(f"--starts {args.starts} x --shots {args.shots} / x --seeds {args.seeds}",
+                     max(args.starts * args.shots, args.seeds * args.starts))
+    except ValueError as e:
+        parser.error(str(e))
     unknown = [c for c in args.controllers if not (c.startswith("baseline:") or c in ("model:scalar", "model:frog"))]
     from temporl_jax.baselines import METHODS
 

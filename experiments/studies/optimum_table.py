@@ -27,6 +27,36 @@ from experiments.reports.robust import cell_row, x_star_figure
 
 B_GRID = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5)
 COMPRESSOR_GDD_GRID = (-287.0, -277.0, -267.422, -257.0, -247.0)
+_ROW_NUMBERS = ("b_integral", "compressor_gdd_ps2", "x_star", "fwhm_ps")
+
+
+def read_table(path: str) -> dict:
+    """An x*(xi) table (this study's summary.json format) read from ``path``;
+    ``experiments.engine.folder.FormatError`` naming the file (and the row)
+    where it is not readable JSON or not such a table."""
+    import math
+
+    from experiments.engine.folder import FormatError
+    from temporl_jax.files import read_json
+
+    try:
+        table = read_json(path)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: no such x* table (--optimum FILE, or 'none' to compute every cell)") from None
+    except (OSError, ValueError) as e:
+        raise FormatError(f"{path}: not a readable x* table ({type(e).__name__}: {e})") from None
+    rows = table.get("rows") if isinstance(table, dict) else None
+    if not isinstance(rows, list):
+        raise FormatError(f"{path}: an x* table is a JSON object with a list of 'rows' "
+                          "(python -m experiments.optimum_table writes one)")
+    for i, r in enumerate(rows):
+        ok = isinstance(r, dict) and all(isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool)
+                                         and math.isfinite(r[k]) for k in _ROW_NUMBERS)
+        state = r.get("state") if isinstance(r, dict) else None
+        if not ok or not (isinstance(state, list) and len(state) == 3):
+            raise FormatError(f"{path}: row {i} is not an x* row (finite {', '.join(_ROW_NUMBERS)} and a 3-knob "
+                              "state)")
+    return table
 
 
 def compute(spectrum_path=None, gain_path=None) -> dict:

@@ -52,10 +52,10 @@ import numpy as np
 
 from experiments.engine import folder
 from experiments.engine.folder import Policy, discover
-from experiments.engine.overrides import positive_int
 from experiments.engine.summary import median_iqr
 from experiments.reports import robust as report
-from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID
+from experiments.studies.limits import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, bounded_int, check_memory, grid_value
+from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID, read_table
 from temporl_jax.files import inside
 
 __all__ = ["Policy", "discover", "train_xi_of", "evaluate_policy", "optimum_on_grid", "summary_rows",
@@ -91,13 +91,17 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
     from temporl_jax.agents import runner
     from temporl_jax.agents.evaluate import cell_params, evaluate_grid
 
-    loaded = runner.load_run(policy.ckpt)
+    try:
+        loaded = runner.load_run(policy.ckpt)
+    except (FileNotFoundError, ValueError) as e:  # CheckpointError: no intact step
+        raise (FileNotFoundError if isinstance(e, FileNotFoundError) else ValueError)(
+            f"policy {policy.label} ({policy.ckpt}): {e}") from e
     states = loaded.states
     meta = loaded.meta
     idx = policy.rows if policy.rows is not None else list(range(int(meta["num_seeds"])))
     states = jax.tree.map(lambda x: x[np.asarray(idx)], states)
     seed_list = policy.seeds or [(meta.get("seeds") or list(range(int(meta["num_seeds"]))))[i] for i in idx]
-    cells, axes = cell_params(loaded.env_params, b_grid, gdd_grid)
+    cells, axes = _batched_cells(*cell_params(loaded.env_params, b_grid, gdd_grid), len(b_grid) * len(gdd_grid))
     t0 = time.perf_counter()
     metrics = evaluate_grid(loaded.env, loaded.trainer.act, states, cells, axes, jax.random.key(seed), episodes,
                             metrics=EVAL_METRICS)
@@ -111,6 +115,21 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
         "spectrum": {k: (meta.get("env_kwargs") or {}).get(k) for k in ("spectrum_path", "gain_path", "parity")},
         "metrics": metrics, "wall_s": time.perf_counter() - t0, "train_wall_s": train_wall, "training": curves,
     }
+
+
+def _batched_cells(cells, axes, n: int):
+    """``cell_params``' cells with a cell axis on at least one leaf: where every
+    cell is the same laser (a one-cell grid, such as ``--b 2 --gdd -267.422``)
+    no leaf differs, and ``vmap`` refused ("vmap must have at least one
+    non-None value in in_axes"); the B-integral leaf then carries the axis."""
+    import jax
+    import jax.numpy as jnp
+
+    if jax.tree.leaves(axes):
+        return cells, axes
+    laser = cells.laser.replace(b_integral=jnp.broadcast_to(jnp.asarray(cells.laser.b_integral), (n,)))
+    laser_axes = jax.tree.map(lambda _: None, cells.laser).replace(b_integral=0)
+    return cells.replace(laser=laser), axes.replace(laser=laser_axes)
 
 
 def store_result(out: str, result: dict, grid: dict):
@@ -146,13 +165,12 @@ def optimum_on_grid(b_grid, gdd_grid, *, spectrum=None, committed: str | None = 
     import jax
 
     import temporl_jax
-    from temporl_jax.files import read_json
     from temporl_jax.optimum import laser_grid, x_star_lookup
 
     search = dict(search or {})
     spectrum = {k: v for k, v in (spectrum or {}).items() if v is not None and k != "parity"} or None
     name = "embedded default" if spectrum is None else os.path.basename(spectrum["spectrum_path"])
-    table = read_json(committed) if committed and os.path.exists(committed) else None
+    table = read_table(committed) if committed and os.path.exists(committed) else None
     _, params = temporl_jax.make("TempoRL-MDP2", **(spectrum or {}))
     lasers = laser_grid(b_grid, gdd_grid)
     t0 = time.perf_counter()
@@ -225,10 +243,14 @@ def build_parser():
                    help="sweep folders (groups/*/ckpt), group folders or checkpoint folders (default runs/robust)")
     p.add_argument("--out", metavar="DIR", default=os.path.join("results", "robust"),
                    help="output folder (default results/robust)")
-    p.add_argument("--episodes", type=positive_int, default=EPISODES, help=f"episodes per seed and cell (default {EPISODES})")
-    p.add_argument("--b", nargs="+", type=float, metavar="RAD", default=list(B_GRID), help="B-integral grid (rad)")
-    p.add_argument("--gdd", nargs="+", type=float, metavar="PS2", default=list(COMPRESSOR_GDD_GRID),
-                   help="compressor GDD grid (ps^2)")
+    p.add_argument("--episodes", type=bounded_int(1, 100_000, "--episodes"), default=EPISODES,
+                   help=f"episodes per seed and cell (default {EPISODES})")
+    p.add_argument("--b", nargs="+", type=grid_value("rad", *B_RANGE_RAD), metavar="RAD", default=list(B_GRID),
+                   help=f"B-integral grid (rad, in [{B_RANGE_RAD[0]:g}, {B_RANGE_RAD[1]:g}])")
+    p.add_argument("--gdd", nargs="+", type=grid_value("ps^2", *COMPRESSOR_GDD_RANGE_PS2), metavar="PS2",
+                   default=list(COMPRESSOR_GDD_GRID),
+                   help=f"compressor GDD grid (ps^2, in [{COMPRESSOR_GDD_RANGE_PS2[0]:g}, "
+                        f"{COMPRESSOR_GDD_RANGE_PS2[1]:g}])")
     p.add_argument("--optimum", metavar="FILE", default=DEFAULT_OPTIMUM,
                    help=f"x*(xi) table read for the cells it has (default {DEFAULT_OPTIMUM}; 'none': compute all)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the episode starts (default 0)")
@@ -271,6 +293,17 @@ def common_spectrum(results: list[dict]) -> dict | None:
     return (dict(next(iter(spectra))) or None) if spectra else None
 
 
+def check_grid(args):
+    """ValueError naming the option where a grid repeats a value (its cells'
+    rows would repeat) or the evaluation would not fit in memory."""
+    for flag, values in (("--b", args.b), ("--gdd", args.gdd)):
+        dup = sorted({v for v in values if values.count(v) > 1})
+        if dup:
+            raise ValueError(f"{flag} lists {', '.join(f'{v:g}' for v in dup)} more than once: give each value once")
+    check_memory(f"--episodes {args.episodes} on {len(args.b)} x {len(args.gdd)} cells",
+                 args.episodes * len(args.b) * len(args.gdd))
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -279,19 +312,20 @@ def main(argv=None) -> int:
     temporl_jax.configure_cpu()
     log = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
     try:
+        check_grid(args)
         policies = discover(args.policies)
     except (FileNotFoundError, ValueError) as e:
         parser.error(str(e))
     b_grid, gdd_grid = [float(b) for b in args.b], [float(g) for g in args.gdd]
     grid = {"b_integral": b_grid, "compressor_gdd_ps2": gdd_grid, "episodes": args.episodes, "seed": args.seed}
-    results = evaluate_all(args, policies, grid, log)
-    try:
+    try:  # a policy folder without an intact step, a kept evaluation or --optimum table not readable: one line
+        results = evaluate_all(args, policies, grid, log)
         spectrum = common_spectrum(results)
-    except ValueError as e:
+        optimum = optimum_on_grid(b_grid, gdd_grid, spectrum=spectrum,
+                                  committed=None if args.optimum.lower() == "none" else args.optimum,
+                                  cache=os.path.join(args.out, folder.X_STAR), log=log)
+    except (FileNotFoundError, ValueError) as e:
         parser.error(str(e))
-    optimum = optimum_on_grid(b_grid, gdd_grid, spectrum=spectrum,
-                              committed=None if args.optimum.lower() == "none" else args.optimum,
-                              cache=os.path.join(args.out, folder.X_STAR), log=log)
     command = "`; `".join(dict.fromkeys(r.get("command", "?") for r in results))  # kept ones: their own calls
     rows = write_results(args.out, results, optimum, b_grid, gdd_grid, episodes=args.episodes, command=command,
                          figures=not args.no_figures)

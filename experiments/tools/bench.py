@@ -419,11 +419,29 @@ def bench_pendulum(seeds=5, ppo_steps=200_000, sac_steps=20_000, quiet=False):
     return out
 
 
+def read_entries(path) -> dict:
+    """The entries of the --json file at ``path``: none where it is missing or
+    empty (``mktemp`` makes an empty one: that raised JSONDecodeError after
+    the whole benchmark); ValueError naming the file where it holds anything
+    but a JSON object."""
+    path = Path(path)
+    if not path.exists():
+        return {}
+    try:
+        text = path.read_text()
+        old = json.loads(text) if text.strip() else {}
+    except (OSError, ValueError) as e:
+        raise ValueError(f"--json {path}: not a readable JSON file ({type(e).__name__}: {e}); give a new file "
+                         "or one this benchmark wrote") from None
+    if not isinstance(old, dict):
+        raise ValueError(f"--json {path}: holds a JSON {type(old).__name__}, not the object of figures this "
+                         "benchmark writes")
+    return old
+
+
 def merge_json(path, results: dict) -> dict:
     """``results`` over the entries of the JSON file at ``path`` (if any)."""
-    path = Path(path)
-    old = json.loads(path.read_text()) if path.exists() else {}
-    return {**old, **results}
+    return {**read_entries(path), **results}
 
 
 def main(argv=None):
@@ -451,6 +469,11 @@ def main(argv=None):
     ap.add_argument("--pendulum", action="store_true",
                     help="train our PPO and SAC on gymnax Pendulum-v1 (5 seeds), beside published returns")
     args = ap.parse_args(argv)
+    if args.json:
+        try:  # before the benchmark runs (minutes), not after it
+            read_entries(args.json)
+        except ValueError as e:
+            ap.error(str(e))
 
     results = {
         "machine": {
@@ -485,7 +508,7 @@ def main(argv=None):
     if args.pendulum:
         results.update(bench_pendulum())
     if args.json:
-        if args.no_env and Path(args.json).exists():
+        if args.no_env and read_entries(args.json):
             del results["machine"]  # the file's machine entry describes its env figures
         write_json(args.json, merge_json(args.json, results))
         print(f"wrote {args.json}")
