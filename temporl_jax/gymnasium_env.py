@@ -16,7 +16,9 @@ itself. Keyword arguments go to ``temporl_jax.make`` (``b_integral=1.5``,
 :class:`TempoRLEnv` is one episode at a time, as Gymnasium's contract has it:
 numpy float32 observations, Python float rewards, Python bool flags and an
 info dict of numpy scalars (``fwhm_ps``, ``x``, ``l1``, ``peak_intensity``,
-``termination_cause``); no auto-reset; the 50-step time limit is reported as
+``termination_cause``); no auto-reset (a ``step()`` after the episode ended
+raises ``ResetNeeded``, as Gymnasium's ``OrderEnforcing`` does for a step
+before ``reset()``); the 50-step time limit is reported as
 ``truncated`` by the env itself (so it is registered without a TimeLimit
 wrapper and ``max_steps_in_episode=...`` works). Seeding is Gymnasium's:
 ``reset(seed=...)`` seeds ``np_random``, which draws the JAX key of the
@@ -49,6 +51,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 import temporl_jax
 
 ENV_IDS = {"TempoRL-MDP1-v0": "TempoRL-MDP1", "TempoRL-MDP2-v0": "TempoRL-MDP2"}
+
+
+class ResetNeeded(gym.error.ResetNeeded, RuntimeError):
+    """``step()`` before ``reset()``, or after an episode ended: Gymnasium's
+    own error for the first (``OrderEnforcing``), also a RuntimeError."""
 
 
 def _box(space) -> gym.spaces.Box:
@@ -157,6 +164,7 @@ class TempoRLEnv(gym.Env):
         self.render_mode = None
         self._key = None
         self._state = None
+        self._ended = None
 
     @property
     def gymnax_env(self):
@@ -167,18 +175,26 @@ class TempoRLEnv(gym.Env):
         super().reset(seed=seed)
         obs, self._state = self._programs.reset(_seed_key(self.np_random))
         self._key = _seed_key(self.np_random)
+        self._ended = None
         return np.asarray(obs, np.float32), {}
 
     def step(self, action):
+        # An error, not a warning: past its end an episode has no transitions
+        # (a terminal state's reward and the step counter past the time limit
+        # would be made up), and Gymnasium's vector envs and SB3 reset first.
         if self._state is None:
-            raise RuntimeError("call reset() before step()")
+            raise ResetNeeded("call reset() before step()")
+        if self._ended is not None:
+            raise ResetNeeded(f"the episode {self._ended}: call reset() before step()")
         action = np.asarray(action, np.float32).reshape(self.action_space.shape)
         self._key, obs, self._state, reward, terminated, truncated, info = self._programs.step(
             self._key, self._state, action
         )
         obs, reward, terminated, truncated, info = jax.device_get((obs, reward, terminated, truncated, info))
-        return (np.asarray(obs, np.float32), float(reward), bool(terminated), bool(truncated),
-                _numpy_info(info))
+        terminated, truncated = bool(terminated), bool(truncated)
+        if terminated or truncated:
+            self._ended = "terminated" if terminated else "was truncated (time limit)"
+        return np.asarray(obs, np.float32), float(reward), terminated, truncated, _numpy_info(info)
 
 
 class TempoRLVectorEnv(VectorEnv):

@@ -117,3 +117,23 @@ def test_bad_arguments():
         ge.TempoRLEnv().step(np.zeros(3))
     with pytest.raises(ValueError, match="unknown environment"):
         ge.TempoRLEnv("TempoRL-MDP3")
+
+
+@pytest.mark.parametrize("kw, ended", [({"max_steps_in_episode": 2}, "truncated"),
+                                       ({"fwhm_max_ps": 1e-6}, "terminated")])
+def test_a_step_after_the_episode_ended_raises_until_reset(kw, ended):
+    # it used to go on stepping a terminal state (and past the time limit)
+    env = ge.TempoRLEnv("TempoRL-MDP2", **kw)
+    env.reset(seed=0)
+    while True:
+        *_, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
+        if terminated or truncated:
+            break
+    assert (terminated if ended == "terminated" else truncated and not terminated)
+    said = "terminated" if ended == "terminated" else r"was truncated \(time limit\)"
+    with pytest.raises(gym.error.ResetNeeded, match=f"the episode {said}: call reset"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(RuntimeError):  # still the RuntimeError it was before reset()
+        env.step(np.zeros(3, np.float32))
+    env.reset()
+    env.step(np.zeros(3, np.float32))  # a new episode steps again

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from temporl_jax.envs import LaserEnvParams, make_params, ood_params  # noqa: E402
+from temporl_jax.envs.params import PARAM_LIMITS  # noqa: E402
 from temporl_jax.spectra import SpectrumError, preprocess, read_gain_file, read_spectrum_file  # noqa: E402
 
 # Reproducible in CI (the same examples every run) and no .hypothesis/ folder in the checkout.
@@ -116,12 +117,13 @@ value = st.one_of(finite, st.just(math.nan), st.just(math.inf), st.just(-math.in
 def _valid(name, v) -> bool:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         return False
-    if name in ("init_variance", "l1_max", "fwhm_max_ps"):
-        return v > 0
+    if name in ("init_variance", "l1_max", "fwhm_max_ps") and v <= 0:
+        return False
     if name == "action_fraction":
         return 0 < v <= 1
-    if name == "b_integral":
-        return v >= 0
+    if name in PARAM_LIMITS:  # what the float32 model supports (envs.params)
+        lo, hi = PARAM_LIMITS[name][:2]
+        return (lo is None or v >= lo) and v <= hi
     return True
 
 
@@ -155,7 +157,7 @@ def test_make_params_reward_coefficients_must_be_two_finite_numbers(c):
 @given(steps=st.one_of(st.integers(-5, 500), finite, st.booleans()),
        mean=st.lists(st.one_of(finite, st.just(math.nan)), min_size=0, max_size=4))
 def test_make_params_steps_and_init_mean(steps, mean):
-    ok_steps = not isinstance(steps, bool) and steps >= 1 and int(steps) == steps
+    ok_steps = not isinstance(steps, bool) and 1 <= steps <= 2**31 - 1 and int(steps) == steps
     try:
         out = make_params(LaserEnvParams(), max_steps_in_episode=steps)
         assert ok_steps and out.max_steps_in_episode == int(steps)
@@ -173,7 +175,7 @@ def test_make_params_steps_and_init_mean(steps, mean):
 @settings(max_examples=60)
 @given(factor=value)
 def test_ood_params_factor_must_be_a_positive_finite_number(factor):
-    ok = _valid("init_variance", factor)
+    ok = _valid("init_variance", factor) and _valid("init_variance", 0.1 * factor)
     try:
         out = ood_params(LaserEnvParams(), factor)
     except ValueError as e:

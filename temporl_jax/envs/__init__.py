@@ -16,7 +16,6 @@ from .laser import (
     LaserEnvState,
     PhysicsInformedEnv,
     ShapeMatchingEnv,
-    make_params,
     episode_laser,
     ood_params,
     peak_intensity_bonus,
@@ -24,6 +23,7 @@ from .laser import (
     sample_xi,
     xi_bounds,
 )
+from .params import make_params
 from .probe import PointProbe, TimeLimitProbe
 
 __all__ = [

@@ -136,7 +136,11 @@ def ood_params(params: LaserEnvParams, factor: float = 50.0) -> LaserEnvParams:
 
     if not _is_number(factor) or not np.isfinite(factor) or factor <= 0:
         raise ValueError(f"ood_params: factor must be a finite number > 0 (variance scale), got {factor!r}")
-    return params.replace(init_variance=params.init_variance * factor)
+    variance = params.init_variance * factor
+    if not np.all(np.asarray(variance, np.float64) <= K.FLOAT32_MAX):
+        raise ValueError(f"ood_params: factor {factor!r} makes the start variance {variance!r}, over float32's "
+                         f"largest number {K.FLOAT32_MAX:.4g} (the env computes in float32)")
+    return params.replace(init_variance=variance)
 
 
 def _float():
@@ -252,6 +256,8 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
             self._model = build_pulse_model(self.spectrum)
         params = LaserEnvParams(model=self._model)
         if self._param_overrides:
+            from .params import make_params
+
             params = make_params(params, **self._param_overrides)
         return params
 
@@ -478,122 +484,3 @@ class PhysicsInformedEnv(_LaserEnv):
     @property
     def name(self):
         return self._id("TempoRL-MDP2")
-
-
-_PARAM_FIELDS = {
-    "c1",
-    "c2",
-    "init_variance",
-    "action_fraction",
-    "l1_max",
-    "fwhm_max_ps",
-    "termination_penalty",
-    "max_steps_in_episode",
-}
-_LASER_FIELDS = set(XI_NAMES)
-# the range keyword of each xi coordinate, and its unit for messages
-_RANGE_FIELDS = {
-    "b_integral_range": ("b_integral", "rad"),
-    "compressor_gdd_range_ps2": ("compressor_gdd_ps2", "ps^2"),
-    "compressor_tod_range_ps3": ("compressor_tod_ps3", "ps^3"),
-    "compressor_fod_range_ps4": ("compressor_fod_ps4", "ps^4"),
-}
-
-
-def _parse_range(name, value):
-    import numpy as np
-
-    unit = _RANGE_FIELDS[name][1]
-    try:
-        lo, hi = value
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be two numbers (low, high) in {unit}, got {value!r}") from None
-    if not all(_is_number(v) for v in (lo, hi)):
-        raise ValueError(f"{name} must be two numbers (low, high) in {unit}, got {value!r}")
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if lo > hi:
-        raise ValueError(f"{name} must have low <= high, got low={lo!r} > high={hi!r}")
-    if name == "b_integral_range" and lo < 0:
-        raise ValueError(f"b_integral_range must be >= 0 (radians), got {value!r}")
-    return float(lo), float(hi)
-
-
-def make_params(params: LaserEnvParams, **overrides) -> LaserEnvParams:
-    """Validated overrides of env params; bad names or values raise clearly.
-
-    Accepts the LaserEnvParams fields above, the LaserParams fields
-    (b_integral, compressor_*: the laser fixed at that value), ``init_mean``
-    (3 values in [0, 1]), ``reward_coefficients`` = (c1, c2), and the laser
-    drift ranges ``b_integral_range`` (rad), ``compressor_gdd_range_ps2``,
-    ``compressor_tod_range_ps3``, ``compressor_fod_range_ps4`` = (low, high):
-    xi uniform over them per episode (low == high: fixed). A coordinate
-    without a range stays fixed at ``params.laser``; a single value given
-    with ranges elsewhere fixes that coordinate (low = high = value). Once
-    any range is set, ``xi_low`` / ``xi_high`` hold the whole distribution.
-    """
-    import numpy as np
-
-    laser = {}
-    fields = {}
-    ranges = {}
-    for name, value in overrides.items():
-        if name == "reward_coefficients":
-            try:
-                c1, c2 = value
-            except (TypeError, ValueError):
-                raise ValueError(f"reward_coefficients must be two numbers (c1, c2), got {value!r}") from None
-            if not all(_is_number(c) and np.isfinite(c) for c in (c1, c2)):
-                raise ValueError(f"reward_coefficients must be two finite numbers (c1, c2), got {value!r}")
-            fields.update(c1=float(c1), c2=float(c2))
-            continue
-        if name == "init_mean":
-            v = np.asarray(value, dtype=float)
-            if v.shape != (3,) or not np.all((v >= 0) & (v <= 1)):
-                raise ValueError(f"init_mean must be 3 numbers in [0, 1], got {value!r}")
-            fields[name] = _vec3(v)
-            continue
-        if name in _RANGE_FIELDS:
-            coord = _RANGE_FIELDS[name][0]
-            if coord in overrides:
-                raise ValueError(f"give {coord} (fixed) or {name} (a range), not both")
-            ranges[coord] = _parse_range(name, value)
-            continue
-        if name not in _PARAM_FIELDS | _LASER_FIELDS:
-            known = ", ".join(sorted(_PARAM_FIELDS | _LASER_FIELDS | set(_RANGE_FIELDS)
-                                     | {"reward_coefficients", "init_mean"}))
-            raise ValueError(f"unknown environment parameter {name!r}; expected one of: {known}")
-        if not _is_number(value):
-            raise ValueError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
-        if not np.isfinite(value):
-            raise ValueError(f"{name} must be finite, got {value!r}")
-        if name == "max_steps_in_episode":
-            if int(value) != value or value < 1:
-                raise ValueError(f"max_steps_in_episode must be a positive integer, got {value!r}")
-            value = int(value)
-        elif name in ("init_variance", "action_fraction", "l1_max", "fwhm_max_ps") and value <= 0:
-            raise ValueError(f"{name} must be > 0, got {value!r}")
-        elif name in ("action_fraction",) and value > 1:
-            raise ValueError(f"action_fraction must be in (0, 1], got {value!r}")
-        elif name == "b_integral" and value < 0:
-            raise ValueError(f"b_integral must be >= 0 (radians), got {value!r}")
-        (laser if name in _LASER_FIELDS else fields)[name] = value
-    if laser:
-        fields["laser"] = params.laser.replace(**laser)
-    if ranges or (laser and params.xi_low is not None):
-        new_laser = fields.get("laser", params.laser)
-        if params.xi_low is None and params.xi_high is None:  # from the fixed laser
-            low = high = np.asarray(laser_vector(new_laser))
-        else:
-            low, high = (np.asarray(v) for v in xi_bounds(params))
-        low, high = np.array(low, copy=True), np.array(high, copy=True)
-        if low.shape != (4,):
-            raise ValueError(f"make_params: xi ranges need unbatched params (xi_low of shape (4,)), got {low.shape}")
-        for i, coord in enumerate(XI_NAMES):
-            if coord in ranges:
-                low[i], high[i] = ranges[coord]
-            elif coord in laser:
-                low[i] = high[i] = laser[coord]
-        fields["xi_low"] = jnp.asarray(low, _float())
-        fields["xi_high"] = jnp.asarray(high, _float())
-    return params.replace(**fields)
