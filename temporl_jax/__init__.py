@@ -113,7 +113,7 @@ def _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_
             raise ValueError(f"{env_id} takes no parameter overrides, got {sorted(given)}")
         return _REGISTRY[env_id], {}, None
     from .envs import LaserEnvParams, make_params
-    from .envs.laser import OBSERVATION_OPTIONS, check_observation_options
+    from .envs.laser import MODEL_OPTIONS, OBSERVATION_OPTIONS, check_model_options, check_observation_options
     from .spectra import Spectrum
 
     if spectrum is not None:
@@ -133,7 +133,9 @@ def _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_
             spectrum = load_spectrum(spectrum_path, gain_path, parity=bool(parity))
     options = {k: v for k, v in params.items() if k in OBSERVATION_OPTIONS}
     check_observation_options(**options)
-    make_params(LaserEnvParams(), **{k: v for k, v in params.items() if k not in options})
+    model_options = {k: v for k, v in params.items() if k in MODEL_OPTIONS}
+    check_model_options(**model_options)
+    make_params(LaserEnvParams(), **{k: v for k, v in params.items() if k not in options and k not in model_options})
     return _REGISTRY[env_id], params, spectrum
 
 
@@ -159,7 +161,8 @@ def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, pari
     ``reward_coefficients=(1, 1)`` (see ``envs.make_params``), and the
     observation: ``observation="knobs" | "measured" | "frog"``,
     ``history=4`` (measurements kept by "measured"), ``measure_at_reset``
-    (see ``envs.laser``); the ids ``TempoRL-MDP{1,2}-Measured`` and
+    (see ``envs.laser``), ``fast_trig`` (``physics.build_pulse_model``:
+    faster phases, not bit for bit the default's); the ids ``TempoRL-MDP{1,2}-Measured`` and
     ``-FROG`` fix the observation (``env_id(mdp, obs)`` names them). Bad
     arguments raise before anything is built (``check_make_args``).
     """

@@ -223,14 +223,25 @@ def check_observation_options(observation: str = "knobs", history: int = 4, meas
         raise ValueError(f"measure_at_reset must be true or false (a bool), got {measure_at_reset!r}")
 
 
+MODEL_OPTIONS = ("fast_trig",)  # constructor keywords of the pulse model, not params
+
+
+def check_model_options(fast_trig: bool = False):
+    """Raise ValueError naming a bad pulse-model option of the laser envs."""
+    if not isinstance(fast_trig, bool):
+        raise ValueError(f"fast_trig must be true or false (a bool), got {fast_trig!r}")
+
+
 class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
     needs_l1 = True
     needs_fwhm = True
 
     def __init__(self, spectrum: Spectrum | None = None, *, full_info: bool = True, observation: str = "knobs",
-                 history: int = 4, measure_at_reset: bool = False, **param_overrides):
+                 history: int = 4, measure_at_reset: bool = False, fast_trig: bool = False, **param_overrides):
         super().__init__()
         check_observation_options(observation=observation, history=history, measure_at_reset=measure_at_reset)
+        check_model_options(fast_trig=fast_trig)
+        self.fast_trig = fast_trig  # physics.build_pulse_model's fast_trig
         self.spectrum = default_spectrum() if spectrum is None else spectrum
         self.full_info = bool(full_info)  # False: compute only what the reward needs
         self.observation = observation
@@ -253,7 +264,7 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
     @property
     def default_params(self) -> LaserEnvParams:
         if self._model is None:  # host-side precomputation, once per env object
-            self._model = build_pulse_model(self.spectrum)
+            self._model = build_pulse_model(self.spectrum, fast_trig=self.fast_trig)
         params = LaserEnvParams(model=self._model)
         if self._param_overrides:
             from .params import make_params
