@@ -15,18 +15,9 @@ import itertools
 import json
 
 from temporl_jax.agents import ALGORITHMS as ALGOS  # the one table of algorithms
-MDP_IDS = {1: "TempoRL-MDP1", 2: "TempoRL-MDP2"}
-# What the agent observes -> the suffix of the env id (issue #13): the paper's
-# normalised knobs, knobs plus the last measured FWHM / peak-intensity pairs,
-# or the SHG-FROG trace (a 64 x 64 image).
-OBS_SUFFIX = {"knobs": "", "measured": "-Measured", "frog": "-FROG"}
-
-
-def env_id_of(mdp: int, obs: str = "knobs") -> str:
-    """The env id of MDP ``mdp`` with observation ``obs`` (a key of OBS_SUFFIX)."""
-    if obs not in OBS_SUFFIX:
-        raise ValueError(f"unknown observation {obs!r}; expected one of {list(OBS_SUFFIX)}")
-    return MDP_IDS[mdp] + OBS_SUFFIX[obs]
+# The registry's tables: what the agent observes -> the env id's suffix, MDP -> id.
+from temporl_jax import MDP_IDS, OBSERVATION_SUFFIX as OBS_SUFFIX
+from temporl_jax import env_id as env_id_of
 
 # Per-algorithm Config overrides of the paper presets (the Config defaults
 # are SB3's; --set restores any of them).
