@@ -218,23 +218,18 @@ def _pulse_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def pulse_main(argv):
+def pulse_inputs(argv):
+    """The pulse command's arguments, checked, nothing computed: (args,
+    normalised states, physical knobs, LaserParams overrides); UsageError (or
+    argparse's exit 2) naming the option otherwise."""
     ap = _pulse_parser()
     args = ap.parse_args(_protect_negative_numbers(argv))
     if args.plot:
         _check_plot_path(args.plot)
+    if args.x64:  # before any array exists
+        import jax
 
-    import jax
-
-    if args.x64:
         jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
-    import numpy as np
-
-    from . import constants as K
-    from . import physics as P
-    from .spectra import SpectrumError, default_spectrum, load_spectrum
-
     states = [_finite_triple(s, "--state") for s in args.state]
     if args.states:
         states += _load_states_file(args.states)
@@ -246,38 +241,60 @@ def pulse_main(argv):
         states = [[0.5, 0.5, 0.5]]
     if bool(args.spectrum) != bool(args.gain):
         raise UsageError("give both --spectrum and --gain (or neither, for the embedded default)")
+    laser = {}
+    if args.b_integral is not None:
+        if not math.isfinite(args.b_integral) or args.b_integral < 0:
+            raise UsageError(f"--b-integral must be a finite number >= 0 (rad), got {args.b_integral}")
+        check_laser(b_integral=args.b_integral, what="--b-integral: ")
+        laser["b_integral"] = args.b_integral
+    if args.compressor:
+        c = _finite_triple(args.compressor, "--compressor")
+        check_laser(compressor=c, what="--compressor: ")
+        laser.update(compressor_gdd_ps2=c[0], compressor_tod_ps3=c[1], compressor_fod_ps4=c[2])
+    return args, states, knobs, laser
+
+
+def _pulse_results(model, laser, controls) -> list[dict]:
+    """FWHM, x and L1 of each control; UsageError where one is not finite."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import physics as P
+
+    met = jax.jit(jax.vmap(lambda u: P.pulse_metrics(model, laser, u)))(jnp.asarray(np.stack(controls)))
+    results = [{"control": [float(v) for v in controls[i]], "fwhm_ps": float(met.fwhm_ps[i]),
+                "peak_intensity_ratio": float(met.x[i]), "l1_to_tl": float(met.l1[i])} for i in range(len(controls))]
+    bad = [r["control"] for r in results if not all(math.isfinite(r[k]) for k in ("fwhm_ps", "peak_intensity_ratio"))]
+    if bad:
+        raise UsageError(f"the pulse of knobs {' '.join(f'{v:g}' for v in bad[0])} (ps^2 ps^3 ps^4) is not finite: "
+                         "its phase overflows float32; settings far outside the feasible region are computed, with "
+                         "a warning, while their phase stays finite")
+    return results
+
+
+def pulse_main(argv):
+    args, states, knobs, laser_kw = pulse_inputs(argv)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import constants as K
+    from . import physics as P
+    from .spectra import SpectrumError, default_spectrum, load_spectrum
+
     parity = not args.correct
     try:
         spec = load_spectrum(args.spectrum, args.gain, parity=parity) if args.spectrum else default_spectrum(parity=parity)
     except SpectrumError as e:
         raise UsageError(f"{e}")
-    laser = P.LaserParams()
-    if args.b_integral is not None:
-        if not math.isfinite(args.b_integral) or args.b_integral < 0:
-            raise UsageError(f"--b-integral must be a finite number >= 0 (rad), got {args.b_integral}")
-        check_laser(b_integral=args.b_integral, what="--b-integral: ")
-        laser = laser.replace(b_integral=args.b_integral)
-    if args.compressor:
-        c = _finite_triple(args.compressor, "--compressor")
-        check_laser(compressor=c, what="--compressor: ")
-        laser = laser.replace(compressor_gdd_ps2=c[0], compressor_tod_ps3=c[1], compressor_fod_ps4=c[2])
-
+    laser = P.LaserParams().replace(**laser_kw)
     model = P.build_pulse_model(spec)
     controls = [np.asarray(P.denormalise(jnp.asarray(s), K.BOUNDS_LOW_PS, K.BOUNDS_HIGH_PS), float) for s in states]
     controls += [np.asarray(k, float) for k in knobs]
     for line in _outside_feasible(controls, K.BOUNDS_LOW_PS, K.BOUNDS_HIGH_PS):
         print(line, file=sys.stderr)
-    ctrl = jnp.asarray(np.stack(controls))
-    met = jax.jit(jax.vmap(lambda u: P.pulse_metrics(model, laser, u)))(ctrl)
-    results = [
-        {
-            "control": [float(v) for v in controls[i]],
-            "fwhm_ps": float(met.fwhm_ps[i]),
-            "peak_intensity_ratio": float(met.x[i]),
-            "l1_to_tl": float(met.l1[i]),
-        }
-        for i in range(len(controls))
-    ]
+    results = _pulse_results(model, laser, controls)
     out = {"tl_fwhm_ps": float(model.tl_fwhm_ps), "results": results}
     laser_text = (f"B {float(laser.b_integral):g} rad, compressor {float(laser.compressor_gdd_ps2):g} ps^2 "
                   f"{float(laser.compressor_tod_ps3):g} ps^3 {float(laser.compressor_fod_ps4):g} ps^4")
@@ -289,7 +306,7 @@ def pulse_main(argv):
     else:
         _print_table(spec, laser, out)
     if args.plot:
-        profiles = jax.jit(jax.vmap(lambda u: P.temporal_profile(model, laser, u)))(ctrl)
+        profiles = jax.jit(jax.vmap(lambda u: P.temporal_profile(model, laser, u)))(jnp.asarray(np.stack(controls)))
         _plot(args.plot, np.asarray(model.time_ps), np.asarray(model.target), np.asarray(profiles), out,
               float(laser.b_integral))
         print(f"wrote {args.plot}", file=sys.stderr)

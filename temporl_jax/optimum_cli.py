@@ -90,7 +90,9 @@ def _settings(args) -> list[dict]:
     return out
 
 
-def main(argv=None) -> int:
+def checked_settings(argv):
+    """(args, laser settings) of the command line, checked, nothing computed;
+    UsageError (or argparse's exit 2) naming the option or file otherwise."""
     args = build_parser().parse_args(argv)
     if bool(args.spectrum) != bool(args.gain):
         raise UsageError("give both --spectrum and --gain (measured spectrum and gain files)")
@@ -98,7 +100,11 @@ def main(argv=None) -> int:
         raise UsageError(f"--b-integral must be >= 0 rad, got {args.b_integral}")
     if args.xi is None:
         check_laser(args.b_integral, args.compressor, what="--b-integral / --compressor: ")
-    settings = _settings(args)
+    return args, _settings(args)
+
+
+def main(argv=None) -> int:
+    args, settings = checked_settings(argv)
     import jax
 
     if args.x64:

@@ -420,7 +420,7 @@ def test_a_config_field_added_since_the_study_started_at_its_default_resumes(tmp
 def test_a_second_sweep_on_the_same_out_is_refused(capsys, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
-    code = ("import sys, time; from temporl_jax.files import FolderLock; FolderLock(sys.argv[1]).acquire(); "
+    code = ("import sys, time; from experiments.engine.folder import FolderLock; FolderLock(sys.argv[1]).acquire(); "
             "print('locked', flush=True); time.sleep(120)")
     holder = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True,
                               cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))

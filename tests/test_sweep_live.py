@@ -173,13 +173,13 @@ def test_partly_diverged_group_medians_over_the_finite_seeds(tmp_path):
         lines = ["chunk,env_steps,return,x_T"] + [f"{t + 1},{600 * (t + 1)},1.0,{float(x[i, t])!r}" for t in range(2)]
         (gdir / "runs" / f"gamma{g}_seed{s}.csv").write_text("\n".join(lines) + "\n")
     result = {"name": "sac_mdp2_c1-1", "algo": "sac", "mdp": 2, "c1": 1.0, "c2": 1.0, "rows": rows,
-              "env_steps": 1200, "wall_s": 1.0, "final": {"x_T": x[:, -1].tolist(), "return": [1.0, 1.0, 1.0]}}
-    for with_marks in (False, True):  # done.json written before diverged_at existed: read from the CSVs
-        res = dict(result, diverged_at=[None, 2, None]) if with_marks else result
-        (row,) = summary.summarize_group(res, str(gdir))
-        assert row["seeds"] == 3 and row["seeds_finite"] == 2 and row["seeds_diverged"] == [{"seed": 1, "chunk": 2}]
-        assert row["x_T_median"] == pytest.approx(0.88) and row["x_T_iqr"] == pytest.approx(0.02)
-        assert row["first_step_x_T_0856"] == 1200
+              "env_steps": 1200, "wall_s": 1.0, "final": {"x_T": x[:, -1].tolist(), "return": [1.0, 1.0, 1.0]},
+              "machine": {"backend": "cpu"}}
+    # (done.json without diverged_at, read from the CSVs, went with format version 2: folders were migrated)
+    (row,) = summary.summarize_group(dict(result, diverged_at=[None, 2, None]), str(gdir))
+    assert row["seeds"] == 3 and row["seeds_finite"] == 2 and row["seeds_diverged"] == [{"seed": 1, "chunk": 2}]
+    assert row["x_T_median"] == pytest.approx(0.88) and row["x_T_iqr"] == pytest.approx(0.02)
+    assert row["first_step_x_T_0856"] == 1200
     write_json(str(tmp_path / "summary.json"), [row])
     assert summary.diverged_runs([row]) == ["sac_mdp2_c1-1 gamma 0.7 seed 1 (non-finite from chunk 2)"]
     assert "| 2 of 3 (1 diverged) |" in report.table_markdown([row], 2)

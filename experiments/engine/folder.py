@@ -99,6 +99,28 @@ def write_config(out: str, data: dict):
     write_json(os.path.join(out, CONFIG), dict(data, format_version=FORMAT_VERSION))
 
 
+def config_differences(old: dict, new: dict) -> list[str]:
+    """What differs between a stored config.json and this sweep: spec fields,
+    else group fields. A group config stored without a field that this sweep
+    has at its default counts as the same (a field added to a Config since;
+    ``agents.checkpoint.stored_config``)."""
+    from temporl_jax.agents import checkpoint, get_algorithm
+
+    old_spec, old_groups = old.get("spec") or {}, old.get("groups") or []
+    diff = sorted(k for k in set(old_spec) | set(new["spec"]) if old_spec.get(k) != new["spec"].get(k))
+    if diff or len(old_groups) != len(new["groups"]):
+        return diff or ["groups"]
+    for og, ng in zip(old_groups, new["groups"]):
+        nc = ng["config"]
+        try:
+            oc = checkpoint.stored_config(get_algorithm(ng["algo"]).Config, dict(og.get("config") or {}))
+        except ValueError:
+            oc = dict(og.get("config") or {})
+        diff += [f"{ng['name']}.{k}" for k in sorted(set(og) | set(ng)) if k != "config" and og.get(k) != ng.get(k)]
+        diff += [f"{ng['name']}.config.{k}" for k in sorted(set(oc) | set(nc)) if oc.get(k) != nc.get(k)]
+    return diff
+
+
 def read_done(gdir: str) -> dict:
     """A finished group's done.json (``gdir``: ``group_dir(out, name)``)."""
     return read_versioned(os.path.join(gdir, DONE), "finished group (done.json)")

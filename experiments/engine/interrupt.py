@@ -150,10 +150,13 @@ class QuietStorageErrors(logging.Filter):
             return False
         return True
 
-    def install(self) -> "QuietStorageErrors":
-        """Attach to orbax's and asyncio's loggers (once: a filter already there stays)."""
-        for name in self.LOGGERS:
+    @classmethod
+    def install(cls) -> "QuietStorageErrors":
+        """The filter on orbax's and asyncio's loggers, attached once per process."""
+        found = [f for f in logging.getLogger(cls.LOGGERS[0]).filters if isinstance(f, cls)]
+        quiet = found[0] if found else cls()
+        for name in cls.LOGGERS:
             logger = logging.getLogger(name)
-            if not any(isinstance(f, QuietStorageErrors) for f in logger.filters):
-                logger.addFilter(self)
-        return self
+            if quiet not in logger.filters:
+                logger.addFilter(quiet)
+        return quiet

@@ -48,6 +48,7 @@ import temporl_jax
 from experiments.engine import folder, interrupt, live_log, multiprocess, summary
 from experiments.engine.groups import Group, describe, group_name, make_groups  # noqa: F401 (group_name: the sweep's API)
 from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, run_csv_name
+from experiments.engine.limits import INT32_MAX, check_memory
 from experiments.engine.overrides import parse_pair, parse_seeds, text_overrides
 from experiments.engine.presets import ALGOS, MDP_IDS, PRESETS, Spec, default_out, resolve
 from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
@@ -213,33 +214,11 @@ def _resolved(spec: Spec, groups: list[Group]) -> dict:
     return json.loads(json.dumps({"spec": spec.to_json(), "groups": groups}, default=json_default))
 
 
-def _sweep_differences(old: dict, new: dict) -> list[str]:
-    """What differs between a stored config.json and this sweep: spec fields,
-    else group fields. A group config stored without a field that this sweep
-    has at its default counts as the same (a field added to a Config since;
-    ``agents.checkpoint.stored_config``)."""
-    from temporl_jax.agents import checkpoint, get_algorithm
-
-    old_spec, old_groups = old.get("spec") or {}, old.get("groups") or []
-    diff = sorted(k for k in set(old_spec) | set(new["spec"]) if old_spec.get(k) != new["spec"].get(k))
-    if diff or len(old_groups) != len(new["groups"]):
-        return diff or ["groups"]
-    for og, ng in zip(old_groups, new["groups"]):
-        nc = ng["config"]
-        try:
-            oc = checkpoint.stored_config(get_algorithm(ng["algo"]).Config, dict(og.get("config") or {}))
-        except ValueError:
-            oc = dict(og.get("config") or {})
-        diff += [f"{ng['name']}.{k}" for k in sorted(set(og) | set(ng)) if k != "config" and og.get(k) != ng.get(k)]
-        diff += [f"{ng['name']}.config.{k}" for k in sorted(set(oc) | set(nc)) if oc.get(k) != nc.get(k)]
-    return diff
-
-
 def _check_or_write_config(spec: Spec, groups: list[Group], out: str, is_main: bool):
     resolved = _resolved(spec, groups)
     if os.path.exists(os.path.join(out, folder.CONFIG)):
         old = folder.read_config(out)
-        diff = _sweep_differences(old, resolved)
+        diff = folder.config_differences(old, resolved)
         if diff:
             raise ValueError(
                 f"{out} holds a different sweep (preset {(old.get('spec') or {}).get('preset')!r}, "
@@ -398,6 +377,40 @@ def _arg(parse):
     return typed
 
 
+def _int32(text: str) -> int:
+    """An integer the programs can count to (int32: env and agent step counters); argparse's own
+    "invalid int value" for a non-integer, its sign left to resolve() (which names the field)."""
+    v = int(text)  # ValueError: argparse says "invalid int value"
+    if v > INT32_MAX:
+        raise argparse.ArgumentTypeError(f"expected an integer <= {INT32_MAX:,} (the programs count in int32), "
+                                         f"got {text!r}")
+    return v
+
+
+_int32.__name__ = "int"  # argparse names the type in its message
+
+
+def _seeds(text: str):
+    """--seeds: parse_seeds' count or list, the count and every seed within int32, at most MAX_SEEDS runs."""
+    seeds = parse_seeds(text)
+    n = seeds if isinstance(seeds, int) else len(seeds)
+    if n > MAX_SEEDS or (not isinstance(seeds, int) and max(seeds, default=0) > INT32_MAX):
+        raise ValueError(f"at most {MAX_SEEDS:,} seeds, each <= {INT32_MAX:,}; got {text!r}")
+    return seeds
+
+
+MAX_SEEDS = 10_000  # runs of one group side by side, each its own envs: beyond, memory (see check_group_memory)
+
+
+def check_group_memory(groups: list[Group]):
+    """ValueError with the figure where a group's runs x environments, stepped side by side, would not fit
+    in memory (``engine.limits``: one pulse evaluation per environment)."""
+    for g in groups:
+        envs = max(int(getattr(g.config, "num_envs", 1)), int(getattr(g.config, "eval_episodes", 1)))
+        check_memory(f"group {g.name}: {len(g.rows)} runs x {envs} environments (--seeds, --num-envs, "
+                     "--eval-episodes)", len(g.rows) * envs)
+
+
 def _positive(text: str) -> int:
     if not text.strip().isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
@@ -442,13 +455,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--gammas", nargs="+", metavar="G", type=float, help="discount factors in (0, 1]")
     g.add_argument("--coefs", nargs="+", metavar="C1,C2", type=_arg(parse_pair),
                    help="reward coefficient pairs, e.g. 1,1 0,1")
-    g.add_argument("--seeds", metavar="N|S,S,..", type=_arg(parse_seeds),
+    g.add_argument("--seeds", metavar="N|S,S,..", type=_arg(_seeds),
                    help="a count (seeds 0..N-1) or a comma list of seeds")
-    g.add_argument("--steps", metavar="N", type=int, help="environment steps per run (per seed)")
-    g.add_argument("--eval-every", metavar="N", type=int,
+    g.add_argument("--steps", metavar="N", type=_int32, help="environment steps per run (per seed)")
+    g.add_argument("--eval-every", metavar="N", type=_int32,
                    help="environment steps between evaluations (SAC: rounded down to its vector step)")
-    g.add_argument("--eval-episodes", metavar="N", type=int, help="deterministic episodes per evaluation")
-    g.add_argument("--num-envs", metavar="N", type=int, help="parallel environments per run")
+    g.add_argument("--eval-episodes", metavar="N", type=_int32, help="deterministic episodes per evaluation")
+    g.add_argument("--num-envs", metavar="N", type=_int32, help="parallel environments per run")
     g.add_argument("--set", action="append", default=[], metavar="ALGO.FIELD=VALUE",
                    help="an agent Config field (ALGO may be 'all'); repeatable")
     g.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
@@ -503,7 +516,7 @@ def _run_from_cli(parser, args, spec: Spec, out: str):
     chunk's checkpoint, a second at once; either way it waits for the
     checkpoint writers, releases the folder and exits 130 / 143
     (``engine.interrupt``). A full or read-only disk is one line, exit 2."""
-    interrupt.QuietStorageErrors().install()  # orbax's traceback per thread and array of a full disk
+    interrupt.QuietStorageErrors.install()  # orbax's traceback per thread and array of a full disk
     single = not args.distributed and (args.num_processes or 1) == 1  # (several: stopped together or not at all)
     if single:
         interrupt.STOP.install(log=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -541,6 +554,7 @@ def main(argv=None) -> int:
     try:
         spec = resolve(args.preset, **overrides_from_args(args))
         check_only(args.only, make_groups(spec))
+        check_group_memory(make_groups(spec))
     except ValueError as e:
         parser.error(str(e))
     if not args.process_id:

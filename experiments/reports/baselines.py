@@ -346,6 +346,18 @@ def figure_paths(summary: dict, out: str) -> list[str]:
               if r["start_set"] == "rho0" and r["budget"] == fb]
     sets = sorted({r["start_set"] for r in summary["rows"]}, key=START_SETS.index)
     names += [f"x_vs_shots_{s}.png" for s in sets]
-    paths = [os.path.join("figures", n) for n in dict.fromkeys(names)]
+    # names made of summary.json's values: only plain ones are looked up (a crafted method name of
+    # "../../x" would make the report link, and probe, a file outside the folder)
+    paths = [os.path.join("figures", n) for n in dict.fromkeys(names) if _plain(n)]
     return [p for p in paths if os.path.exists(os.path.join(out, p))]
+
+
+def _plain(name: str) -> bool:
+    from temporl_jax.files import plain_name
+
+    try:
+        plain_name(name)
+        return True
+    except ValueError:
+        return False
 

@@ -41,7 +41,7 @@ from experiments.engine import paper
 from experiments.reports.claims import QUASI_TL
 from experiments.engine.summary import diverged_runs
 from temporl_jax.files import fmt_number as _fmt
-from temporl_jax.files import read_json, write_atomic, write_json
+from temporl_jax.files import inside, read_json, write_atomic, write_json
 from experiments.engine import folder
 from experiments.engine.folder import read_csv, run_csv_name
 
@@ -185,6 +185,13 @@ def _series(out: str, group: dict, gamma: float):
     return steps, {m: np.stack([r[m] for r in runs]) for m in METRICS if m in runs[0]}
 
 
+def _figure_path(out: str, name: str) -> str:
+    """``out/figures/name``, the name checked to be a plain one: it is made of
+    values read from summary.json (a crafted MDP or c of "/../../x" led a
+    figure outside the folder)."""
+    return inside(out, folder.FIGURES, name, what=f"{out}: figure name")
+
+
 def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
     plt = figures.pyplot()
     groups = {g["name"]: g for g in cfg["groups"]}
@@ -223,7 +230,7 @@ def plot_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}), γ = {_fmt(gamma)}: training curves, mean over seeds "
             f"(thin: raw; thick: exponential smoothing α = {ALPHA})"
         )
-        _finish(plt, fig, os.path.join(out, "figures", f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png"),
+        _finish(plt, fig, _figure_path(out, f"curves_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}_gamma{_fmt(gamma)}.png"),
                 paths)
     return paths
 
@@ -270,7 +277,7 @@ def plot_gamma_curves(out: str, cfg: dict, rows: list[dict]) -> list[str]:
             figures.steps_axis(ax)
         fig.suptitle(f"MDP-{mdp}, c = ({_fmt(c1)}, {_fmt(c2)}): each algorithm at every finished γ, mean over seeds "
                      f"(thin: raw; thick: smoothed, α = {ALPHA}; dotted: the model's optimum)")
-        _finish(plt, fig, os.path.join(out, "figures", f"gamma_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}.png"), paths)
+        _finish(plt, fig, _figure_path(out, f"gamma_mdp{mdp}_c{_fmt(c1)}-{_fmt(c2)}.png"), paths)
     return paths
 
 
@@ -328,7 +335,7 @@ def _kept_test_time(out: str, mdp: int, row: dict):
     """(figure path, note) of an earlier report's test-time figure of the same
     best agent (group and gamma), where both the figure and report.md's note
     are there; else None. Lets a report be rebuilt where git kept no checkpoint."""
-    path = os.path.join(out, "figures", f"test_time_mdp{mdp}.png")
+    path = _figure_path(out, f"test_time_mdp{mdp}.png")
     report = os.path.join(out, "report.md")
     if not (os.path.exists(path) and os.path.exists(report)):
         return None
@@ -415,7 +422,7 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
         pick = list(PROFILE_STEPS)
         res, res_ood = [tuple(a[pick] for a in r) for r in both]
         fig = _test_time_figure(plt, params.model, t, res, res_ood, row, mdp, seed, episodes)
-        paths.append(figures.save(fig, os.path.join(out, "figures", f"test_time_mdp{mdp}.png"), dpi=110, layout=True))
+        paths.append(figures.save(fig, _figure_path(out, f"test_time_mdp{mdp}.png"), dpi=110, layout=True))
         final = {"Σ": (res[1][-1], res[2][-1]), "Σ_test": (res_ood[1][-1], res_ood[2][-1])}
         notes.append(
             f"MDP-{mdp} best agent: {row['group']}, γ {_fmt(row['gamma'])}, seed {seed}; after "
@@ -571,7 +578,7 @@ def main(argv=None) -> int:
     try:
         path = write_report(args.dir, figures=not args.no_figures, test_time=not args.no_test_time,
                             episodes=args.episodes)
-    except folder.FormatError as e:  # a truncated or older file: named, with what was expected
+    except ValueError as e:  # FormatError (a truncated or older file) or a name that is not plain: named
         p.error(str(e))
     except OSError as e:  # a full or read-only disk: one line, not the writer's traceback
         p.error(f"cannot write the report into {args.dir}: {e.strerror or e} ({e.filename or ''})")

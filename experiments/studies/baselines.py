@@ -51,7 +51,7 @@ from experiments.engine.folder import FORMAT_VERSION
 from experiments.engine.overrides import positive_int
 from experiments.reports import baselines as report
 from experiments.reports.baselines import START_SET_LABELS, START_SETS, VARIANTS, policy_label
-from experiments.studies.limits import check_memory
+from experiments.engine.limits import INT32_MAX, bounded_int, check_memory
 from temporl_jax.cli import UsageError
 
 BASELINES_VERSION = 1  # bump when a method's behaviour changes: stored units are recomputed
@@ -86,7 +86,7 @@ def parse_args(argv=None):
     p.add_argument("--budgets", nargs="+", type=_budget, help="shot budgets (default: per preset)")
     p.add_argument("--starts", type=positive_int, help="starts per start set (default: per preset)")
     p.add_argument("--start-sets", nargs="+", choices=START_SETS, help="default: both")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the starts and the methods (default 0)")
+    p.add_argument("--seed", type=bounded_int(-2**31, INT32_MAX, "--seed"), default=0, help="PRNG seed of the starts and the methods (default 0)")
     p.add_argument("--policies", nargs="*", metavar="DIR[:SEED]",
                    help="RL checkpoints: a sweep folder, a group folder or its ckpt/, optionally one seed index; "
                         f"default: {DEFAULT_SWEEP}'s groups where present; give the flag alone for none")
@@ -141,15 +141,16 @@ def check_policies(policies):
     checkpoint's metadata only (``folder.checkpoint_meta``)."""
     names = {}
     for path, seed in policies:
-        n = folder.checkpoint_meta(path)["num_seeds"]
-        if seed is not None and not seed < n:
-            raise ValueError(f"--policies {path}:{seed}: seed index {seed} is out of range: this checkpoint holds "
-                             f"{n} seed(s), 0..{n - 1}")
         name = f"rl_{policy_label(path)}" + ("" if seed is None else f"_seed{seed}")
         other = names.setdefault(name, path)
         if os.path.abspath(other) != os.path.abspath(path):
             raise ValueError(f"--policies {other} and {path} would share the unit name {name!r} (the folders' last "
                              "names are the label): give folders whose last names differ")
+    for path, seed in policies:
+        n = folder.checkpoint_meta(path)["num_seeds"]
+        if seed is not None and not seed < n:
+            raise ValueError(f"--policies {path}:{seed}: seed index {seed} is out of range: this checkpoint holds "
+                             f"{n} seed(s), 0..{n - 1}")
 
 
 def discover_policies(sweep=DEFAULT_SWEEP):

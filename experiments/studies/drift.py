@@ -43,7 +43,8 @@ import numpy as np
 
 from experiments.engine import folder
 from experiments.engine.overrides import positive_int
-from experiments.studies.limits import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, bounded_int, check_memory, grid_value
+from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
+                                      grid_value)
 from temporl_jax.files import inside, read_json, write_json
 
 VERSION = 1  # of a unit's computation: a change here recomputes every unit
@@ -371,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="laser paths (and policy seeds) per unit (default 5)")
     p.add_argument("--starts", type=bounded_int(1, 100_000, "--starts"), default=16,
                    help="starts per seed, from N(0.5, 0.1 I) (default 16)")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of starts, paths, noise (default 0)")
+    p.add_argument("--seed", type=bounded_int(-2**31, INT32_MAX, "--seed"), default=0, help="PRNG seed of starts, paths, noise (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -383,26 +384,33 @@ def _shots(text):
     return v
 
 
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+def parse_args(argv) -> argparse.Namespace:
+    """The parsed and checked arguments (argparse's exit 2 naming the option otherwise): no grid value twice,
+    known controllers, and a unit that fits in memory."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    args.argv = argv
+    args.argv = list(argv)
     for name in ("b_grid", "gdd_grid", "tod", "fod", "b_out", "noise", "drift"):
         values = getattr(args, name)
         if len(set(values)) != len(values):
             parser.error(f"--{name.replace('_', '-')} has duplicates: {values}")
-    try:  # side by side: x* of every (start, shot) of a laser path, and a policy's (seed, start) pairs
-        check_memory(f"--starts {args.starts} x --shots {args.shots} / x --seeds {args.seeds}",
-                     max(args.starts * args.shots, args.seeds * args.starts))
-    except ValueError as e:
-        parser.error(str(e))
     unknown = [c for c in args.controllers if not (c.startswith("baseline:") or c in ("model:scalar", "model:frog"))]
     from temporl_jax.baselines import METHODS
 
     unknown += [c for c in args.controllers if c.startswith("baseline:") and c.split(":", 1)[1] not in METHODS]
     if unknown:
         parser.error(f"unknown controllers {unknown}; expected baseline:<{'|'.join(METHODS)}>, model:scalar, model:frog")
+    try:  # side by side: x* of every (start, shot) of a laser path, and a policy's (seed, start) pairs
+        check_memory(f"--starts {args.starts} x --shots {args.shots} / x --seeds {args.seeds}",
+                     max(args.starts * args.shots, args.seeds * args.starts))
+    except ValueError as e:
+        parser.error(str(e))
+    args.parser = parser
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else list(argv))
     import temporl_jax
 
     temporl_jax.configure_cpu()
@@ -411,7 +419,7 @@ def main(argv=None) -> int:
     try:
         rows = run_study(args, log=log)
     except (FileNotFoundError, ValueError) as e:
-        parser.error(str(e))
+        args.parser.error(str(e))
     print(f"[drift] {len(rows)} rows in {os.path.join(args.out, folder.SUMMARY)}")
     return 0
 

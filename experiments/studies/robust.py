@@ -54,7 +54,8 @@ from experiments.engine import folder
 from experiments.engine.folder import Policy, discover
 from experiments.engine.summary import median_iqr
 from experiments.reports import robust as report
-from experiments.studies.limits import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, bounded_int, check_memory, grid_value
+from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
+                                      grid_value)
 from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID, read_table
 from temporl_jax.files import inside
 
@@ -253,7 +254,7 @@ def build_parser():
                         f"{COMPRESSOR_GDD_RANGE_PS2[1]:g}])")
     p.add_argument("--optimum", metavar="FILE", default=DEFAULT_OPTIMUM,
                    help=f"x*(xi) table read for the cells it has (default {DEFAULT_OPTIMUM}; 'none': compute all)")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the episode starts (default 0)")
+    p.add_argument("--seed", type=bounded_int(-2**31, INT32_MAX, "--seed"), default=0, help="PRNG seed of the episode starts (default 0)")
     p.add_argument("--fresh", action="store_true",
                    help="report only the policies given, not the earlier evaluations kept in OUT/policies")
     p.add_argument("--no-figures", action="store_true", help="skip the heat maps")
@@ -311,8 +312,11 @@ def main(argv=None) -> int:
 
     temporl_jax.configure_cpu()
     log = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    committed = None if args.optimum.lower() == "none" else args.optimum
     try:
         check_grid(args)
+        if committed and os.path.exists(committed):
+            read_table(committed)  # a broken table is named now, not after every policy's evaluation
         policies = discover(args.policies)
     except (FileNotFoundError, ValueError) as e:
         parser.error(str(e))
@@ -321,8 +325,7 @@ def main(argv=None) -> int:
     try:  # a policy folder without an intact step, a kept evaluation or --optimum table not readable: one line
         results = evaluate_all(args, policies, grid, log)
         spectrum = common_spectrum(results)
-        optimum = optimum_on_grid(b_grid, gdd_grid, spectrum=spectrum,
-                                  committed=None if args.optimum.lower() == "none" else args.optimum,
+        optimum = optimum_on_grid(b_grid, gdd_grid, spectrum=spectrum, committed=committed,
                                   cache=os.path.join(args.out, folder.X_STAR), log=log)
     except (FileNotFoundError, ValueError) as e:
         parser.error(str(e))

@@ -1,5 +1,5 @@
-"""What the studies' command lines accept: the lasers of their grids, and
-how much they may ask to evaluate at once.
+"""What the command lines accept: the lasers of the studies' grids, and how
+much a sweep or a study may ask to compute side by side.
 
 Lasers: inside ``B_RANGE_RAD`` x ``COMPRESSOR_GDD_RANGE_PS2`` every pulse the
 stretcher can make stays far inside the model's time window (at the worst
@@ -8,19 +8,22 @@ quarter of the window is 642 ps, ``temporl_jax.cli.window_warnings``), so
 x*(xi) and the policies' x_T are the physics'. ``robust --gdd 1e30`` ran,
 on pulses capped by the window.
 
-Memory: the studies evaluate their episodes, starts or laser paths side by
-side (``vmap``), each carrying one pulse evaluation, 0.56 MB of XLA
+Memory: a sweep group steps its runs' environments side by side, and the
+studies evaluate their episodes, starts or laser paths so (``vmap``), each
+row carrying one pulse evaluation, 0.56 MB of XLA
 temporaries per row (the MDP-2 step compiled for 100 and 750 rows:
 ``memory_analysis().temp_size_in_bytes`` / rows), plus its trace of shots.
 ``check_memory`` refuses, with the figure, what needs more than half of
 this machine's memory (``memory_limit``; ``baselines --starts 1000000000``
-tried to allocate tens of GB).
+tried to allocate tens of GB). Counts the programs keep in int32 (env and
+agent step counters, seeds) are at most ``INT32_MAX``.
 """
 
 from __future__ import annotations
 
 import argparse
 
+INT32_MAX = 2**31 - 1
 B_RANGE_RAD = (0.0, 7.0)
 COMPRESSOR_GDD_RANGE_PS2 = (-300.0, -235.0)
 PULSE_ROW_BYTES = 0.56e6  # XLA temporaries of one row's pulse evaluation (measured, see above)
