@@ -146,7 +146,8 @@ def drift_schedule(key, drift: Drift, laser0: LaserParams, n_shots: int) -> Lase
 def scalar_noise(key, readings, rel_std):
     """Readings y (..., k) times (1 + rel_std * eps), eps standard normal, independent per reading."""
     readings = jnp.asarray(readings)
-    return readings * (1 + jnp.asarray(rel_std, readings.dtype) * jax.random.normal(key, readings.shape, readings.dtype))
+    eps = jax.random.normal(key, readings.shape, readings.dtype)
+    return readings * (1 + jnp.asarray(rel_std, readings.dtype) * eps)
 
 
 def frog_noise(key, trace, peak_counts=1e4, background_counts=10.0):

@@ -124,6 +124,8 @@ def test_bad_controller_settings_raise(model):
         MB.run(MB.Settings(fit=("b_integral", "gdd")), model, table, lasers, starts, jax.random.key(0))
     with pytest.raises(ValueError, match="starts must be shaped"):
         MB.run(MB.Settings(), model, table, lasers, starts[:, :2], jax.random.key(0))
+    with pytest.raises(TypeError, match="unknown controller settings"):
+        MB.controller(model, table, lasers, starts, jax.random.key(0), windw=3)
     with pytest.raises(ValueError, match="lasers must have leaves"):
         MB.run(MB.Settings(), model, table, D.linear_ramp(P.LaserParams(), [0, 0, 0, 0], 1), starts,
                jax.random.key(0))

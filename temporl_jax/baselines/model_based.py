@@ -13,29 +13,44 @@ The fit (``Settings`` sets every number below):
 - unknowns theta: the fitted components of xi (``fit``, default B and the
   compressor GDD) in units of their prior standard deviation around the
   controller's belief, and with ``drift`` their velocity per shot (xi at a
-  shot ``age`` shots before the newest is xi - age * velocity);
+  shot ``age`` shots before the newest is xi - age * velocity), kept inside
+  [``xi_low``, ``xi_high``] (B also inside the table's grid);
 - data: the last ``window`` shots, each a residual vector (log reading - log
   twin) / noise for scalars, (reading - twin) / its counting noise per pixel
   for FROG traces; shots that leave the window are folded into a Gaussian
   prior, linearised at the estimate of the moment (a sliding-window
   Gauss-Newton filter), and that prior is carried to the next shot by the
   drift dynamics plus ``process_std`` of random walk per shot, so nothing
-  is forgotten on a still laser and old shots fade on a drifting one;
-- Levenberg-Marquardt in a ``lax.scan`` (``iterations`` steps per shot,
-  damping raised on a rejected step, lowered on an accepted one), from
+  is forgotten on a still laser and old shots fade on a drifting one. A
+  leaving shot whose residuals are out of line (chi^2 per reading above
+  ``consistency``) is dropped rather than folded, and a whole fit out of line
+  sends the prior back to the weak one: a linearisation at a wrong xi would
+  otherwise lock it in;
+- Levenberg-Marquardt in a ``lax.scan`` (``iterations`` evaluations per
+  shot, damping raised on a rejected step, lowered on an accepted one), from
   ``hypotheses`` starts carried from shot to shot; after each fit the worst
   start is replaced, alternately by the best one's mirror image in the GDD
   (the scalar readings hardly tell a positive chirp from a negative one far
-  from the crest) and by a draw from the prior; the first shot's starts are
-  the best points of a ``init_grid`` (B x GDD) grid.
+  from the crest) and by a draw from the weak prior; the first shot's starts
+  are the best points of a ``init_grid`` (B x GDD) grid.
+
+Scalar readings: the fit uses x alone by default (``use_fwhm`` adds the
+FWHM). The FWHM reading is the reference's |t1| + |t2| (PHYSICS.md), which
+jumps as side lobes cross half maximum and as both crossings fall on one
+side of t = 0: fitted beside x at the same weight, it made the loss rugged
+enough that 1-2 of 4 noiseless runs on a ramping laser locked into a wrong
+xi (x / x* 0.67-0.93 over shots 10-50, against 0.999 with x alone).
 
 The move: the target is the twin's optimum at the predicted xi of the next
 shot, read from an ``drift.OptimumTable`` (find_optimum on a grid of B,
 shifted for the compressor). Where the fit's curvature leaves the target
 uncertain (its predicted standard deviation in normalised GDD or TOD above
-``probe_threshold``), the next shot adds a probe, ``probe`` (normalised)
-along GDD and TOD with signs alternating shot by shot: on the flanks of the
-crest the readings tell which way the optimum lies, at its tip they do not.
+``probe_threshold``), the next shot adds a probe of ``probe_gain`` times
+that standard deviation (at most ``probe``) along GDD and TOD, signs
+alternating shot by shot: on the flanks of the crest the readings tell
+which way the optimum lies, at its tip they do not. While the fit disagrees
+with its readings (chi^2 per reading above ``probe_chi2``), the probe has its
+largest size: the readings so far do not tell the truth from a wrong xi.
 Every move is clipped to ``SAFE_LIMIT`` per knob.
 
 Pure JAX: one ``lax.scan`` over shots inside one jitted program vmapped over
@@ -58,8 +73,8 @@ from ..optimum import LASER_FIELDS
 from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
 from .core import SAFE_LIMIT
 
-__all__ = ["Settings", "Sensor", "ControlTrace", "run", "fit_window", "Fit", "Window", "Prior", "predictor", "reading",
-           "READINGS"]
+__all__ = ["Settings", "Sensor", "ControlTrace", "run", "controller", "fit_window", "Fit", "Window", "Prior",
+           "predictor", "reading", "READINGS"]
 
 READINGS = ("scalar", "frog")
 
@@ -87,7 +102,6 @@ class Settings(NamedTuple):
     trust: float = 1.0  # largest LM step per unknown, in prior standard deviations
     xi_low: tuple = (0.1, -300.0, -50.0, -1.0)  # the fit's bounds on xi
     xi_high: tuple = (6.0, -235.0, 50.0, 1.0)
-    robust: float = float("inf")  # residuals beyond a few sigma grow as c asinh(r / c) (inf: least squares)
     probe_chi2: float = 4.0  # chi^2 per reading above which the controller probes (the fit is in doubt)
     consistency: float = 25.0  # chi^2 per reading above which a fit is out of line with its readings
 
@@ -111,7 +125,8 @@ class ControlTrace(NamedTuple):
 def _check(settings: Settings):
     if settings.readings not in READINGS:
         raise ValueError(f"readings must be one of {READINGS}, got {settings.readings!r}")
-    if not settings.fit or any(k not in LASER_FIELDS for k in settings.fit) or len(set(settings.fit)) != len(settings.fit):
+    fit = settings.fit
+    if not fit or any(k not in LASER_FIELDS for k in fit) or len(set(fit)) != len(fit):
         raise ValueError(f"fit must be distinct names from {LASER_FIELDS}, got {settings.fit!r}")
     for name in ("window", "hypotheses", "iterations"):
         v = getattr(settings, name)
@@ -180,19 +195,12 @@ def _xi_of(theta, age, base, scale, idx, drift):
     return base.at[idx].add(scale * (u - age * v))
 
 
-def _robust(r, c):
-    """c asinh(r / c): a residual of a few sigma as it is, a far larger one (a
-    FWHM that jumps as a side lobe crosses half maximum, a wrong start) grows
-    only logarithmically, so that it cannot take the fit over (c = inf: plain)."""
-    return r if np.isinf(c) else c * jnp.arcsinh(r / c)
-
-
-def _residuals_one(predict, theta, age, state, y, sigma, base, scale, idx, drift, robust=np.inf):
+def _residuals_one(predict, theta, age, state, y, sigma, base, scale, idx, drift):
     """One shot's weighted residuals and their Jacobian in theta: (k,), (k, p)."""
     xi = _xi_of(theta, age, base, scale, idx, drift)
 
     def f(xi_fit):
-        r = _robust(((predict(xi.at[idx].set(xi_fit), state) - y) / sigma).reshape(-1), robust)
+        r = ((predict(xi.at[idx].set(xi_fit), state) - y) / sigma).reshape(-1)
         return r, r
 
     jac, r = jax.jacfwd(f, has_aux=True)(xi[idx])  # forward mode: one pass, a tangent per unknown
@@ -201,12 +209,12 @@ def _residuals_one(predict, theta, age, state, y, sigma, base, scale, idx, drift
     return r, jac @ dth
 
 
-def _normal_equations(predict, theta, window: Window, prior: Prior, base, scale, idx, drift, robust):
+def _normal_equations(predict, theta, window: Window, prior: Prior, base, scale, idx, drift):
     """Loss, gradient (half), Gauss-Newton Hessian (half) of theta on the window and
     the prior, and the window's residuals and Jacobians ((W, k), (W, k, p); zero where invalid)."""
     ages = jnp.arange(window.valid.shape[0], dtype=theta.dtype)
-    r, jac = jax.vmap(_residuals_one, in_axes=(None, None, 0, 0, 0, 0, None, None, None, None, None))(
-        predict, theta, ages, window.states, window.readings, window.sigmas, base, scale, idx, drift, robust)
+    r, jac = jax.vmap(_residuals_one, in_axes=(None, None, 0, 0, 0, 0, None, None, None, None))(
+        predict, theta, ages, window.states, window.readings, window.sigmas, base, scale, idx, drift)
     ok = window.valid[:, None]
     r = jnp.where(ok, r, 0.0)
     jac = jnp.where(ok[..., None], jac, 0.0)
@@ -229,14 +237,14 @@ class Fit(NamedTuple):
 
 
 def fit_window(predict, thetas, window: Window, prior: Prior, base, scale, idx, drift: bool, iterations: int,
-               trust: float = 1.0, robust: float = np.inf, box=None) -> Fit:
+               trust: float = 1.0, box=None) -> Fit:
     """Levenberg-Marquardt from every row of ``thetas`` (M, p) on the window and the
     prior, ``iterations`` evaluations each (the start is the first);
     ``predict(xi (4,), state (3,)) -> fitted reading``; ``box``: (low, high) (p,)
     bounds of theta, each candidate clipped into them (default: none)."""
     lo, hi = (-jnp.inf, jnp.inf) if box is None else box
     eq = functools.partial(_normal_equations, predict, window=window, prior=prior, base=base, scale=scale, idx=idx,
-                           drift=drift, robust=robust)
+                           drift=drift)
 
     k = window.readings.reshape(window.valid.shape[0], -1).shape[1]
     p = thetas.shape[1]
@@ -264,12 +272,12 @@ def fit_window(predict, thetas, window: Window, prior: Prior, base, scale, idx, 
     return jax.vmap(run_one)(thetas)
 
 
-def _loss_only(predict, theta, window: Window, prior: Prior, base, scale, idx, drift, robust):
+def _loss_only(predict, theta, window: Window, prior: Prior, base, scale, idx, drift):
     ages = jnp.arange(window.valid.shape[0], dtype=theta.dtype)
 
     def one(age, state, y, sigma):
         xi = _xi_of(theta, age, base, scale, idx, drift)
-        return jnp.sum(_robust((predict(xi, state) - y) / sigma, robust) ** 2)
+        return jnp.sum(((predict(xi, state) - y) / sigma) ** 2)
 
     r2 = jax.vmap(one)(ages, window.states, window.readings, window.sigmas)
     d = theta - prior.mean
@@ -445,8 +453,8 @@ def _initial_carry(settings: Settings, twin: _Twin, idx, predict, lasers, x0, ke
                     jnp.ones((w,) + y0.shape, dtype).at[0].set(s0), jnp.arange(w) == 0)
     prior = _initial_prior(settings, idx, dtype)
     grid = _grid_starts(settings, idx, dtype)
-    losses = jax.vmap(lambda th: _loss_only(predict, th, window, prior, twin.base, twin.scale, idx, settings.drift,
-                                            settings.robust))(grid)
+    losses = jax.vmap(lambda th: _loss_only(predict, th, window, prior, twin.base, twin.scale, idx,
+                                            settings.drift))(grid)
     hyps = grid[jnp.argsort(losses)[: settings.hypotheses]]
     return _Carry(x0, window, prior, hyps), raw0, v0
 
@@ -463,7 +471,7 @@ def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
         t, laser, k = inp  # t: the shot about to be fired (0-based)
         k_shot, k_seed = jax.random.split(k)
         fit = fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
-                         settings.iterations, settings.trust, settings.robust, _box(settings, twin, idx))
+                         settings.iterations, settings.trust, _box(settings, twin, idx))
         hyps, i = _reseed(settings, twin, idx, fit, carry.state, prior0, k_seed, t)
         best = fit.theta[i]
         xi_hat = _xi_of(best, 0.0, twin.base, twin.scale, idx, settings.drift)
@@ -484,7 +492,8 @@ def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
     cat = lambda first, rest: jnp.concatenate([first[None], rest])
     return ControlTrace(points=cat(x0, pts), values=cat(v0, xs), arrived=jnp.ones((budget,), bool),
                         readings=cat(raw0, raws), xi_hat=cat(twin.base, xis), probed=cat(jnp.asarray(False), probed),
-                        target_sd=cat(jnp.full((2,), jnp.nan, x0.dtype), sds), fit_loss=cat(jnp.asarray(jnp.nan, x0.dtype), losses))
+                        target_sd=cat(jnp.full((2,), jnp.nan, x0.dtype), sds),
+                        fit_loss=cat(jnp.asarray(jnp.nan, x0.dtype), losses))
 
 
 @functools.lru_cache(maxsize=None)
@@ -524,3 +533,14 @@ def run(settings: Settings, model: PulseModel, table: OptimumTable, lasers: Lase
     keys = jax.random.split(key, starts.shape[0])
     return _program(jax.default_backend())(settings, twin, vector_laser(leaves), starts, keys,
                                            0 if leaves.ndim == 3 else None)
+
+
+def controller(model: PulseModel, table: OptimumTable, lasers: LaserParams, starts, key, *, readings: str = "scalar",
+               sensor: Sensor = Sensor(), belief: LaserParams | None = None, **settings) -> ControlTrace:
+    """``run`` with ``Settings(readings=readings, **settings)``: the controller beside
+    ``baselines.run_method`` (same starts (S, 3), one key; a trace of every shot)."""
+    unknown = set(settings) - set(Settings._fields)
+    if unknown:
+        raise TypeError(f"unknown controller settings {sorted(unknown)}; see model_based.Settings")
+    return run(Settings(readings=readings, **settings), model, table, lasers, starts, key, sensor=sensor,
+               belief=belief)
