@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from .cli import UsageError, check_laser, run, window_warnings
+from .cli import UsageError, _protect_negative_numbers, check_laser, run, window_warnings
 
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
@@ -93,7 +93,7 @@ def _settings(args) -> list[dict]:
 def checked_settings(argv):
     """(args, laser settings) of the command line, checked, nothing computed;
     UsageError (or argparse's exit 2) naming the option or file otherwise."""
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_protect_negative_numbers(sys.argv[1:] if argv is None else argv))
     if bool(args.spectrum) != bool(args.gain):
         raise UsageError("give both --spectrum and --gain (measured spectrum and gain files)")
     if args.b_integral is not None and args.b_integral < 0:

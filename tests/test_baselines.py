@@ -186,6 +186,15 @@ def test_cli_quick_run_summary_report_resume_and_policy(tmp_path, tiny_policy, m
         assert json.load(f)["rows"] == json.loads(json.dumps(summary["rows"]))
 
 
+def test_a_seed_index_out_of_range_is_refused_before_anything_runs(tiny_policy, capsys):
+    """#28.9: `--policies DIR:5` of a two-seed checkpoint ran x* and every method, then raised IndexError."""
+    from experiments.studies import baselines as EB
+
+    with pytest.raises(SystemExit, match=r"seed index 5 is out of range: this checkpoint holds 2 seed\(s\), 0\.\.1"):
+        EB.choose_policies([f"{tiny_policy}:5"])
+    assert EB.choose_policies([f"{tiny_policy}:1", f"{tiny_policy}:1"])[0] == [(tiny_policy, 1)]  # given twice: once
+
+
 def _unit_files(out):
     return [os.path.join(dp, f) for dp, _, fs in os.walk(os.path.join(out, "runs")) for f in fs]
 

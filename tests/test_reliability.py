@@ -249,3 +249,38 @@ def test_the_resume_step_is_the_newest_intact_one(tmp_path):
     (ckpt / "3").mkdir()  # killed before its checksums were recorded: restored unverified, as the runner does
     assert folder.resume_step(str(ckpt)) == 3
     assert folder.resume_step(str(tmp_path / "none")) == 0
+
+
+# --------------------------------------------------------------------------- the stop request (11)
+
+
+def test_the_first_signal_asks_to_stop_the_second_stops_at_once_later_ones_are_ignored():
+    import signal
+    import time
+
+    from experiments.engine import interrupt
+
+    def wait_for_the_handler():  # Python runs a signal's handler in the main thread, between bytecodes
+        for _ in range(200):
+            time.sleep(0.001)
+
+    stop, logged = interrupt.StopRequest(), []
+    before = signal.getsignal(signal.SIGTERM)
+    assert stop.install(log=logged.append)
+    try:
+        stop.check()  # nothing asked yet
+        os.kill(os.getpid(), signal.SIGTERM)
+        wait_for_the_handler()
+        assert "SIGTERM: stopping after the current chunk and its checkpoint" in logged[0]
+        with pytest.raises(interrupt.Stopped) as e:
+            stop.check()  # the sweep's safe point: after a chunk's checkpoint
+        assert e.value.exit_status == 143 and isinstance(e.value, KeyboardInterrupt)
+        with pytest.raises(interrupt.Stopped) as e:
+            os.kill(os.getpid(), signal.SIGINT)
+            wait_for_the_handler()
+        assert e.value.exit_status == 130 and "again: stopping now" in logged[1]
+        os.kill(os.getpid(), signal.SIGINT)  # while it cleans up: ignored
+        wait_for_the_handler()
+    finally:
+        stop.uninstall()
+    assert signal.getsignal(signal.SIGTERM) is before and stop.received == 3

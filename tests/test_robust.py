@@ -58,6 +58,17 @@ def test_x_T_is_at_most_x_star_and_reaches_it_at_the_nominal_laser(setting):
     assert np.all(ratio[:2] < ratio[2])  # its knobs are not B = 1's optimum
 
 
+def test_a_one_cell_grid_evaluates_as_that_cell_of_a_larger_grid(setting):
+    """#28.10: `--b 2 --gdd -267.422` raised "vmap must have at least one non-None value in in_axes" (one cell:
+    no env parameter differs between cells, so no leaf had the cell axis)."""
+    cells, axes = robust._batched_cells(*evaluate.cell_params(setting["params"], [2.0], [-267.422]), 1)
+    one = evaluate.evaluate_grid(setting["env"], setting["act"], setting["states"], cells, axes, jax.random.key(0),
+                                 EPISODES, metrics=robust.EVAL_METRICS)
+    for k in robust.EVAL_METRICS:
+        assert one[k].shape == (2, 1)
+        np.testing.assert_allclose(one[k][:, 0], setting["metrics"][k][:, 2], rtol=1e-6, err_msg=k)  # (B 2, -267.422)
+
+
 def test_summary_schema_report_and_figures(setting, tmp_path):
     result = {"policy": "oracle-nominal", "group": "oracle", "gamma": None, "ckpt": "-", "algo": "oracle",
               "env_id": "TempoRL-MDP2", "env_kwargs": {}, "obs": "knobs", "train_xi": "nominal",

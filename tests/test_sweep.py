@@ -1,12 +1,15 @@
 """The sweep end to end: files, figures, resume after a kill, sharding, errors.
 
-The tiny sweep (PPO and SAC, two seeds, 1200 steps, tiny nets) runs three
+The tiny sweep (PPO and SAC, two seeds, 1200 steps, tiny nets) runs four
 ways at once: uninterrupted in this process (the reference, with its
 report); on the command line in a subprocess that is SIGKILLed as soon as
 its first checkpoint exists, then resumed in this process (which has the
-compiled programs by then) and compared bit for bit with the reference; and
+compiled programs by then) and compared bit for bit with the reference;
 PPO alone on two forced CPU devices in another subprocess, compared with the
-reference to float32 rounding.
+reference to float32 rounding; and PPO alone, three chunks, in a subprocess
+sent SIGTERM at its first checkpoint (it must stop cleanly: exit 143, the
+lock released, no abort from orbax's threads). Ctrl-C, a full disk and a
+fallen-back resume then run in this process on the warm programs.
 """
 
 import json
@@ -53,11 +56,11 @@ def _sweep_process(args, out, devices=1):
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _kill_at_first_checkpoint(proc, ckpt: pathlib.Path, found: dict):
-    """SIGKILL ``proc`` once ``ckpt`` holds a finished step folder."""
+def _kill_at_first_checkpoint(proc, ckpt: pathlib.Path, found: dict, sig=signal.SIGKILL):
+    """Send ``sig`` to ``proc`` once ``ckpt`` holds a finished step folder."""
     while proc.poll() is None:
         if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
-            proc.send_signal(signal.SIGKILL)
+            proc.send_signal(sig)
             found["killed"] = True
             break
         time.sleep(0.02)
@@ -75,8 +78,16 @@ def work(tmp_path_factory):
     watcher = threading.Thread(target=_kill_at_first_checkpoint,
                                args=(killed, base / "killed" / "groups" / GROUPS[0] / "ckpt", kill), daemon=True)
     watcher.start()
-    yield {"base": base, "sharded": sharded, "watcher": watcher, "kill": kill}
-    for p in (sharded, killed):
+    three = ["--steps", "1800"] + [a for a in args if a not in ("--steps", "1200")]  # 3 chunks: stopped inside
+    assert three.count("--steps") == 1
+    terminated = _sweep_process(three, base / "terminated")
+    term = {"killed": False}
+    term_watcher = threading.Thread(target=_kill_at_first_checkpoint, daemon=True, args=(
+        terminated, base / "terminated" / "groups" / GROUPS[0] / "ckpt", term, signal.SIGTERM))
+    term_watcher.start()
+    yield {"base": base, "sharded": sharded, "watcher": watcher, "kill": kill, "term": term,
+           "term_watcher": term_watcher, "terminated": terminated}
+    for p in (sharded, killed, terminated):
         if p.poll() is None:
             p.kill()
             p.communicate()
@@ -134,6 +145,115 @@ def test_resume_after_a_kill_equals_an_uninterrupted_sweep(resumed, reference):
     rows, ref_rows = (json.loads((d / "summary.json").read_text()) for d in (out, ref))
     strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_s", "env_steps_per_s")}
     assert [strip(r) for r in rows] == [strip(r) for r in ref_rows]
+
+
+@pytest.fixture(scope="module")
+def terminated(work, reference):
+    work["term_watcher"].join(timeout=600)
+    assert work["term"]["killed"], "the sweep finished before its first checkpoint was seen:\n" + work["term"]["log"]
+    return work["base"] / "terminated", work["terminated"].returncode, work["term"]["log"]
+
+
+def test_sigterm_stops_the_sweep_cleanly_after_the_chunk_and_its_checkpoint(terminated):
+    """#28.11: SIGTERM had no handler (exit 143 from the signal, nothing saved); Ctrl-C at this point aborted in
+    orbax's threads ("terminate called without an active exception", exit 134)."""
+    out, code, log = terminated
+    assert code == 143, log  # chosen by the sweep: it printed its message first
+    assert "SIGTERM: stopping after the current chunk and its checkpoint" in log, log
+    assert "stopped by SIGTERM; run the same command again" in log, log
+    assert "Traceback" not in log and "terminate called" not in log, log
+    assert not (out / "sweep.lock").exists()  # released
+    ckpt = str(out / "groups" / GROUPS[0] / "ckpt")
+    assert 1 <= folder.latest_checkpoint(ckpt) < 3 and not (out / "groups" / GROUPS[0] / "done.json").exists()
+    assert folder.resume_step(ckpt) == folder.latest_checkpoint(ckpt)  # its newest checkpoint is whole
+
+
+def _no_other_threads():
+    return [t.name for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
+
+
+def _same_runs(out, ref, groups=GROUPS):
+    for g in groups:
+        for run in RUNS:
+            assert (out / "groups" / g / "runs" / run).read_text() == (ref / "groups" / g / "runs" / run).read_text()
+
+
+def test_ctrl_c_stops_after_the_chunk_releases_the_folder_and_the_rerun_finishes_it(reference, tmp_path, capsys):
+    ref, _ = reference
+    out = tmp_path / "out"
+    ckpt = out / "groups" / GROUPS[0] / "ckpt"
+
+    def ctrl_c_at_the_first_checkpoint():
+        deadline = time.time() + 300
+        while time.time() < deadline and not (ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())):
+            time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    handler = signal.getsignal(signal.SIGINT)
+    sender = threading.Thread(target=ctrl_c_at_the_first_checkpoint, daemon=True)
+    sender.start()
+    code = sweep.main(TINY + ["--out", str(out), "--no-report"])
+    sender.join()
+    err = capsys.readouterr().err
+    assert code == 130 and "SIGINT: stopping after the current chunk" in err and "stopped by SIGINT" in err, err
+    assert not (out / "sweep.lock").exists() and not (out / "groups" / GROUPS[1] / "done.json").exists()
+    assert signal.getsignal(signal.SIGINT) is handler and _no_other_threads() == []  # orbax's writers are done
+    log = []
+    sweep.run_sweep(_tiny_spec(), str(out), progress=False, report=False, log=log.append)
+    assert f"{GROUPS[0]}: resuming from chunk" in "\n".join(log)
+    _same_runs(out, ref)  # bit for bit the uninterrupted sweep
+
+
+def test_a_full_disk_during_training_is_one_line_and_frees_the_folder(reference, tmp_path, capsys, monkeypatch,
+                                                                      caplog):
+    """#28.12: orbax's writer threads logged a traceback each (~340 lines) before the sweep's message."""
+    import logging
+
+    from temporl_jax.agents import checkpoint as ck
+
+    def full_disk(mngr, step, *args, **kwargs):  # as orbax fails on a full disk: each writer logs, then it raises
+        e = ValueError(f'RESOURCE_EXHAUSTED: Error writing local file "{mngr.directory}/{step}.orbax-checkpoint-tmp/'
+                       "_sharding\": Failed to write 8267 bytes to file 11: No space left on device "
+                       "[os_error_code='28']")
+        for thread in ("array_type_handler", "serialize_shardings", "save_finalize"):
+            try:
+                raise e
+            except ValueError:
+                logging.getLogger("absl").error(f"[thread={thread}] _SignalingThread.run() raised an exception",
+                                                exc_info=True)
+        raise e
+
+    monkeypatch.setattr(ck, "save", full_disk)
+    out = tmp_path / "out"
+    code = sweep.main(TINY + ["--out", str(out), "--no-report"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"No space left on device writing {out / 'groups' / GROUPS[0] / 'ckpt'}" in err and "free space" in err
+    assert not [r for r in caplog.records if "No space left" in r.getMessage()]
+    assert not (out / "sweep.lock").exists()
+
+
+def test_a_resume_names_the_chunk_it_restores_after_falling_back(reference, tmp_path):
+    """#28.15: the message named the newest step folder, which the runner then set aside as broken."""
+    import shutil
+
+    from temporl_jax.agents.checkpoint import MANIFEST, CheckpointWarning
+
+    ref, _ = reference
+    out = tmp_path / "out"
+    shutil.copytree(ref, out)
+    group = out / "groups" / GROUPS[0]
+    (group / "done.json").unlink()
+    data = max((p for p in (group / "ckpt" / "2").rglob("*") if p.is_file() and p.name != MANIFEST),
+               key=lambda p: p.stat().st_size)
+    raw = bytearray(data.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    data.write_bytes(bytes(raw))
+    log = []
+    with pytest.warns(CheckpointWarning, match="instead of the newer, broken"):
+        sweep.run_sweep(_tiny_spec(), str(out), progress=False, report=False, log=log.append)
+    assert f"{GROUPS[0]}: resuming from chunk 1 (" in "\n".join(log), log
+    _same_runs(out, ref, GROUPS[:1])  # chunk 2 trained again, bit for bit
 
 
 def test_rerun_skips_finished_groups(reference):
@@ -329,7 +449,10 @@ def test_bad_presets_and_overrides_are_named(capsys, argv, expected):
 def test_bad_values_are_refused_before_the_folder_is_written(capsys, tmp_path):
     """A corrected command must not find a config.json of the bad one."""
     out = tmp_path / "out"
-    for bad in (["--env", "b_integral=-1"], ["--env", "nope=1"], ["--set", "sac.tau=2"]):
+    for bad in (["--env", "b_integral=-1"], ["--env", "nope=1"], ["--set", "sac.tau=2"],
+                # finite in float64, beyond the model: NaN physics were trained, then the corrected command refused
+                ["--env", "b_integral=1e39"], ["--env", "max_steps_in_episode=3000000000"],
+                ["--env", "b_integral_range=0,1e39"]):
         err = _cli_error(capsys, ["--preset", "quick", "--out", str(out), "--no-progress", *bad])
         assert "error:" in err
         assert not out.exists(), bad
