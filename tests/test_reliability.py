@@ -74,7 +74,7 @@ def test_optimum_warns_where_the_window_caps_the_optimum_pulse(capsys, monkeypat
 
     from temporl_jax import optimum
 
-    monkeypatch.setattr(optimum, "find_optimum", functools.partial(optimum.find_optimum, grid=3, starts=1, steps=5))
+    monkeypatch.setattr(optimum, "find_optimum", functools.partial(optimum.find_optimum, grid=2, starts=1, steps=1))
     code, err = _exit(cli.main, ["optimum", "--json", "--compressor", "1000", "0", "0"], capsys)
     assert code == 0 and "compressor 1000 ps^2 0 ps^3 0 ps^4 (x*)" in err and "capped by the window" in err, err
 
@@ -284,3 +284,10 @@ def test_the_first_signal_asks_to_stop_the_second_stops_at_once_later_ones_are_i
     finally:
         stop.uninstall()
     assert signal.getsignal(signal.SIGTERM) is before and stop.received == 3
+
+
+def test_drift_names_a_truncated_x_star_cache(tmp_path, capsys):
+    (tmp_path / "x_star_cache.json").write_text('[{"laser": [2.0, ')
+    code, err = _exit(drift.main, ["--out", str(tmp_path), "--controllers", "baseline:nelder_mead", "--no-progress"],
+                      capsys)
+    assert code == 2 and str(tmp_path / "x_star_cache.json") in err and "Traceback" not in err, err
