@@ -271,19 +271,26 @@ def test_the_first_signal_asks_to_stop_the_second_stops_at_once_later_ones_are_i
         stop.check()  # nothing asked yet
         os.kill(os.getpid(), signal.SIGTERM)
         wait_for_the_handler()
-        assert "SIGTERM: stopping after the current chunk and its checkpoint" in logged[0]
+        assert "SIGTERM: stopping after the current chunk and its checkpoint" in logged[-1]
         with pytest.raises(interrupt.Stopped) as e:
             stop.check()  # the sweep's safe point: after a chunk's checkpoint
         assert e.value.exit_status == 143 and isinstance(e.value, KeyboardInterrupt)
+        os.kill(os.getpid(), signal.SIGINT)  # while it cleans up (orbax's writers, the lock): ignored
+        wait_for_the_handler()
+        assert "already stopping" in logged[-1]
+        stop.install(log=logged.append)  # a fresh sweep: two signals before a safe point
+        os.kill(os.getpid(), signal.SIGINT)
+        wait_for_the_handler()
         with pytest.raises(interrupt.Stopped) as e:
             os.kill(os.getpid(), signal.SIGINT)
             wait_for_the_handler()
-        assert e.value.exit_status == 130 and "again: stopping now" in logged[1]
-        os.kill(os.getpid(), signal.SIGINT)  # while it cleans up: ignored
+        assert e.value.exit_status == 130 and "SIGINT again: stopping now" in logged[-1]
+        os.kill(os.getpid(), signal.SIGTERM)
         wait_for_the_handler()
+        assert "already stopping" in logged[-1] and stop.received == 3
     finally:
         stop.uninstall()
-    assert signal.getsignal(signal.SIGTERM) is before and stop.received == 3
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def test_drift_names_a_truncated_x_star_cache(tmp_path, capsys):

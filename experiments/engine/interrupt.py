@@ -14,9 +14,11 @@ the sweep to stop at its next safe point, right after a chunk and its
 checkpoint (``check``, called from the runner's per-chunk callback and
 between groups); a second one stops at once; later ones are ignored while the
 sweep cleans up (the runner's final save, the checkpoint manager's close, the
-lock). Either way ``Stopped`` (a KeyboardInterrupt) reaches the command line,
-which waits for the threads still writing and exits 128 + the signal number
-(130 for SIGINT, 143 for SIGTERM).
+lock), and so are all once ``Stopped`` (a KeyboardInterrupt) is raised. It
+reaches the command line, which waits for the threads still writing and
+exits 128 + the signal number (130 for SIGINT, 143 for SIGTERM); run as the
+process's command (``main()`` without arguments) it keeps ignoring signals
+until the process has exited, a call from Python gets its handlers back.
 
 ``storage_problem`` recognises a full or read-only disk in an exception
 (Python's OSError, or orbax's ValueError carrying TensorStore's message), and
@@ -56,40 +58,53 @@ class StopRequest:
     def __init__(self):
         self.signum = None  # the first signal received, None: none yet
         self.received = 0
+        self.stopping = False  # Stopped raised: the sweep is cleaning up, signals are ignored
         self._log = print
         self._previous = {}
 
     def install(self, log=print) -> bool:
         """Handle SIGINT and SIGTERM from now on; False (nothing installed)
         outside the main thread, where Python cannot."""
-        self.signum, self.received, self._log = None, 0, log
+        self.signum, self.received, self.stopping, self._log = None, 0, False, log
         if threading.current_thread() is not threading.main_thread():
             return False
         for s in self.SIGNALS:
-            self._previous[s] = signal.signal(s, self._handle)
+            previous = signal.signal(s, self._handle)
+            self._previous.setdefault(s, previous)  # installed twice: the handler from before the first
         return True
 
     def uninstall(self):
         for s, handler in self._previous.items():
             signal.signal(s, handler)
         self._previous = {}
-        self.signum = None
+        self.signum, self.stopping = None, False
 
     def _handle(self, signum, frame):
         self.received += 1
         name = signal.Signals(signum).name
-        if self.received == 1:
+        if self.stopping:  # cleaning up (the runner's save, orbax's writers, the lock): not interrupted
+            self._log(f"\n[sweep] {name}: already stopping, waiting for the checkpoint writers")
+        elif self.signum is None:
             self.signum = signum
             self._log(f"\n[sweep] {name}: stopping after the current chunk and its checkpoint "
                       f"({'Ctrl-C' if signum == signal.SIGINT else 'SIGTERM'} again: stop at once)")
-        elif self.received == 2:
+        else:
             self._log(f"\n[sweep] {name} again: stopping now")
+            self.stopping = True
             raise Stopped(signum)
-        # later signals: ignored, the sweep is cleaning up
+
+    def ignore(self):
+        """Ignore SIGINT and SIGTERM from now on, also while the interpreter shuts
+        down (it resets Python handlers to the default, which kills the process,
+        but keeps an ignore)."""
+        for s in self.SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        self.stopping = True
 
     def check(self):
         """Raise ``Stopped`` if a signal asked the sweep to stop (a no-op otherwise)."""
         if self.signum is not None:
+            self.stopping = True
             raise Stopped(self.signum)
 
 

@@ -510,12 +510,13 @@ def overrides_from_args(args) -> dict:
                 group_by_gamma=True if args.group_by_gamma else None)
 
 
-def _run_from_cli(parser, args, spec: Spec, out: str):
+def _run_from_cli(parser, args, spec: Spec, out: str, keep_handlers: bool = False):
     """``run_sweep`` for the command line: (rows, None), or (None, exit status)
     where it stopped. The first SIGINT / SIGTERM stops it after the current
     chunk's checkpoint, a second at once; either way it waits for the
     checkpoint writers, releases the folder and exits 130 / 143
-    (``engine.interrupt``). A full or read-only disk is one line, exit 2."""
+    (``engine.interrupt``; ``keep_handlers``: signals stay ignored until the
+    process exits). A full or read-only disk is one line, exit 2."""
     interrupt.QuietStorageErrors.install()  # orbax's traceback per thread and array of a full disk
     single = not args.distributed and (args.num_processes or 1) == 1  # (several: stopped together or not at all)
     if single:
@@ -538,8 +539,10 @@ def _run_from_cli(parser, args, spec: Spec, out: str):
                                            "command again to resume" if problem else f"{e}"), file=sys.stderr)
         return None, 2
     finally:
-        if single:
+        if single and not keep_handlers:
             interrupt.STOP.uninstall()
+        elif single:
+            interrupt.STOP.ignore()  # from here to the process's exit, its interpreter's shutdown included
 
 
 def main(argv=None) -> int:
@@ -567,7 +570,7 @@ def main(argv=None) -> int:
         parser.error(str(e))
     out = args.out or default_out(args.preset)
     t0 = time.perf_counter()
-    rows, status = _run_from_cli(parser, args, spec, out)
+    rows, status = _run_from_cli(parser, args, spec, out, keep_handlers=argv is None)
     if status is not None:
         return status
     import jax
