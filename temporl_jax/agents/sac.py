@@ -28,10 +28,13 @@ its own step, as in SB3.
 
 Cost: a gradient step is 16 MLP-sized matmul passes (actor on s and s',
 target twin on s', twin forward + backward on s, twin forward + input
-gradient on a~, actor backward); nothing is computed twice. With the
-defaults (6 envs, gradient_steps 1) that is one step per 6 transitions, as
-in SB3. The replay buffer stays out of the gradient-step carry and out of
-the learning_starts ``cond`` (a select under vmap), so it is never copied.
+gradient on a~, actor backward); nothing is computed twice. An image adds
+three passes of the shared encoder (forward + backward on s, forward on s'
+with the current and the target params) on the pooled image; the actor
+reads the features of s the critic step computed (in its own step too, as
+DrQ-v2: the heads are the updated ones, the features those before). The
+replay buffer stays out of the gradient-step carry and out of the
+learning_starts ``cond`` (a select under vmap), so it is never copied.
 """
 
 from __future__ import annotations
@@ -39,7 +42,6 @@ from __future__ import annotations
 from functools import partial
 from typing import NamedTuple, Sequence
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -49,6 +51,7 @@ from flax import struct
 from temporl_jax.agents import buffer as replay
 from temporl_jax.agents import common, networks
 from temporl_jax.agents.common import static_field
+from temporl_jax.agents.networks import Actor, QNetwork, SACNetworks
 
 _LOG2 = float(np.log(2.0))
 _HALF_LOG_2PI = float(0.5 * np.log(2.0 * np.pi))
@@ -87,14 +90,25 @@ class Config(common.AgentConfig):
       encoder           "auto"    "mlp": the MLPs on the observation (flattened when it
                                   is not a vector); "conv": a small strided conv encoder
                                   (``networks.ConvEncoder``) for an image (H, W) such as the
-                                  SHG-FROG trace, shared as in SAC-AE / DrQ: the twin
+                                  SHG-FROG trace, shared as in SAC-AE / DrQ-v2: the twin
                                   critics' heads read its features and only the critic loss
                                   trains it; the actor reads the same features with their
-                                  gradient stopped; the target critics have a Polyak copy.
-                                  "auto": conv for 2-D and 3-D observations, mlp otherwise
-                                  (vector runs unchanged). An image is stored in the replay
-                                  buffer as float16 (half the memory; ~3 significant digits)
-      conv_channels     (16, 32)  output channels of the conv layers (``networks.CONV_LAYERS``)
+                                  gradient stopped (in its update: those of the batch before
+                                  the critic step, as DrQ-v2); the target critics have a
+                                  Polyak copy. "auto": conv for 2-D and 3-D observations,
+                                  mlp otherwise (vector runs unchanged)
+      conv_channels     (16, 32)  output channels of the conv layers
+      conv_kernels      (4, 2, 2) kernel = stride of each conv layer (the first
+                                  len(conv_channels) are used): 16 x 16 -> 4 x 4 -> 2 x 2
+      image_pool        4         an image is average-pooled image_pool x image_pool
+                                  before the replay buffer stores it and the encoder reads
+                                  it (64 x 64 -> 16 x 16: the knobs are as well decoded
+                                  from the pooled SHG-FROG trace as from 32 x 32, and SAC
+                                  learns as fast as on the knobs); stored as float16
+      feature_dim       50        the encoder ends in Dense(feature_dim), LayerNorm, tanh
+                                  (SAC-AE); 0: the heads read the flat conv features.
+                                  The design of issue 13 (~4-5x slower on the FROG
+                                  trace): image_pool=1, conv_kernels=(8, 2, 2), feature_dim=0
       asymmetric_critic False     True: both critics (and their targets) also see the
                                   privileged laser parameters xi of the transition's episode
                                   (``temporl_jax.envs.privileged_xi``: B, compressor GDD,
@@ -139,6 +153,9 @@ class Config(common.AgentConfig):
     encoder: str = static_field("auto")
     conv_channels: tuple = static_field((16, 32))
     asymmetric_critic: bool = static_field(False)
+    conv_kernels: tuple = static_field((4, 2, 2))
+    image_pool: int = static_field(4)
+    feature_dim: int = static_field(50)
 
     learning_rate: float = 3e-4
     gamma: float = 0.99
@@ -188,6 +205,7 @@ class Config(common.AgentConfig):
             raise ValueError(f"gradient_steps must be an int >= 1 or -1, got {g!r} ({type(g).__name__})")
         common.check_hidden(self.hidden)
         networks.check_encoder(self)
+        networks.check_image_fields(self)
         if not self.log_std_min < self.log_std_max:
             raise ValueError(
                 f"log_std_min must be < log_std_max, got {self.log_std_min!r}, {self.log_std_max!r}"
@@ -210,54 +228,20 @@ class Config(common.AgentConfig):
 
 
 # ----------------------------------------------------------------------------
-# Networks. SB3's SAC uses PyTorch's default nn.Linear init (no orthogonal
-# init, unlike its on-policy agents): weights and biases U(+-1/sqrt(fan_in)).
+# Networks (``networks.Actor``, ``networks.QNetwork``: SB3's, PyTorch init)
+# and the one path from an observation to them (``networks.SACNetworks``).
 
 
-def _torch_dense(features: int, fan_in: int) -> nn.Dense:
-    bound = 1.0 / np.sqrt(fan_in)
-
-    def init(key, shape, dtype=jnp.float32):
-        return jax.random.uniform(key, shape, dtype, -bound, bound)
-
-    return nn.Dense(features, kernel_init=init, bias_init=init)
-
-
-class Actor(nn.Module):
-    """obs (or an image's encoder features) -> (mu, log_std) of the pre-tanh Gaussian."""
-
-    act_dim: int
-    hidden: Sequence[int] = (256, 256)
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
-
-    @nn.compact
-    def __call__(self, obs):
-        x = obs
-        for h in self.hidden:
-            x = nn.relu(_torch_dense(h, x.shape[-1])(x))
-        # SB3 has two heads (mu, log_std) on the same latent; one Dense of
-        # width 2|A| is the same function with the same init distribution.
-        out = _torch_dense(2 * self.act_dim, x.shape[-1])(x)
-        mu, log_std = jnp.split(out, 2, axis=-1)
-        return mu, jnp.clip(log_std, self.log_std_min, self.log_std_max)
-
-
-class QNetwork(nn.Module):
-    """(obs, action) -> Q, or (obs, action, xi) -> Q for the asymmetric
-    critic (xi joins the observation); two of them with separate params form
-    the twin. For an image, ``obs`` is the shared encoder's features."""
-
-    hidden: Sequence[int] = (256, 256)
-
-    @nn.compact
-    def __call__(self, obs, action, xi=None):
-        x = obs
-        parts = [x, action] if xi is None else [x, xi, action]
-        x = jnp.concatenate(parts, axis=-1)
-        for h in self.hidden:
-            x = nn.relu(_torch_dense(h, x.shape[-1])(x))
-        return _torch_dense(1, x.shape[-1])(x)[..., 0]
+def make_networks(config: Config, shape: tuple, act_dim: int) -> SACNetworks:
+    """SAC's networks for observations of ``shape`` (as the env gives them)."""
+    shape = tuple(int(d) for d in shape)
+    encoder = None
+    if networks.resolve_encoder(config.encoder, shape) == "conv":
+        channels = tuple(int(c) for c in config.conv_channels)
+        kernels = tuple(int(k) for k in config.conv_kernels)[: len(channels)]
+        encoder = networks.ConvEncoder(channels, len(shape), kernels=kernels, feature_dim=int(config.feature_dim))
+    return SACNetworks(Actor(act_dim, tuple(config.hidden), config.log_std_min, config.log_std_max),
+                    QNetwork(tuple(config.hidden)), encoder, shape, int(config.image_pool))
 
 
 def squashed_gaussian(mu, log_std, key):
@@ -269,29 +253,16 @@ def squashed_gaussian(mu, log_std, key):
     return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
 
 
-def _conv(config: Config, shape) -> tuple | None:
-    """The conv channels of the networks for observations of ``shape``
-    (None: the MLPs on the flattened observation)."""
-    return tuple(config.conv_channels) if networks.resolve_encoder(config.encoder, shape) == "conv" else None
-
-
 def q_values(config: Config, critic_params, obs, action, xi=None, *, obs_shape=None):
     """Both critics' Q(obs, action) (leading axis 2) for a Learner's
-    ``critic_params`` or ``target_params``; for diagnostics and tests.
-    ``xi``: the privileged laser parameters of an asymmetric critic.
-    ``obs_shape`` (default: a vector, the trailing axis of ``obs``): the shape
-    of one observation, e.g. (64, 64) for an image."""
+    ``critic_params`` or ``target_params``, through the path training uses
+    (:meth:`networks.SACNetworks.q`); for diagnostics and tests. ``xi``: the privileged
+    laser parameters of an asymmetric critic. ``obs_shape`` (default: a
+    vector, the trailing axis of ``obs``): the shape of one observation as
+    the env gives it, e.g. (64, 64) for an image."""
     shape = tuple(obs.shape[-1:] if obs_shape is None else obs_shape)
-    conv = _conv(config, shape)
-    net = QNetwork(tuple(config.hidden))
-    if conv is not None:  # the shared encoder, then the twin heads
-        obs = networks.ConvEncoder(conv, len(shape)).apply(critic_params["encoder"], obs.astype(jnp.float32))
-        critic_params = critic_params["q"]
-    else:
-        obs = networks.flatten_obs(obs, shape)
-    if xi is None:
-        return jax.vmap(net.apply, in_axes=(0, None, None))(critic_params, obs, action)
-    return jax.vmap(net.apply, in_axes=(0, None, None, None))(critic_params, obs, action, xi)
+    nets = make_networks(config, shape, action.shape[-1])
+    return nets.q(critic_params, nets.prepare(obs), action, xi)
 
 
 class PrivilegedTransition(NamedTuple):
@@ -329,6 +300,119 @@ def privileged_fn(env, example_state=None):
 
 
 # ----------------------------------------------------------------------------
+
+
+def _adam(hp):
+    # Built from the traced lr each time: vmapping lr needs no recompile.
+    return optax.adam(hp["learning_rate"])
+
+
+def alpha_value(config: Config, log_alpha, hp):
+    """The temperature: learned (exp log_alpha) or the fixed init_alpha."""
+    return jnp.exp(log_alpha) if config.autotune_alpha else hp["init_alpha"]
+
+
+def actor_features(nets: SACNetworks, critic_params, x):
+    """The actor's input from a prepared observation ``x``: itself, or the
+    shared encoder's features with their gradient stopped (only the critic
+    loss trains the encoder)."""
+    return jax.lax.stop_gradient(nets.features(critic_params, x)) if nets.shared else x
+
+
+def make_gradient_step(config: Config, nets: SACNetworks, asym: bool):
+    """``gradient_step(learner, key, replay_buffer, hp) -> (learner, diagnostics)``:
+    one iteration of SB3's ``SAC.train`` loop (the module docstring), pure.
+
+    The learner part of the state is carried separately from the replay
+    buffer: the buffer is only read here, and keeping it out of the carry
+    (and out of the learning_starts cond, a select under vmap) stops XLA
+    from copying the whole buffer every iteration."""
+
+    def batch_features(critic_params, obs):
+        """(the features of a batch of prepared observations, the vjp taking a
+        gradient of them to the encoder's params; None without an encoder)."""
+        if not nets.shared:
+            return obs, None
+        return jax.vjp(lambda enc: nets.encoder.apply(enc, obs), critic_params["encoder"])
+
+    def gradient_step(learner: Learner, key, data: replay.ReplayBuffer, hp):
+        k_sample, k_pi, k_next = jax.random.split(key, 3)
+        b = replay.sample(data, k_sample, config.batch_size)
+        obs, next_obs = nets.from_buffer(b.obs), nets.from_buffer(b.next_obs)
+        xi = (b.xi,) if asym else ()  # the critics' privileged input (the actor never sees it)
+        alpha = alpha_value(config, learner.log_alpha, hp)  # the pre-update value throughout
+
+        # The batch's features are computed once: the critic loss differentiates
+        # through them (encoder_vjp) and the actor reads them with their gradient
+        # stopped, here and against the updated critics below (as DrQ-v2).
+        feats, encoder_vjp = batch_features(learner.critic_params, obs)
+        pi_obs = jax.lax.stop_gradient(feats) if nets.shared else feats
+
+        # a~ ~ pi(.|s) with the current actor; vjp keeps the forward pass for
+        # the actor gradient at the end.
+        def policy(p):
+            return squashed_gaussian(*nets.actor.apply(p, pi_obs), k_pi)
+
+        (a_pi, logp_pi), actor_vjp = jax.vjp(policy, learner.actor_params)
+
+        # Temperature: L_alpha = -log_alpha * mean(log pi + H_target).
+        alpha_loss = -learner.log_alpha * jnp.mean(logp_pi + hp["target_entropy"])
+        if config.autotune_alpha:
+            g_alpha = -jnp.mean(logp_pi + hp["target_entropy"])
+            upd, alpha_opt = _adam(hp).update(g_alpha, learner.alpha_opt, learner.log_alpha)
+            log_alpha = optax.apply_updates(learner.log_alpha, upd)
+        else:
+            alpha_opt, log_alpha = learner.alpha_opt, learner.log_alpha
+
+        # Critic target: bootstrap from s' = the true next observation unless
+        # the transition terminated; a time limit is not a terminal state.
+        a_next, logp_next = squashed_gaussian(
+            *nets.actor.apply(learner.actor_params, actor_features(nets, learner.critic_params, next_obs)), k_next)
+        q_next = jnp.min(nets.q(learner.target_params, next_obs, a_next, *xi), axis=0)
+        y = b.reward + hp["gamma"] * (1.0 - b.terminated) * (q_next - alpha * logp_next)
+        y = jax.lax.stop_gradient(y)
+
+        def critic_loss_fn(head_params, f):
+            q = nets.q_twin(head_params, f, b.action, *xi)
+            return 0.5 * jnp.sum(jnp.mean((q - y) ** 2, axis=1)), q
+
+        if nets.shared:  # the heads' gradient, and the features' taken on to the encoder
+            (critic_loss, q), (g_heads, g_feats) = jax.value_and_grad(critic_loss_fn, (0, 1), has_aux=True)(
+                nets.heads(learner.critic_params), feats)
+            g_critic = {"encoder": encoder_vjp(g_feats)[0], "q": g_heads}
+        else:
+            (critic_loss, q), g_critic = jax.value_and_grad(critic_loss_fn, has_aux=True)(learner.critic_params, obs)
+        upd, critic_opt = _adam(hp).update(g_critic, learner.critic_opt, learner.critic_params)
+        critic_params = optax.apply_updates(learner.critic_params, upd)
+
+        # Actor against the updated critics (SB3 order), same a~ and log pi:
+        # L_pi = mean(alpha log pi - min_i Q_i(s, a~)); chain rule through a~.
+        q_heads = nets.heads(critic_params)
+
+        def neg_min_q(a):
+            return -jnp.mean(jnp.min(nets.q_twin(q_heads, pi_obs, a, *xi), axis=0))
+
+        neg_q, g_a = jax.value_and_grad(neg_min_q)(a_pi)
+        actor_loss = jnp.mean(alpha * logp_pi) + neg_q
+        g_logp = jnp.full_like(logp_pi, alpha / config.batch_size)
+        (g_actor,) = actor_vjp((g_a, g_logp))
+        upd, actor_opt = _adam(hp).update(g_actor, learner.actor_opt, learner.actor_params)
+        actor_params = optax.apply_updates(learner.actor_params, upd)
+
+        tau = hp["tau"]
+        target_params = jax.tree.map(lambda t, o: t + tau * (o - t), learner.target_params, critic_params)
+
+        learner = Learner(
+            actor_params=actor_params, critic_params=critic_params, target_params=target_params,
+            log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt,
+        )
+        diag = {
+            "critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
+            "alpha": alpha, "q_mean": jnp.mean(q), "entropy": -jnp.mean(logp_pi),
+        }
+        return learner, diag
+
+    return gradient_step
 
 
 @struct.dataclass
@@ -378,13 +462,8 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     if len(env.action_space(env_params).shape) != 1:
         raise ValueError("SAC expects a flat Box action space")
     _, act_dim = common.env_dims(env, env_params)
-    shape = networks.obs_shape(env, env_params)
-    conv = _conv(config, shape)
-    # what the networks read: a vector as it is, another shape flattened, an image
-    # (conv) as it is; an image is stored in the replay buffer as float16
-    net_input = (lambda x: x) if conv is not None else (lambda x: networks.flatten_obs(x, shape))
-    store_dtype = jnp.float16 if conv is not None else jnp.float32
-    as_input = (lambda x: net_input(x.astype(jnp.float32))) if conv is not None else net_input
+    nets = make_networks(config, networks.obs_shape(env, env_params), act_dim)
+    actor, qnet, shared = nets.actor, nets.qnet, nets.shared
     asym = bool(config.asymmetric_critic)
     if asym:
         _, probe_state = jax.eval_shape(env.reset_env, jax.random.key(0), env_params)
@@ -398,37 +477,8 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     n_grad = config.num_gradient_steps
     env_reset, vec_step = common.vector_env(env, env_params, n_envs)
 
-    actor = Actor(act_dim, tuple(config.hidden), config.log_std_min, config.log_std_max)
-    qnet = QNetwork(tuple(config.hidden))
-    _q_twin = jax.vmap(qnet.apply)
-    shared = conv is not None  # an image: one conv encoder, in the critic's params
-    encoder = networks.ConvEncoder(conv, len(shape)) if shared else None
-
-    def features(critic_params, x):
-        """What the actor and the critics' heads read: the (vector) observation
-        itself, or the shared encoder's features of an image."""
-        return encoder.apply(critic_params["encoder"], x) if shared else x
-
-    def heads(critic_params):
-        return critic_params["q"] if shared else critic_params
-
-    def q_twin(params, obs, action, xi=None):  # -> (2, B); obs: features() of the batch
-        # Each critic gets its own copy of the (tiny) input: every matmul is
-        # then a plain batched one (with a shared input XLA transposed the
-        # (2, B, 256) activations for the weight gradients; seen in profiles).
-        twice = lambda x: jnp.broadcast_to(x, (2,) + x.shape)
-        if xi is None:
-            return _q_twin(heads(params), twice(obs), twice(action))
-        return _q_twin(heads(params), twice(obs), twice(action), twice(xi))
-
-    def actor_input(critic_params, x):
-        """The actor's input: the observation, or the encoder's features with
-        their gradient stopped (only the critic loss trains the encoder)."""
-        return jax.lax.stop_gradient(features(critic_params, x)) if shared else x
-
-    def adam(hp):
-        # Built from the traced lr each time: vmapping lr needs no recompile.
-        return optax.adam(hp["learning_rate"])
+    actor_input = partial(actor_features, nets)
+    alpha_of = partial(alpha_value, config)
 
     # -- init ------------------------------------------------------------------
     def init(key, hp) -> TrainState:
@@ -436,12 +486,12 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         hp = {**hp, "target_entropy": jnp.where(jnp.isnan(te), auto_entropy, te),
               "bootstrap_truncation": hp["bootstrap_truncation"].astype(bool)}
         key, k_actor, k_q1, k_q2, k_env = jax.random.split(key, 5)
-        dummy_obs = net_input(jnp.zeros(shape, jnp.float32))
+        dummy_obs = nets.prepare(jnp.zeros(nets.shape, jnp.float32))
         dummy_act = jnp.zeros((act_dim,), jnp.float32)
         dummy_xi = (jnp.zeros(xi_shape, jnp.float32),) if asym else ()
         if shared:
-            enc_params = encoder.init(jax.random.fold_in(k_actor, 1), dummy_obs)
-            dummy_obs = encoder.apply(enc_params, dummy_obs)  # the heads' and the actor's input
+            enc_params = nets.encoder.init(jax.random.fold_in(k_actor, 1), dummy_obs)
+            dummy_obs = nets.encoder.apply(enc_params, dummy_obs)  # the heads' and the actor's input
         actor_params = actor.init(k_actor, dummy_obs)
         # Different keys for the two critics: identical twins would make the
         # min in the target a no-op (a bug once shipped by Stoix).
@@ -449,7 +499,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
         if shared:
             critic_params = {"encoder": enc_params, "q": critic_params}
         obs, env_state = env_reset(k_env)
-        stored = jnp.zeros(shape, store_dtype)
+        stored = jnp.zeros(nets.stored_shape, nets.store_dtype)
         example = replay.Transition(
             obs=stored, action=dummy_act, reward=jnp.zeros((), jnp.float32),
             next_obs=stored, terminated=jnp.zeros((), jnp.float32),
@@ -480,95 +530,21 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
             hparams=hp,
         )
 
-    def alpha_of(log_alpha, hp):
-        return jnp.exp(log_alpha) if config.autotune_alpha else hp["init_alpha"]
-
-    # -- one gradient step (SB3 SAC.train, one iteration of its loop) --------
-    # The learner part of the state is carried separately from the replay
-    # buffer: the buffer is only read here, and keeping it out of the carry
-    # (and out of the learning_starts cond, a select under vmap) stops XLA
-    # from copying the whole buffer every iteration.
-    def gradient_step(learner: Learner, key, data: replay.ReplayBuffer, hp):
-        k_sample, k_pi, k_next = jax.random.split(key, 3)
-        b = replay.sample(data, k_sample, config.batch_size)
-        obs, next_obs = as_input(b.obs), as_input(b.next_obs)
-        xi = (b.xi,) if asym else ()  # the critics' privileged input (the actor never sees it)
-        alpha = alpha_of(learner.log_alpha, hp)  # the pre-update value throughout
-
-        # a~ ~ pi(.|s) with the current actor; vjp keeps the forward pass for
-        # the actor gradient at the end.
-        pi_obs = actor_input(learner.critic_params, obs)
-
-        def policy(p):
-            return squashed_gaussian(*actor.apply(p, pi_obs), k_pi)
-
-        (a_pi, logp_pi), actor_vjp = jax.vjp(policy, learner.actor_params)
-
-        # Temperature: L_alpha = -log_alpha * mean(log pi + H_target).
-        alpha_loss = -learner.log_alpha * jnp.mean(logp_pi + hp["target_entropy"])
-        if config.autotune_alpha:
-            g_alpha = -jnp.mean(logp_pi + hp["target_entropy"])
-            upd, alpha_opt = adam(hp).update(g_alpha, learner.alpha_opt, learner.log_alpha)
-            log_alpha = optax.apply_updates(learner.log_alpha, upd)
-        else:
-            alpha_opt, log_alpha = learner.alpha_opt, learner.log_alpha
-
-        # Critic target: bootstrap from s' = the true next observation unless
-        # the transition terminated; a time limit is not a terminal state.
-        a_next, logp_next = squashed_gaussian(
-            *actor.apply(learner.actor_params, actor_input(learner.critic_params, next_obs)), k_next)
-        q_next = jnp.min(q_twin(learner.target_params, features(learner.target_params, next_obs), a_next, *xi),
-                         axis=0)
-        y = b.reward + hp["gamma"] * (1.0 - b.terminated) * (q_next - alpha * logp_next)
-        y = jax.lax.stop_gradient(y)
-
-        def critic_loss_fn(cp):
-            q = q_twin(cp, features(cp, obs), b.action, *xi)
-            return 0.5 * jnp.sum(jnp.mean((q - y) ** 2, axis=1)), q
-
-        (critic_loss, q), g_critic = jax.value_and_grad(critic_loss_fn, has_aux=True)(learner.critic_params)
-        upd, critic_opt = adam(hp).update(g_critic, learner.critic_opt, learner.critic_params)
-        critic_params = optax.apply_updates(learner.critic_params, upd)
-
-        # Actor against the updated critics (SB3 order), same a~ and log pi:
-        # L_pi = mean(alpha log pi - min_i Q_i(s, a~)); chain rule through a~.
-        q_obs = actor_input(critic_params, obs)  # the updated encoder's features, no gradient
-
-        def neg_min_q(a):
-            return -jnp.mean(jnp.min(q_twin(critic_params, q_obs, a, *xi), axis=0))
-
-        neg_q, g_a = jax.value_and_grad(neg_min_q)(a_pi)
-        actor_loss = jnp.mean(alpha * logp_pi) + neg_q
-        g_logp = jnp.full_like(logp_pi, alpha / config.batch_size)
-        (g_actor,) = actor_vjp((g_a, g_logp))
-        upd, actor_opt = adam(hp).update(g_actor, learner.actor_opt, learner.actor_params)
-        actor_params = optax.apply_updates(learner.actor_params, upd)
-
-        tau = hp["tau"]
-        target_params = jax.tree.map(lambda t, o: t + tau * (o - t), learner.target_params, critic_params)
-
-        learner = Learner(
-            actor_params=actor_params, critic_params=critic_params, target_params=target_params,
-            log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt,
-        )
-        diag = {
-            "critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
-            "alpha": alpha, "q_mean": jnp.mean(q), "entropy": -jnp.mean(logp_pi),
-        }
-        return learner, diag
+    gradient_step = make_gradient_step(config, nets, asym)
 
     # -- one vector-env step in all envs -----------------------------------
     def env_step(ts: TrainState, _):
         key, k_pi, k_rand, k_env = jax.random.split(ts.key, 4)
-        mu, log_std = actor.apply(ts.learner.actor_params, actor_input(ts.learner.critic_params, net_input(ts.obs)))
+        mu, log_std = actor.apply(ts.learner.actor_params,
+                                  actor_input(ts.learner.critic_params, nets.prepare(ts.obs)))
         a_pi, _ = squashed_gaussian(mu, log_std, k_pi)
         a_rand = jax.random.uniform(k_rand, a_pi.shape, jnp.float32, -1.0, 1.0)
         action = jnp.where(ts.env_steps < config.learning_starts, a_rand, a_pi)
         obs, env_state, reward, terminated, truncated, info = vec_step(k_env, ts.env_state, action)
         done = terminated | (truncated & ~ts.hparams["bootstrap_truncation"])
         tr = replay.Transition(
-            obs=ts.obs.astype(store_dtype), action=action, reward=reward.astype(jnp.float32),
-            next_obs=info["final_observation"].astype(store_dtype),
+            obs=nets.to_buffer(ts.obs), action=action, reward=reward.astype(jnp.float32),
+            next_obs=nets.to_buffer(info["final_observation"]),
             terminated=done.astype(jnp.float32),
         )
         if asym:
@@ -601,7 +577,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
 
     # -- the contract ------------------------------------------------------------
     def act(ts: TrainState, obs):
-        mu, _ = actor.apply(ts.learner.actor_params, actor_input(ts.learner.critic_params, net_input(obs)))
+        mu, _ = actor.apply(ts.learner.actor_params, actor_input(ts.learner.critic_params, nets.prepare(obs)))
         return jnp.tanh(mu)
 
     def summarize(ts: TrainState, out):
