@@ -176,6 +176,25 @@ def test_lookup_refuses_a_bad_cache_file(model, tmp_path):
         O.x_star_lookup(model, search={"gird": 7})
 
 
+def test_env_x_star_reads_the_table_or_computes_once(tmp_path, monkeypatch):
+    """x* of an environment (experiments' env_x_star, on x_star_lookup): the committed
+    table's cell for the default MDP-2; elsewhere find_optimum once, then the cache; None without a laser."""
+    from experiments.studies.optimum_table import env_x_star
+
+    summary = json.loads(COMMITTED.read_text())
+    got = env_x_star("TempoRL-MDP2", {"reward_coefficients": [1.0, 1.0]})
+    assert got["x_star"] == O.table_row(summary, dict(zip(O.LASER_FIELDS, (2.0, *K.COMPRESSOR_PS))))["x_star"]
+    assert got["source"] == "results/optimum/summary.json"
+    calls = []
+    monkeypatch.setattr(O, "find_optimum", _fake_optimum(calls))
+    cache = tmp_path / "x_star.json"
+    for _ in range(2):  # off the table's grid: computed the first time, read from the cache the second
+        got = env_x_star("TempoRL-MDP2", {"b_integral": 1.25}, cache=str(cache), log=lambda m: None)
+        assert got["x_star"] == pytest.approx(0.625) and got["laser"]["b_integral"] == 1.25
+    assert [c[0] for c in calls] == [[1.25]] and got["source"] == str(cache)
+    assert env_x_star("PointProbe")["x_star"] is None
+
+
 # Parity with the three copies in experiments/ (issue 25): the same numbers on
 # the same inputs. Delete these with the copies once the studies call x_star_lookup.
 

@@ -102,6 +102,9 @@ class Settings(NamedTuple):
     trust: float = 1.0  # largest LM step per unknown, in prior standard deviations
     xi_low: tuple = (0.1, -300.0, -50.0, -1.0)  # the fit's bounds on xi
     xi_high: tuple = (6.0, -235.0, 50.0, 1.0)
+    # residuals beyond ``robust`` sigma grow as c asinh(r / c) (inf, the default: least squares; 3 was tried
+    # and lost 2 of 4 noiseless ramp runs: far from the truth the flattened loss stops pulling the fit back)
+    robust: float = float("inf")
     probe_chi2: float = 4.0  # chi^2 per reading above which the controller probes (the fit is in doubt)
     consistency: float = 25.0  # chi^2 per reading above which a fit is out of line with its readings
 
@@ -195,12 +198,18 @@ def _xi_of(theta, age, base, scale, idx, drift):
     return base.at[idx].add(scale * (u - age * v))
 
 
-def _residuals_one(predict, theta, age, state, y, sigma, base, scale, idx, drift):
+def _robust(r, c):
+    """c asinh(r / c): a residual of a few sigma as it is, a far larger one grows
+    only logarithmically (c = inf: plain least squares)."""
+    return r if np.isinf(c) else c * jnp.arcsinh(r / c)
+
+
+def _residuals_one(predict, theta, age, state, y, sigma, base, scale, idx, drift, robust=np.inf):
     """One shot's weighted residuals and their Jacobian in theta: (k,), (k, p)."""
     xi = _xi_of(theta, age, base, scale, idx, drift)
 
     def f(xi_fit):
-        r = ((predict(xi.at[idx].set(xi_fit), state) - y) / sigma).reshape(-1)
+        r = _robust(((predict(xi.at[idx].set(xi_fit), state) - y) / sigma).reshape(-1), robust)
         return r, r
 
     jac, r = jax.jacfwd(f, has_aux=True)(xi[idx])  # forward mode: one pass, a tangent per unknown
@@ -209,12 +218,12 @@ def _residuals_one(predict, theta, age, state, y, sigma, base, scale, idx, drift
     return r, jac @ dth
 
 
-def _normal_equations(predict, theta, window: Window, prior: Prior, base, scale, idx, drift):
+def _normal_equations(predict, theta, window: Window, prior: Prior, base, scale, idx, drift, robust):
     """Loss, gradient (half), Gauss-Newton Hessian (half) of theta on the window and
     the prior, and the window's residuals and Jacobians ((W, k), (W, k, p); zero where invalid)."""
     ages = jnp.arange(window.valid.shape[0], dtype=theta.dtype)
-    r, jac = jax.vmap(_residuals_one, in_axes=(None, None, 0, 0, 0, 0, None, None, None, None))(
-        predict, theta, ages, window.states, window.readings, window.sigmas, base, scale, idx, drift)
+    r, jac = jax.vmap(_residuals_one, in_axes=(None, None, 0, 0, 0, 0, None, None, None, None, None))(
+        predict, theta, ages, window.states, window.readings, window.sigmas, base, scale, idx, drift, robust)
     ok = window.valid[:, None]
     r = jnp.where(ok, r, 0.0)
     jac = jnp.where(ok[..., None], jac, 0.0)
@@ -237,14 +246,15 @@ class Fit(NamedTuple):
 
 
 def fit_window(predict, thetas, window: Window, prior: Prior, base, scale, idx, drift: bool, iterations: int,
-               trust: float = 1.0, box=None) -> Fit:
+               trust: float = 1.0, robust: float = np.inf, box=None) -> Fit:
     """Levenberg-Marquardt from every row of ``thetas`` (M, p) on the window and the
     prior, ``iterations`` evaluations each (the start is the first);
-    ``predict(xi (4,), state (3,)) -> fitted reading``; ``box``: (low, high) (p,)
-    bounds of theta, each candidate clipped into them (default: none)."""
+    ``predict(xi (4,), state (3,)) -> fitted reading``; ``robust``: see
+    ``Settings.robust``; ``box``: (low, high) (p,) bounds of theta, each
+    candidate clipped into them (default: none)."""
     lo, hi = (-jnp.inf, jnp.inf) if box is None else box
     eq = functools.partial(_normal_equations, predict, window=window, prior=prior, base=base, scale=scale, idx=idx,
-                           drift=drift)
+                           drift=drift, robust=robust)
 
     k = window.readings.reshape(window.valid.shape[0], -1).shape[1]
     p = thetas.shape[1]
@@ -272,12 +282,12 @@ def fit_window(predict, thetas, window: Window, prior: Prior, base, scale, idx, 
     return jax.vmap(run_one)(thetas)
 
 
-def _loss_only(predict, theta, window: Window, prior: Prior, base, scale, idx, drift):
+def _loss_only(predict, theta, window: Window, prior: Prior, base, scale, idx, drift, robust=np.inf):
     ages = jnp.arange(window.valid.shape[0], dtype=theta.dtype)
 
     def one(age, state, y, sigma):
         xi = _xi_of(theta, age, base, scale, idx, drift)
-        return jnp.sum(((predict(xi, state) - y) / sigma) ** 2)
+        return jnp.sum(_robust((predict(xi, state) - y) / sigma, robust) ** 2)
 
     r2 = jax.vmap(one)(ages, window.states, window.readings, window.sigmas)
     d = theta - prior.mean
@@ -454,7 +464,7 @@ def _initial_carry(settings: Settings, twin: _Twin, idx, predict, lasers, x0, ke
     prior = _initial_prior(settings, idx, dtype)
     grid = _grid_starts(settings, idx, dtype)
     losses = jax.vmap(lambda th: _loss_only(predict, th, window, prior, twin.base, twin.scale, idx,
-                                            settings.drift))(grid)
+                                            settings.drift, settings.robust))(grid)
     hyps = grid[jnp.argsort(losses)[: settings.hypotheses]]
     return _Carry(x0, window, prior, hyps), raw0, v0
 
@@ -471,7 +481,7 @@ def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
         t, laser, k = inp  # t: the shot about to be fired (0-based)
         k_shot, k_seed = jax.random.split(k)
         fit = fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
-                         settings.iterations, settings.trust, _box(settings, twin, idx))
+                         settings.iterations, settings.trust, settings.robust, _box(settings, twin, idx))
         hyps, i = _reseed(settings, twin, idx, fit, carry.state, prior0, k_seed, t)
         best = fit.theta[i]
         xi_hat = _xi_of(best, 0.0, twin.base, twin.scale, idx, settings.drift)
