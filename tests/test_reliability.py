@@ -212,6 +212,15 @@ def test_storage_errors_are_recognised_and_orbaxs_records_of_them_kept_off_the_t
         absl.error("something else went wrong")
     assert [r.getMessage() for r in caplog.records] == ["something else went wrong"]
     assert any(isinstance(f, interrupt.QuietStorageErrors) for f in absl.filters) and quiet.dropped >= 1
+    # then TensorStore's callbacks find orbax's event loop closed: an unraisable error each, dropped
+    from types import SimpleNamespace
+
+    passed = []
+    hook = interrupt._quiet_closed_loop(passed.append)
+    hook(SimpleNamespace(exc_value=RuntimeError("Event loop is closed")))
+    other = SimpleNamespace(exc_value=RuntimeError("Event loop is running"))
+    hook(other)
+    assert passed == [other]
 
 
 # --------------------------------------------------------------------------- bench --json (15)

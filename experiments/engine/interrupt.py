@@ -22,8 +22,10 @@ until the process has exited, a call from Python gets its handlers back.
 
 ``storage_problem`` recognises a full or read-only disk in an exception
 (Python's OSError, or orbax's ValueError carrying TensorStore's message), and
-``QuietStorageErrors`` keeps orbax's and asyncio's log records about it off
-the terminal, so the sweep prints that error once, in one line.
+``QuietStorageErrors`` keeps orbax's and asyncio's log records about it (and
+the unraisable "Event loop is closed" errors of TensorStore's callbacks that
+follow a failed save) off the terminal, so the sweep prints that error once,
+in one line.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import errno
 import logging
 import re
 import signal
+import sys
 import threading
 import time
 
@@ -167,11 +170,28 @@ class QuietStorageErrors(logging.Filter):
 
     @classmethod
     def install(cls) -> "QuietStorageErrors":
-        """The filter on orbax's and asyncio's loggers, attached once per process."""
+        """The filter on orbax's and asyncio's loggers, attached once per
+        process, and ``sys.unraisablehook`` wrapped by ``_quiet_closed_loop``."""
         found = [f for f in logging.getLogger(cls.LOGGERS[0]).filters if isinstance(f, cls)]
         quiet = found[0] if found else cls()
         for name in cls.LOGGERS:
             logger = logging.getLogger(name)
             if quiet not in logger.filters:
                 logger.addFilter(quiet)
+        if not getattr(sys.unraisablehook, "quiet_closed_loop", False):
+            sys.unraisablehook = _quiet_closed_loop(sys.unraisablehook)
         return quiet
+
+
+def _quiet_closed_loop(hook):
+    """``hook`` but for RuntimeError("Event loop is closed"): after a failed
+    save, TensorStore's write callbacks still call into orbax's event loop,
+    which has closed, each an unraisable exception with its traceback (some
+    290 lines on a full disk, after the one message that matters)."""
+    def quiet(unraisable):
+        e = unraisable.exc_value
+        if isinstance(e, RuntimeError) and str(e) == "Event loop is closed":
+            return
+        hook(unraisable)
+    quiet.quiet_closed_loop = True
+    return quiet
