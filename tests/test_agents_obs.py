@@ -80,7 +80,9 @@ def test_new_fields_keep_old_configs_readable():
 
 
 SAC_IMAGE = sac.Config(total_timesteps=240, eval_every=120, eval_episodes=2, num_envs=2, hidden=(16, 16),
-                       batch_size=16, learning_starts=60, conv_channels=(4, 8), asymmetric_critic=True)
+                       batch_size=16, learning_starts=60, conv_channels=(4, 8), asymmetric_critic=True,
+                       image_pool=1, conv_kernels=(8, 2, 2), feature_dim=0)  # issue 13's design: the
+# layout asserted below (flat 1 x 1 x 8 conv features); the pooled, projected default is tests/test_sac_image
 
 
 @pytest.fixture(scope="module")
