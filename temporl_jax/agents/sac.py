@@ -319,6 +319,25 @@ def actor_features(nets: SACNetworks, critic_params, x):
     return jax.lax.stop_gradient(nets.features(critic_params, x)) if nets.shared else x
 
 
+def batch_features(nets: SACNetworks, critic_params, obs):
+    """(the features of a batch of prepared observations, the vjp taking a
+    gradient of them to the encoder's params; None without an encoder)."""
+    if not nets.shared:
+        return obs, None
+    return jax.vjp(lambda enc: nets.encoder.apply(enc, obs), critic_params["encoder"])
+
+
+def temperature_step(config: Config, learner, logp_pi, hp):
+    """L_alpha = -log_alpha * mean(log pi + H_target) and its Adam step:
+    (alpha_loss, log_alpha, alpha_opt); unchanged with a fixed alpha."""
+    alpha_loss = -learner.log_alpha * jnp.mean(logp_pi + hp["target_entropy"])
+    if not config.autotune_alpha:
+        return alpha_loss, learner.log_alpha, learner.alpha_opt
+    g_alpha = -jnp.mean(logp_pi + hp["target_entropy"])
+    upd, alpha_opt = _adam(hp).update(g_alpha, learner.alpha_opt, learner.log_alpha)
+    return alpha_loss, optax.apply_updates(learner.log_alpha, upd), alpha_opt
+
+
 def make_gradient_step(config: Config, nets: SACNetworks, asym: bool):
     """``gradient_step(learner, key, replay_buffer, hp) -> (learner, diagnostics)``:
     one iteration of SB3's ``SAC.train`` loop (the module docstring), pure.
@@ -327,13 +346,6 @@ def make_gradient_step(config: Config, nets: SACNetworks, asym: bool):
     buffer: the buffer is only read here, and keeping it out of the carry
     (and out of the learning_starts cond, a select under vmap) stops XLA
     from copying the whole buffer every iteration."""
-
-    def batch_features(critic_params, obs):
-        """(the features of a batch of prepared observations, the vjp taking a
-        gradient of them to the encoder's params; None without an encoder)."""
-        if not nets.shared:
-            return obs, None
-        return jax.vjp(lambda enc: nets.encoder.apply(enc, obs), critic_params["encoder"])
 
     def gradient_step(learner: Learner, key, data: replay.ReplayBuffer, hp):
         k_sample, k_pi, k_next = jax.random.split(key, 3)
@@ -345,7 +357,7 @@ def make_gradient_step(config: Config, nets: SACNetworks, asym: bool):
         # The batch's features are computed once: the critic loss differentiates
         # through them (encoder_vjp) and the actor reads them with their gradient
         # stopped, here and against the updated critics below (as DrQ-v2).
-        feats, encoder_vjp = batch_features(learner.critic_params, obs)
+        feats, encoder_vjp = batch_features(nets, learner.critic_params, obs)
         pi_obs = jax.lax.stop_gradient(feats) if nets.shared else feats
 
         # a~ ~ pi(.|s) with the current actor; vjp keeps the forward pass for
@@ -355,14 +367,7 @@ def make_gradient_step(config: Config, nets: SACNetworks, asym: bool):
 
         (a_pi, logp_pi), actor_vjp = jax.vjp(policy, learner.actor_params)
 
-        # Temperature: L_alpha = -log_alpha * mean(log pi + H_target).
-        alpha_loss = -learner.log_alpha * jnp.mean(logp_pi + hp["target_entropy"])
-        if config.autotune_alpha:
-            g_alpha = -jnp.mean(logp_pi + hp["target_entropy"])
-            upd, alpha_opt = _adam(hp).update(g_alpha, learner.alpha_opt, learner.log_alpha)
-            log_alpha = optax.apply_updates(learner.log_alpha, upd)
-        else:
-            alpha_opt, log_alpha = learner.alpha_opt, learner.log_alpha
+        alpha_loss, log_alpha, alpha_opt = temperature_step(config, learner, logp_pi, hp)
 
         # Critic target: bootstrap from s' = the true next observation unless
         # the transition terminated; a time limit is not a terminal state.
