@@ -161,16 +161,19 @@ def _load_states_file(path):
     return [_finite_triple(t, f"entry {i} of {path}") for i, t in enumerate(data)]
 
 
-def _plot(path, t, tl, profiles, out, b_integral):
-    """Profiles in units of the TL peak: each own-peak-normalised profile
-    times its x (same pulse energy), so the printed x is the curve's height."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def pulse_figure(t, tl, profiles, out, b_integral, *, title=None, figsize=(10, 4.2), dpi=None,
+                 legend_outside=True, fontsize=8):
+    """The pulse figure: profiles in units of the TL peak (each
+    own-peak-normalised profile times its x, same pulse energy, so the
+    printed x is the curve's height) against the TL pulse. A bare
+    ``matplotlib.figure.Figure`` (no pyplot, no backend switched: the CLI's
+    --plot and the Gymnasium env's ``render()`` share it, the latter inside
+    programs that chose their own backend)."""
+    from matplotlib.figure import Figure
 
     results = out["results"]
-    fig, ax = plt.subplots(figsize=(10, 4.2))
+    fig = Figure(figsize=figsize, dpi=dpi)
+    ax = fig.add_subplot()
     ax.plot(t, tl, "k--", lw=1.2, label=f"transform limit: FWHM {out['tl_fwhm_ps']:.3f} ps, x = 1")
     for r, prof in zip(results, profiles):
         g, tt, f = r["control"]
@@ -180,15 +183,22 @@ def _plot(path, t, tl, profiles, out, b_integral):
     fwhms = [r["fwhm_ps"] for r in results if math.isfinite(r["fwhm_ps"])]
     width = min(max([5.0] + [3 * w for w in fwhms]), 60.0, float(t[-1]))  # +-3 FWHM, at most +-60 ps
     ax.set_xlim(-width, width)
-    ax.set_ylim(0, 1.08 * max(1.0, max(r["peak_intensity_ratio"] for r in results)))
+    peaks = [r["peak_intensity_ratio"] for r in results if math.isfinite(r["peak_intensity_ratio"])]
+    ax.set_ylim(0, 1.08 * max([1.0] + peaks))
     ax.set_xlabel("time (ps)")
     ax.set_ylabel("intensity / transform-limited peak")
-    ax.set_title(f"L1 pump compressed pulse, B = {b_integral:g} rad")
+    ax.set_title(title or f"L1 pump compressed pulse, B = {b_integral:g} rad")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)  # off the curves
+    if legend_outside:
+        ax.legend(fontsize=fontsize, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)  # off the curves
+    else:  # a frame of fixed size (render): the legend must stay inside it
+        ax.legend(fontsize=fontsize, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    return fig
+
+
+def _plot(path, t, tl, profiles, out, b_integral):
+    pulse_figure(t, tl, profiles, out, b_integral).savefig(path, dpi=120, bbox_inches="tight")
 
 
 def _print_table(spec, laser, out: dict):

@@ -21,7 +21,8 @@ def test_check_env_passes(gym_id, recwarn):
     for _ in range(60):
         if any(env.step(env.action_space.sample())[2:4]):
             env.reset()
-    assert not recwarn.list, [str(w.message) for w in recwarn]
+    # check_env also makes the env with render_mode="human", which warns once that Agg opens no window
+    assert all("opens no window" in str(w.message) for w in recwarn), [str(w.message) for w in recwarn]
 
 
 def test_ids_registered_and_module_prefix():
@@ -46,7 +47,7 @@ def test_types_and_seeding():
     obs, reward, terminated, truncated, info = out
     assert isinstance(obs, np.ndarray) and obs.dtype == np.float32
     assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
-    assert set(info) == {"fwhm_ps", "x", "l1", "peak_intensity", "termination_cause"}
+    assert set(info) == {"fwhm_ps", "x", "l1", "peak_intensity", "termination_cause", "is_success"}
     assert all(isinstance(v, np.generic) for v in info.values())
 
 
@@ -111,8 +112,8 @@ def test_vector_env_autoresets_in_the_same_step():
 def test_bad_arguments():
     with pytest.raises(ValueError, match="num_envs"):
         ge.TempoRLVectorEnv(0)
-    with pytest.raises(TypeError, match="render"):  # what SB3's make_vec_env retries without
-        ge.TempoRLEnv(render_mode="human")
+    with pytest.raises(ValueError, match="render_mode"):  # "human" and "rgb_array" exist now
+        ge.TempoRLEnv(render_mode="ansi")
     with pytest.raises(RuntimeError, match="reset"):
         ge.TempoRLEnv().step(np.zeros(3))
     with pytest.raises(ValueError, match="unknown environment"):
