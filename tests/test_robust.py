@@ -287,3 +287,22 @@ def test_the_laser_envs_own_keywords_pass_through_the_sweep():
                        ({"histroy": 2}, "histroy")):
         with pytest.raises(ValueError, match=match):
             presets.resolve("robust", variants=("randomised-measured",), env=bad)
+
+
+def test_drift_preset_trains_without_termination_from_a_first_reading():
+    """The drift study's policies (issue #26): the randomised laser, nothing
+    terminates in training, the first observation holds a reading, the critic
+    sees xi; the envs built from the groups do what the preset says."""
+    import temporl_jax
+    from experiments.engine import presets, sweep
+
+    groups = {g.variant: g for g in sweep.make_groups(presets.resolve("drift"))}
+    assert list(groups) == ["adaptive-measured", "adaptive-frog"]
+    for g in groups.values():
+        assert g.algo == "sac" and g.rows == [(0.9, s) for s in range(5)] and g.config.asymmetric_critic
+        assert robust.train_xi_of(g.env_kwargs) == "randomised"
+        env, params = temporl_jax.make(g.env_id, **g.env_kwargs)
+        assert env.measure_at_reset and float(params.fwhm_max_ps) >= 1e4
+    assert groups["adaptive-measured"].budget == 700_140 and groups["adaptive-frog"].budget == 200_040
+    assert temporl_jax.make(groups["adaptive-measured"].env_id, **groups["adaptive-measured"].env_kwargs)[0].history == 8
+    assert groups["adaptive-frog"].config.buffer_size == 30_000

@@ -148,6 +148,47 @@ PRESETS["robust-quick"] = dict(
     variants=robust_variants(frog_steps=1_200, frog_buffer=1_200),
 )
 
+# Drift control (issue #26): policies that must find the laser they are on from
+# their readings. The randomised laser of the robust study, never a termination
+# (on a laser a long pulse is a weak pulse: fwhm_max_ps far beyond any window),
+# a first observation that holds the start's reading (measure_at_reset), the
+# asymmetric critic, gamma 0.9 (the robust study's best, results/robust) and
+# eight readings of history for "measured" (four leave two knobs of xi to guess).
+# Chosen from the robust study's results, not screened again on development seeds.
+NO_TERMINATION = {"fwhm_max_ps": 1.0e4}
+
+
+def drift_variants(frog_steps: int, frog_buffer: int) -> tuple:
+    env = dict(RANDOMISED_LASER, **NO_TERMINATION, measure_at_reset=True)
+    asym = {"asymmetric_critic": True}
+    return (
+        {"name": "adaptive-measured", "obs": "measured", "env": dict(env, history=8), "agent": {"sac": asym}},
+        {"name": "adaptive-frog", "obs": "frog", "env": env, "steps": frog_steps,
+         "agent": {"sac": dict(asym, buffer_size=frog_buffer)}},
+    )
+
+
+PRESETS["drift"] = dict(
+    PRESETS["robust"],
+    doc="drift control (#26): SAC (paper settings, gamma 0.9), 5 seeds x 700k steps (FROG 200k), the "
+    "randomised laser (B in [1, 3.5] rad, compressor GDD in [-287, -247] ps^2 per episode), no "
+    "termination, a first reading at reset, an asymmetric critic; observing knobs + 8 readings of "
+    "(FWHM, x) or the SHG-FROG trace; then python -m experiments.drift --policies DIR",
+    out="runs/drift-rl",
+    gammas=(0.9,),
+    variants=drift_variants(frog_steps=200_000, frog_buffer=30_000),
+)
+PRESETS["drift-quick"] = dict(
+    PRESETS["drift"],
+    doc="the drift preset at a tiny budget for tests: 2 seeds x 3k steps (FROG 1.2k); default --out runs/drift-quick",
+    out="runs/drift-quick",
+    seeds=(0, 1),
+    steps=3_000,
+    eval_every=600,
+    eval_episodes=6,
+    variants=drift_variants(frog_steps=1_200, frog_buffer=1_200),
+)
+
 # Spec fields that set a Config field of every algorithm: (Config field, command-line flag).
 CONFIG_FIELDS = {"steps": ("total_timesteps", "--steps"), "eval_every": ("eval_every", "--eval-every"),
                  "eval_episodes": ("eval_episodes", "--eval-episodes"), "num_envs": ("num_envs", "--num-envs")}
