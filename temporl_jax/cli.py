@@ -9,6 +9,8 @@ import os
 import re
 import sys
 
+from .scripts import prog, version_line
+
 PULSE_HELP = """\
 Compute the compressed pulse of the L1 pump for one or more stretcher settings.
 
@@ -212,7 +214,7 @@ def _print_table(spec, laser, out: dict):
 
 def _pulse_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="python -m temporl_jax pulse", description=PULSE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=prog("python -m temporl_jax pulse"), description=PULSE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--state", nargs=3, action="append", default=[], metavar=("GDD", "TOD", "FOD"), help=argparse.SUPPRESS)
     ap.add_argument("--states", metavar="FILE.json", help=argparse.SUPPRESS)
@@ -333,8 +335,12 @@ def main(argv=None):
     import temporl_jax
 
     temporl_jax.configure_cpu()  # before jax runs anything
+    if argv and argv[0] == "--version":
+        print(version_line("temporl-jax"))
+        return 0
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: python -m temporl_jax {pulse,optimum,control} [options]   (see: python -m temporl_jax pulse --help)")
+        me = prog("python -m temporl_jax")
+        print(f"usage: {me} {{pulse,optimum,control}} [options]   (see: {me} pulse --help; {me} --version)")
         print("\ncommands:\n  pulse     pulse metrics (FWHM ps, x, L1) for stretcher settings; --plot draws them"
               "\n  optimum   the best pulse over the control cube (x*, its knobs, FWHM, L1, L1*) per laser setting"
               "\n  control   a controller on a laser (simulated, or EPICS process variables) behind the safety guard")

@@ -34,7 +34,9 @@ def _number(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m temporl_jax optimum", description=OPTIMUM_HELP,
+    from .scripts import prog
+
+    p = argparse.ArgumentParser(prog=prog("python -m temporl_jax optimum"), description=OPTIMUM_HELP,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--spectrum", metavar="FILE", help="measured spectrum CSV (wavelength nm, counts)")
     p.add_argument("--gain", metavar="FILE", help="gain file (2 header lines, then nm and gain)")

@@ -24,6 +24,27 @@ import sys
 from pathlib import Path
 
 PACKAGE_DIR = Path(__file__).resolve().parent
+# console script -> the command line it stands for (pyproject.toml's [project.scripts])
+SCRIPTS = {"temporl-jax": "python -m temporl_jax", "temporl-sweep": "python -m experiments.sweep",
+           "temporl-report": "python -m experiments.report"}
+
+
+def prog(default: str) -> str:
+    """argparse's ``prog`` for a command line written ``default`` (``"python
+    -m temporl_jax pulse"``): the console script's name in its place where
+    the program runs as that script (``"temporl-jax pulse"``), so a usage
+    line names what the user typed."""
+    name = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
+    for script, module_form in SCRIPTS.items():
+        if name == script and (default == module_form or default.startswith(module_form + " ")):
+            return script + default[len(module_form):]
+    return default
+
+
+def version_line(name: str) -> str:
+    from . import __version__
+
+    return f"{name} (temporl-jax {__version__})" if name != "temporl-jax" else f"temporl-jax {__version__}"
 
 
 def is_checkout(path: Path) -> bool:
@@ -56,15 +77,22 @@ def find_checkout(cwd: Path | None = None, package_dir: Path = PACKAGE_DIR) -> P
 
 def run(module: str, argv=None) -> int:
     """``experiments.<module>.main(argv)`` from the checkout."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    script = f"temporl-{module}"
+    if args == ["--version"]:
+        print(version_line(script))
+        return 0
     root = find_checkout()
     if root is None:
-        print(
-            f"temporl-{module} runs the study code of a temporl-jax repository checkout "
-            "(its experiments/ folder, which the wheel does not install). Run it inside a "
-            "checkout, set TEMPORL_CHECKOUT=/path/to/checkout, or install one with "
-            "`pip install -e /path/to/checkout`.",
-            file=sys.stderr,
-        )
+        what = (f"{script} runs `python -m experiments.{module}` of a temporl-jax repository checkout (its "
+                "experiments/ folder, which the wheel does not install), and none was found: run it inside a "
+                "checkout, set TEMPORL_CHECKOUT=/path/to/checkout, or install one with "
+                "`pip install -e /path/to/checkout`.")
+        if args and args[0] in ("-h", "--help"):
+            print(f"usage: {script} [options]   (the options of python -m experiments.{module} --help, in a "
+                  f"checkout)\n\n{what}\n\n  -h, --help  this message\n  --version   {version_line(script)}")
+            return 0
+        print(what, file=sys.stderr)
         return 2
     loaded = sys.modules.get("experiments")
     if loaded is not None and not _inside(getattr(loaded, "__file__", None), root):
@@ -77,7 +105,7 @@ def run(module: str, argv=None) -> int:
     if not _inside(mod.__file__, root):  # another 'experiments' earlier on sys.path
         print(f"experiments.{module} resolved to {mod.__file__}, not to the checkout {root}", file=sys.stderr)
         return 2
-    return mod.main(argv)
+    return mod.main(argv)  # None stays None: the sweep treats a command line (no argv) specially
 
 
 def _inside(file, root: Path) -> bool:

@@ -28,7 +28,7 @@ def wheel(tmp_path_factory):
     """A wheel built from a copy of the repository's sources (the build's
     build/ and egg-info stay out of the checkout)."""
     src = tmp_path_factory.mktemp("src")
-    for name in ("pyproject.toml", "README.md"):
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(ROOT / name, src / name)
     for name in ("temporl_jax", "experiments"):  # experiments/ present, as in a checkout
         shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
@@ -56,7 +56,7 @@ def test_wheel_metadata(wheel):
     zf = zipfile.ZipFile(wheel)
     info = next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))
     meta = email.message_from_string(zf.read(info).decode())
-    assert meta["Requires-Python"].replace(" ", "") in (">=3.11,<3.13", "<3.13,>=3.11")
+    assert meta["Requires-Python"].replace(" ", "") in (">=3.11,<3.14", "<3.14,>=3.11")
     assert meta["License-Expression"] == "MIT"
     extras = set(meta.get_all("Provides-Extra"))
     assert {"dev", "notebooks", "sb3"} <= extras

@@ -52,6 +52,7 @@ from experiments.engine.limits import INT32_MAX, check_memory
 from experiments.engine.overrides import parse_pair, parse_seeds, text_overrides
 from experiments.engine.presets import ALGOS, MDP_IDS, PRESETS, Spec, default_out, resolve
 from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
+from temporl_jax.scripts import prog
 
 __all__ = ["Group", "Spec", "make_groups", "resolve", "run_sweep", "train_group", "main"]
 
@@ -437,7 +438,7 @@ def _preset_help() -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m experiments.sweep",
+        prog=prog("python -m experiments.sweep"),
         description="Train a grid of TempoRL agents (algorithm x MDP x c x gamma x seed), "
         "evaluate them as the paper does, and write tables, figures and checkpoints.",
         epilog=_preset_help(),

@@ -1,0 +1,146 @@
+"""A wheel that stands alone (issue 29): what it ships (LICENSE, py.typed, the x* table,
+classifiers, one version), the console scripts' --help / --version / usage lines,
+and (slow tier) the wheel installed into a fresh venv and used from outside any checkout."""
+
+import email
+import os
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import temporl_jax
+from temporl_jax import cli, scripts
+from test_packaging import wheel  # noqa: F401  (the module-scoped wheel fixture)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _metadata(whl):
+    zf = zipfile.ZipFile(whl)
+    info = next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))
+    return zf, email.message_from_string(zf.read(info).decode())
+
+
+def test_the_wheel_ships_license_types_and_the_x_star_table(wheel):  # noqa: F811
+    zf, meta = _metadata(wheel)
+    names = zf.namelist()
+    assert "temporl_jax/py.typed" in names
+    assert "temporl_jax/data/x_star_table.json" in names
+    (lic,) = [n for n in names if n.endswith(".dist-info/licenses/LICENSE")]
+    assert zf.read(lic) == (ROOT / "LICENSE").read_bytes()
+    assert meta["License-File"] == "LICENSE"
+    assert meta["Version"] == temporl_jax.__version__  # one source for both
+    classifiers = set(meta.get_all("Classifier"))
+    assert {"Topic :: Scientific/Engineering :: Physics", "Topic :: Scientific/Engineering :: Artificial Intelligence",
+            "Programming Language :: Python :: 3.11", "Programming Language :: Python :: 3.12",
+            "Programming Language :: Python :: 3.13", "Typing :: Typed"} <= classifiers
+    notebooks = [r for r in meta.get_all("Requires-Dist") if 'extra == "notebooks"' in r]
+    assert any(r.startswith("jupyterlab") for r in notebooks), notebooks
+
+
+def test_license_and_citation_files():
+    text = (ROOT / "LICENSE").read_text()
+    assert text.startswith("MIT License") and "Copyright (c) 2026 the temporl-jax authors" in text
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert "cff-version: 1.2.0" in cff and f"version: {temporl_jax.__version__}" in cff
+    assert "TempoRL: laser pulse temporal shape optimization with deep reinforcement learning" in cff
+    assert "arXiv:2304.12187" in cff
+
+
+def test_version(capsys):
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"temporl-jax {temporl_jax.__version__}"
+    for module in ("sweep", "report"):
+        assert scripts.run(module, ["--version"]) == 0
+        assert capsys.readouterr().out.strip() == f"temporl-{module} (temporl-jax {temporl_jax.__version__})"
+
+
+def test_usage_lines_name_the_program_as_invoked(monkeypatch, capsys):
+    from experiments.engine import sweep
+
+    monkeypatch.setattr(sys, "argv", ["/usr/lib/python3/site-packages/temporl_jax/__main__.py"])
+    assert cli.main(["--help"]) == 0
+    assert capsys.readouterr().out.startswith("usage: python -m temporl_jax {pulse")
+    assert sweep.build_parser().prog == "python -m experiments.sweep"
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/temporl-jax"])
+    assert cli.main(["--help"]) == 0
+    assert capsys.readouterr().out.startswith("usage: temporl-jax {pulse")
+    assert cli._pulse_parser().prog == "temporl-jax pulse"
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/temporl-sweep"])
+    assert sweep.build_parser().prog == "temporl-sweep"
+    assert cli._pulse_parser().prog == "python -m temporl_jax pulse"  # another script's name changes nothing
+    assert scripts.prog("python -m temporl_jaxx") == "python -m temporl_jaxx"
+
+
+def test_scripts_answer_help_and_version_outside_a_checkout(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("TEMPORL_CHECKOUT", raising=False)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(scripts.find_checkout, "__defaults__", (None, tmp_path / "site-packages" / "temporl_jax"))
+    for module in ("sweep", "report"):
+        assert scripts.run(module, ["--help"]) == 0
+        out = capsys.readouterr().out
+        assert out.startswith(f"usage: temporl-{module} [options]") and "repository checkout" in out
+        assert scripts.run(module, ["--version"]) == 0
+        assert temporl_jax.__version__ in capsys.readouterr().out
+        assert scripts.run(module, ["--preset", "quick"]) == 2  # real work needs the checkout's experiments/
+        err = capsys.readouterr().err
+        assert "none was found" in err and "TEMPORL_CHECKOUT" in err and len(err.strip().splitlines()) == 1
+
+
+ROLLOUT = """
+import gymnasium as gym, numpy as np, temporl_jax, temporl_jax.gymnasium_env
+print(temporl_jax.__file__)
+env = gym.make("TempoRL-MDP2-v0", render_mode="rgb_array")
+obs, _ = env.reset(seed=0)
+for _ in range(3):
+    obs, r, term, trunc, info = env.step(env.action_space.sample())
+frame = env.render()
+assert frame.dtype == np.uint8 and frame.shape == (360, 640, 3), frame.shape
+assert "is_success" in info and env.unwrapped.x_star > 0.8
+print("rollout ok", env.unwrapped.x_star)
+"""
+
+
+@pytest.mark.slow
+def test_the_wheel_installed_in_a_fresh_venv_works_outside_a_checkout(wheel, tmp_path):  # noqa: F811
+    # A fresh venv holding only the wheel; its dependencies come from this
+    # environment through a .pth file (offline: no index is asked). A path
+    # added by a .pth has its own .pth files left unread, so this
+    # environment's editable install of the checkout stays out.
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    py = venv / "bin" / "python"
+    r = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", "--no-index",
+                        str(wheel)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    Path(site, "_dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("TEMPORL_CHECKOUT", "PYTHONPATH")}
+
+    def run(*cmd, rc=0):
+        out = subprocess.run([str(c) for c in cmd], cwd=elsewhere, env=env, capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == rc, (cmd, out.returncode, out.stdout, out.stderr)
+        return out.stdout + out.stderr
+
+    bin_ = venv / "bin"
+    version = temporl_jax.__version__
+    assert run(bin_ / "temporl-jax", "--version").strip() == f"temporl-jax {version}"
+    assert run(py, "-m", "temporl_jax", "--version").strip() == f"temporl-jax {version}"
+    assert run(bin_ / "temporl-jax", "--help").startswith("usage: temporl-jax {pulse")
+    assert run(bin_ / "temporl-jax", "pulse", "--help").startswith("usage: temporl-jax pulse")
+    assert run(py, "-m", "temporl_jax", "--help").startswith("usage: python -m temporl_jax {pulse")
+    for script in ("temporl-sweep", "temporl-report"):
+        assert run(bin_ / script, "--help").startswith(f"usage: {script} [options]")
+        assert version in run(bin_ / script, "--version")
+        assert "none was found" in run(bin_ / script, "runs/quick", rc=2)
+    out = run(py, "-c", ROLLOUT)
+    assert out.splitlines()[0].startswith(site), out  # the wheel's package, not the checkout's
+    assert "rollout ok" in out
