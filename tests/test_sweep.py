@@ -426,7 +426,8 @@ def _cli_error(capsys, argv):
         (["--preset", "quick", "--only", "nope"], "--only: ['nope'] not a group of this grid; its groups are"),
         (["--preset", "quick", "--steps", "0"], "sac: total_timesteps must be finite and > 0, got 0 (--steps)"),
         (["--preset", "quick", "--steps", "1e5"], "argument --steps: invalid int value: '1e5'"),
-        (["--preset", "quick", "--steps", "100"], "total_timesteps must be >= eval_every = 3000, got 100 (--steps)"),
+        # --steps below eval_every now lowers it (tests/test_sweep_cli.py); below one iteration it cannot
+        (["--preset", "quick", "--steps", "5"], "sac: 5 steps are fewer than one training iteration of 6 env steps"),
         (["--preset", "quick", "--set", "sac.nope=1"], "sac Config has no field 'nope'; its fields are:"),
         (["--preset", "quick", "--set", "sac.hidden=wide"], "sac.hidden expects integers like 64,64, got 'wide'"),
         (["--preset", "quick", "--set", "sac.gamma=0.5"], "sac.gamma is swept: use --gammas"),

@@ -113,11 +113,12 @@ def test_tensorboard_reads_the_event_files(diverged):
         acc = EventAccumulator(str(out / "tensorboard" / GROUP / r))
         acc.Reload()
         series = read_csv(str(out / "groups" / GROUP / "runs" / f"{r}.csv"))
-        assert {"x_T", "return", "pg_loss", "fwhm_T"} <= set(acc.Tags()["scalars"])
-        events = acc.Scalars("x_T")
+        assert {"eval/x_T", "eval/return", "train/pg_loss", "eval/fwhm_T"} <= set(acc.Tags()["scalars"])
+        assert not {t for t in acc.Tags()["scalars"] if not t.startswith(("eval/", "train/"))}
+        events = acc.Scalars("eval/x_T")
         assert [e.step for e in events] == [600, 1200]
         np.testing.assert_allclose([e.value for e in events], series["x_T"], rtol=1e-6)
-        assert np.isnan([e.value for e in acc.Scalars("pg_loss")]).all()
+        assert np.isnan([e.value for e in acc.Scalars("train/pg_loss")]).all()
 
 
 def test_a_missing_log_extra_is_a_clear_error(monkeypatch, capsys, tmp_path):
@@ -131,34 +132,62 @@ def test_a_missing_log_extra_is_a_clear_error(monkeypatch, capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_wandb_backend_logs_each_chunk(monkeypatch, tmp_path):
-    """The W&B calls, against a stand-in module (the real one needs an account or offline mode)."""
-    calls = {"init": [], "log": [], "finish": 0}
+def test_wandb_backend_logs_a_run_per_seed(monkeypatch, tmp_path):
+    """The W&B calls, against a stand-in module (the real one needs an account
+    or offline mode): one run per seed, grouped by sweep folder and group."""
+    calls = {"init": [], "log": {}, "finish": []}
 
     class Run:
+        def __init__(self, name):
+            self.name = name
+
         def log(self, data, step=None):
-            calls["log"].append((data, step))
+            calls["log"].setdefault(self.name, []).append((data, step))
 
         def finish(self):
-            calls["finish"] += 1
+            calls["finish"].append(self.name)
 
     fake = types.ModuleType("wandb")
-    fake.init = lambda **kw: calls["init"].append(kw) or Run()
+    fake.init = lambda **kw: calls["init"].append(kw) or Run(kw["name"])
     monkeypatch.setitem(sys.modules, "wandb", fake)
     gdir = tmp_path / "out" / "groups" / "g"
     log = live_log.GroupLog(str(tmp_path / "out"), str(gdir), "g", [(0, 0.7, 0), (1, 0.7, 1)], ["csv", "wandb"],
                             config={"algo": "ppo"})
     for chunk in (1, 2):
-        log(chunk, {"env_steps": np.array([600 * chunk] * 2, np.int32), "x_T": np.array([0.1, 0.2], np.float32)},
+        log(chunk, {"env_steps": np.array([600 * chunk, 600 * chunk + 6], np.int32),
+                    "x_T": np.array([0.1, 0.2], np.float32), "pg_loss": np.array([1.0, 2.0], np.float32)},
             600 * chunk)
     log.close()
-    (init,) = calls["init"]
-    assert init["name"] == "g" and init["group"] == "out" and init["config"] == {"algo": "ppo"}
-    assert [step for _, step in calls["log"]] == [600, 1200]
-    assert calls["log"][0][0] == {"gamma0.7_seed0/x_T": pytest.approx(0.1), "gamma0.7_seed1/x_T": pytest.approx(0.2),
-                                  "chunk": 1}
-    assert calls["finish"] == 1
+    assert [(i["group"], i["name"]) for i in calls["init"]] == [("out/g", "g/gamma0.7_seed0"),
+                                                                 ("out/g", "g/gamma0.7_seed1")]
+    assert [i["config"] for i in calls["init"]] == [{"algo": "ppo", "gamma": 0.7, "seed": 0},
+                                                    {"algo": "ppo", "gamma": 0.7, "seed": 1}]
+    assert all(i["reinit"] == "create_new" for i in calls["init"])  # both open at once
+    seed1 = calls["log"]["g/gamma0.7_seed1"]
+    assert [step for _, step in seed1] == [606, 1206]  # each run against its own env steps
+    assert seed1[0][0] == {"eval/x_T": pytest.approx(0.2), "train/pg_loss": 2.0, "chunk": 1}
+    assert sorted(calls["finish"]) == ["g/gamma0.7_seed0", "g/gamma0.7_seed1"]
     assert len(read_csv(str(gdir / "runs" / "gamma0.7_seed1.csv"))["chunk"]) == 2
+
+
+def test_metric_tags_split_evaluation_from_training():
+    tag = live_log.metric_tag
+    assert [tag(k) for k in ("x_T", "return", "length", "l1_T", "fwhm_T", "terminated", "truncated")] == \
+        ["eval/x_T", "eval/return", "eval/length", "eval/l1_T", "eval/fwhm_T", "eval/terminated", "eval/truncated"]
+    assert tag("ood_x_T") == "eval/ood_x_T"
+    assert [tag(k) for k in ("pg_loss", "train_reward", "alpha", "ood_pg_loss")] == \
+        ["train/pg_loss", "train/train_reward", "train/alpha", "train/ood_pg_loss"]
+
+
+def test_an_old_wandb_is_refused_by_name(monkeypatch):
+    import importlib.metadata
+
+    monkeypatch.setitem(sys.modules, "wandb", types.ModuleType("wandb"))
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.17.5" if name == "wandb" else "1")
+    with pytest.raises(ValueError, match=r"--log wandb needs wandb >= 0\.19\.10 .* found 0\.17\.5"):
+        live_log.check_backends(["wandb"])
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.21.0")
+    live_log.check_backends(["wandb"])
 
 
 def test_partly_diverged_group_medians_over_the_finite_seeds(tmp_path):

@@ -87,6 +87,16 @@ def _block_groups(spec: Spec) -> list[Group]:
     return groups
 
 
+def _budget_note(cfg) -> str:
+    """Where the steps trained differ from those asked, how: training runs
+    whole chunks (the fewest whole iterations covering eval_every), the
+    fewest covering total_timesteps."""
+    trained = cfg.steps_per_chunk * cfg.num_chunks
+    if trained == cfg.total_timesteps:
+        return ""
+    return f"; {cfg.total_timesteps:,} steps asked, {trained:,} trained (whole chunks of {cfg.steps_per_chunk:,})"
+
+
 def describe(spec: Spec) -> str:
     groups = make_groups(spec)
     runs = sum(len(g.rows) for g in groups)
@@ -105,5 +115,6 @@ def describe(spec: Spec) -> str:
             f"{g.config.eval_episodes} episodes)"
             + ("" if set(own) <= set(spec.gammas) else f"; gammas {own}")
             + "".join(f"; {n}" for n in g.notes)
+            + _budget_note(g.config)
         )
     return "\n".join(lines)

@@ -9,13 +9,20 @@ backends:
 
 - ``tensorboard``: one event-file folder per run,
   ``<out>/tensorboard/<group>/gamma<g>_seed<s>``, a scalar per metric against
-  the run's env steps (``tensorboard --logdir <out>/tensorboard``). Written
+  the run's env steps (``tensorboard --logdir <out>/tensorboard``), tagged
+  ``eval/<metric>`` for what the chunk's evaluation measured (``eval/x_T``,
+  ``eval/return``, ``eval/ood_x_T``, ...) and ``train/<metric>`` for the
+  training diagnostics (``train/pg_loss``, ...): ``metric_tag``. Written
   with tensorboardX, the lightest maintained writer (numpy + protobuf; no
   torch, no TensorFlow): ``pip install 'temporl-jax[tensorboard]'``.
-- ``wandb``: one Weights & Biases run per group (project ``$WANDB_PROJECT``,
-  default ``temporl-jax``; W&B group: the sweep folder's name), metrics as
-  ``gamma<g>_seed<s>/<metric>`` against env steps; ``WANDB_MODE=offline``
-  works without an account: ``pip install 'temporl-jax[wandb]'``.
+- ``wandb``: one Weights & Biases run per seed, as W&B's convention has it
+  (project ``$WANDB_PROJECT``, default ``temporl-jax``; W&B group
+  ``<sweep folder name>/<group>``, run name ``<group>/gamma<g>_seed<s>``,
+  its config the group's plus ``gamma`` and ``seed``: ``wandb_run_names``),
+  the same ``eval/`` and ``train/`` keys against the run's env steps. The
+  runs of a group are open at once (``reinit="create_new"``, W&B >= 0.19.10);
+  ``WANDB_MODE=offline`` works without an account:
+  ``pip install 'temporl-jax[wandb]'``.
 
 Both are imported only when asked for. With several processes each process
 logs its own runs. On a resume the runner reports the restored chunks
@@ -34,6 +41,8 @@ from experiments.engine.folder import metrics_csv, run_csv_name
 
 BACKENDS = ("csv", "tensorboard", "wandb")
 _MODULES = {"tensorboard": "tensorboardX", "wandb": "wandb"}
+# several runs open in one process (wandb.init(reinit="create_new")) came with 0.19.10
+WANDB_MIN_VERSION = (0, 19, 10)
 
 
 def check_backends(names) -> None:
@@ -50,10 +59,45 @@ def check_backends(names) -> None:
         except ImportError as e:
             raise ValueError(f"--log {name} needs the {module} package ({e}); install it with "
                              f"pip install 'temporl-jax[{name}]' (or pip install {module})") from None
+        if name == "wandb":
+            _check_wandb_version()
+
+
+def _check_wandb_version():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        found = version("wandb")
+    except PackageNotFoundError:  # a wandb module without its distribution's metadata (a stand-in)
+        return
+    parts = tuple(int(p) for p in found.split(".")[:3] if p.isdigit())
+    if parts < WANDB_MIN_VERSION:
+        raise ValueError(f"--log wandb needs wandb >= {'.'.join(map(str, WANDB_MIN_VERSION))} (a W&B run per seed, "
+                         f"open at once), found {found}: pip install -U 'temporl-jax[wandb]'")
 
 
 def run_name(gamma: float, seed: int) -> str:
     return run_csv_name(gamma, seed)[: -len(".csv")]
+
+
+# What the chunk's evaluation (agents.evaluate) reports: its base keys and the
+# laser's info metrics; "ood_"-prefixed twins are the same on Sigma_test.
+def _eval_names() -> frozenset:
+    from temporl_jax.agents.evaluate import BASE_EVAL_KEYS, LASER_INFO_METRICS
+
+    return frozenset(BASE_EVAL_KEYS) | frozenset(LASER_INFO_METRICS.values())
+
+
+def metric_tag(name: str) -> str:
+    """``eval/<name>`` for an evaluation metric, ``train/<name>`` for a training diagnostic."""
+    base = name[len("ood_"):] if name.startswith("ood_") else name
+    return ("eval/" if base in _eval_names() else "train/") + name
+
+
+def wandb_run_names(out: str, group: str, gamma: float, seed: int) -> dict:
+    """W&B's ``group`` and ``name`` of one run: the sweep folder's name and
+    the group (so that two sweeps' groups of one name stay apart), then the run."""
+    return {"group": f"{os.path.basename(os.path.abspath(out))}/{group}", "name": f"{group}/{run_name(gamma, seed)}"}
 
 
 class _TensorBoard:
@@ -68,7 +112,7 @@ class _TensorBoard:
             step = int(metrics["env_steps"][row])
             for k in sorted(metrics):
                 if k != "env_steps":
-                    w.add_scalar(k, float(metrics[k][row]), global_step=step)
+                    w.add_scalar(metric_tag(k), float(metrics[k][row]), global_step=step)
             w.flush()
 
     def close(self):
@@ -80,17 +124,19 @@ class _Wandb:
     def __init__(self, out: str, group: str, runs: list, config: dict):
         import wandb
 
-        self.names = {row: run_name(g, s) for row, g, s in runs}
-        self.run = wandb.init(project=os.environ.get("WANDB_PROJECT", "temporl-jax"),
-                              group=os.path.basename(os.path.abspath(out)), name=group, dir=out, config=config)
+        project = os.environ.get("WANDB_PROJECT", "temporl-jax")
+        self.runs = {row: wandb.init(project=project, dir=out, config=dict(config, gamma=g, seed=s),
+                                     reinit="create_new", **wandb_run_names(out, group, g, s))
+                     for row, g, s in runs}
 
     def log(self, chunk: int, metrics: dict):
-        data = {f"{name}/{k}": float(metrics[k][row]) for row, name in self.names.items()
-                for k in sorted(metrics) if k != "env_steps"}
-        self.run.log(dict(data, chunk=chunk), step=int(np.max(metrics["env_steps"])))
+        for row, run in self.runs.items():
+            data = {metric_tag(k): float(metrics[k][row]) for k in sorted(metrics) if k != "env_steps"}
+            run.log(dict(data, chunk=chunk), step=int(metrics["env_steps"][row]))
 
     def close(self):
-        self.run.finish()
+        for run in self.runs.values():
+            run.finish()
 
 
 class GroupLog:

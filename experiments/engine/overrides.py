@@ -97,14 +97,22 @@ def parse_pair(text: str) -> tuple:
 
 
 def parse_seeds(text: str):
-    """--seeds: a count "5" (seeds 0..4) or a list "0,3,7"."""
+    """--seeds: a count "5" (seeds 0..4, so at least 1) or a comma list "0,3,7"
+    (one seed alone: "5," is seed 5). "0" is refused with the spelling of
+    seed 0 alone, the one case where a count and a seed read alike."""
+    t = text.strip()
     try:
-        seeds = int(text) if "," not in text else tuple(int(x) for x in text.split(",") if x.strip())
+        seeds = int(t) if "," not in t else tuple(int(x) for x in t.split(",") if x.strip())
     except ValueError:
         seeds = None
-    if seeds is None or (isinstance(seeds, tuple) and min(seeds, default=0) < 0):
-        raise ValueError(f"expected a count (e.g. 5) or a comma list of non-negative seeds (e.g. 0,3,7); "
-                         f"got {text!r}")
+    if seeds is None or (isinstance(seeds, tuple) and (not seeds or min(seeds) < 0)):
+        raise ValueError(f"expected a count (e.g. 5) or a comma list of non-negative seeds (e.g. 0,3,7; one seed "
+                         f"alone: 5,); got {text!r}")
+    if seeds == 0:
+        raise ValueError("'0' is a count of seeds, and a count must be >= 1; for seed 0 alone write --seeds 0, "
+                         "(a comma makes a list)")
+    if isinstance(seeds, int) and seeds < 0:
+        raise ValueError(f"a count of seeds must be >= 1, got {text!r}")
     return seeds
 
 

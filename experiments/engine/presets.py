@@ -429,12 +429,33 @@ def _count(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool) and x > 0
 
 
+def _fit_eval_every(total: int, per_iteration: int) -> int:
+    """The evaluation interval for a run of ``total`` steps below its
+    interval: whole iterations (SAC's Config requires that), at most
+    ``total`` (every Config requires that): the whole iterations covering
+    ``total`` split into the fewest equal chunks that fit, since each chunk
+    ends in an evaluation (2000 steps of 6: 2 x 1002 = 2004 trained, one
+    chunk of 2004 would exceed the 2000; 1000 steps: 2 x 504 = 1008, where
+    167 chunks of 6 would train 1002). ``total`` itself where no whole
+    iteration fits."""
+    if not _count(per_iteration):
+        return total
+    iterations = -(-total // per_iteration)
+    for chunks in range(1, iterations + 1):
+        size = -(-iterations // chunks) * per_iteration
+        if size <= total:
+            return size
+    return total
+
+
 def agent_config(spec: Spec, algo: str, variant: dict | None = None):
     """(Config, notes) of ``algo`` in ``spec``: the Config defaults, the
     spec's budget fields, then the per-algorithm overrides (and those of
     ``variant``, one of ``spec.variants``, with its budget); validated.
     SAC's chunk is a whole number of vector steps (num_envs * train_freq):
-    an eval_every from the spec that is not is rounded down, with a note."""
+    an eval_every from the spec that is not is rounded down, with a note; an
+    eval_every above the run's total_timesteps is lowered to fit it
+    (``_fit_eval_every``), with a note."""
     from temporl_jax.agents import get_algorithm
 
     own = dict(spec.agent.get(algo, {}), **((variant or {}).get("agent") or {}).get(algo, {}))
@@ -449,9 +470,20 @@ def agent_config(spec: Spec, algo: str, variant: dict | None = None):
             rounded = max(vec, cfg.eval_every // vec * vec)
             notes.append(f"eval_every {cfg.eval_every} -> {rounded} (a multiple of num_envs * train_freq = {vec})")
             cfg = cfg.replace(eval_every=rounded)
+    fitted = None
+    if _count(cfg.total_timesteps) and _count(cfg.eval_every) and cfg.total_timesteps < cfg.eval_every:
+        # A budget below the evaluation interval (--steps 2000 under quick's
+        # 3000) was refused; now the interval is lowered to fit the run.
+        fitted = _fit_eval_every(cfg.total_timesteps, cfg.steps_per_iteration)
+        notes.append(f"eval_every {cfg.eval_every:,} -> {fitted:,} (to fit the run's {cfg.total_timesteps:,} steps)")
+        cfg = cfg.replace(eval_every=fitted)
     try:
         cfg.validate()
     except (TypeError, ValueError) as e:
+        if fitted is not None and cfg.total_timesteps < cfg.steps_per_iteration:
+            # what the fitted interval's error would hide: no whole iteration fits the budget
+            raise ValueError(f"{algo}: {cfg.total_timesteps:,} steps are fewer than one training iteration of "
+                             f"{cfg.steps_per_iteration:,} env steps; ask for at least that many (--steps)") from None
         flags = [flag for key, (name, flag) in CONFIG_FIELDS.items()
                  if str(e).startswith(name) and name not in own and getattr(spec, key) is not None]
         raise ValueError(f"{algo}: {e}" + (f" ({flags[0]})" if flags else "")) from None

@@ -457,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--coefs", nargs="+", metavar="C1,C2", type=_arg(parse_pair),
                    help="reward coefficient pairs, e.g. 1,1 0,1")
     g.add_argument("--seeds", metavar="N|S,S,..", type=_arg(_seeds),
-                   help="a count (seeds 0..N-1) or a comma list of seeds")
+                   help="a count N >= 1 (seeds 0..N-1) or a comma list of seeds (0,3,7; one seed alone: 5,)")
     g.add_argument("--steps", metavar="N", type=_int32, help="environment steps per run (per seed)")
     g.add_argument("--eval-every", metavar="N", type=_int32,
                    help="environment steps between evaluations (SAC: rounded down to its vector step)")
