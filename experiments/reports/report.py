@@ -527,9 +527,13 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
         "Each cell: median (IQR) over seeds of the final evaluation's means over "
         f"{cfg['groups'][0]['config'].get('eval_episodes', '?')} deterministic episodes (terminal-state metrics); "
         "best of each column in **bold**. Paper: Capuano et al. 2023 (25 episodes, 5 seeds, 700k steps); "
-        "its MDP-1 runs used c = (1, 1) whatever its tables say (PHYSICS.md §10), so they stand beside our "
+        # The two facts are stated, not cited: their source (the shared spec's
+        # PHYSICS.md sections 10 and 12) is not part of this repository.
+        "its MDP-1 runs used c = (1, 1) whatever its tables say (the reference training script passed the "
+        "coefficients under a key its environment never read), so they stand beside our "
         f"c = (1, 1) rows. Model optimum on MDP-2: x* = {paper.X_STAR} (FWHM {paper.X_STAR_FWHM_PS} ps, "
-        f"L1 {paper.X_STAR_L1}; the measured spectrum at B = 2, PHYSICS.md §12)." + _x_star_sentence(rows),
+        f"L1 {paper.X_STAR_L1}; the measured spectrum, which does not ship, at B = 2, as `python -m temporl_jax "
+        "optimum --spectrum FILE --gain FILE` finds it)." + _x_star_sentence(rows),
         "",
         tables_markdown(rows) if rows else "_no finished groups yet_",
         "",
