@@ -33,13 +33,13 @@ install: $(STAMP)
 # tests marked slow: each notebook executed in small mode, two-process sweeps
 # killed and resumed, PPO and SAC on gymnax's Pendulum-v1 (about 10 more minutes).
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -m "not slow" tests
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not slow" tests
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -m slow tests
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m slow tests
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -n 2 tests
+	$(BIN)/python -m pytest -n 2 --dist loadfile tests
 
 bench: $(STAMP)
 	$(BIN)/python -m experiments.bench --json results/bench.json

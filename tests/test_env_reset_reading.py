@@ -119,6 +119,7 @@ def test_step_readings_equal_fresh_resets_for_every_count(obs, atol):
         np.testing.assert_allclose(np.asarray(s_next.state)[done], np.asarray(fresh.state)[done], rtol=0, atol=6e-8)
 
 
+@pytest.mark.slow  # an eager pulse step, ~1-2 min; every reset count is checked in the fast tier above
 def test_scanned_episodes_reset_to_their_fresh_reading_jit_equals_eager():
     env, p = temporl_jax.make("TempoRL-MDP2-Measured", measure_at_reset=True, full_info=False,
                               b_integral_range=(1.0, 3.5))

@@ -45,23 +45,29 @@ CFG = sac.Config(
 
 
 @pytest.fixture(scope="module")
-def image_run():
+def first_chunk():
+    """Two seeds' first chunk, vmapped and one seed at a time (the fast tier's tests)."""
     env = XiProbe(image=IMAGE)
     trainer = sac.make_train(CFG, env, env.default_params)
     keys = jax.random.split(jax.random.key(0), 2)
     init_v = compiled(jax.vmap(trainer.init), keys)
-    state = init_v(keys)
-    chunk_v = compiled(jax.vmap(trainer.train_chunk), state)
+    chunk_v = compiled(jax.vmap(trainer.train_chunk), init_v(keys))
     init_1 = compiled(trainer.init, keys[0])
     chunk_1 = compiled(trainer.train_chunk, init_1(keys[0]))
-    first_v = chunk_v(state)
+    first_v = chunk_v(init_v(keys))
     first_1 = [chunk_1(init_1(k)) for k in keys]
-    state, history = first_v[0], [first_v[1]]
-    for _ in range(trainer.num_chunks - 1):
-        state, m = chunk_v(state)
+    return dict(env=env, trainer=trainer, chunk_v=chunk_v, first_v=first_v, first_1=first_1, state=first_v[0])
+
+
+@pytest.fixture(scope="module")
+def image_run(first_chunk):
+    """The same two seeds trained on to 4,080 steps (slow tier: ~16 more chunks)."""
+    state, history = first_chunk["first_v"][0], [first_chunk["first_v"][1]]
+    for _ in range(first_chunk["trainer"].num_chunks - 1):
+        state, m = first_chunk["chunk_v"](state)
         history.append(m)
     metrics = {k: np.stack([np.asarray(h[k]) for h in history], axis=1) for k in history[0]}
-    return dict(env=env, first_v=first_v, first_1=first_1, state=state, metrics=metrics)
+    return dict(first_chunk, state=state, metrics=metrics)
 
 
 def _random_policy(env, params, key, episodes=64):
@@ -84,6 +90,7 @@ def _random_policy(env, params, key, episodes=64):
     return float(jnp.mean(ret)), float(jnp.mean(x_T))
 
 
+@pytest.mark.slow  # ~5 min of the fast tier's 10 on 2 cores; the pieces below run there
 def test_shared_encoder_sac_learns_the_image_probe(image_run):
     m, env = image_run["metrics"], image_run["env"]
     np.testing.assert_array_equal(m["env_steps"][:, -1], [4_080, 4_080])
@@ -96,21 +103,21 @@ def test_shared_encoder_sac_learns_the_image_probe(image_run):
     assert np.all(m["return"][:, 0] < rand + 1.0)  # the first chunk: not yet
 
 
-def test_conv_sac_vmap_over_seeds_equals_a_loop(image_run):
-    state_v, metrics_v = image_run["first_v"]
+def test_conv_sac_vmap_over_seeds_equals_a_loop(first_chunk):
+    state_v, metrics_v = first_chunk["first_v"]
     assert int(state_v.learner.critic_opt[0].count[0]) == 10  # gradient steps taken
-    for i, (state_1, metrics_1) in enumerate(image_run["first_1"]):
+    for i, (state_1, metrics_1) in enumerate(first_chunk["first_1"]):
         _close({k: v[i] for k, v in metrics_v.items()}, metrics_1, rtol=1e-5, atol=1e-5)
         _close(jax.tree.map(lambda x: x[i], state_v.learner), state_1.learner, rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(state_v.buffer.data.obs[i], state_1.buffer.data.obs)
 
 
-def test_conv_critic_path_jit_equals_eager(image_run):
+def test_conv_critic_path_jit_equals_eager(first_chunk):
     """The image path of training, jitted and run op by op: pooling, the shared
     encoder, the twin heads and the critic loss's gradient through the
     encoder (what each gradient step differentiates), the actor on the
-    features, from a trained state's params and stored observations."""
-    state_v = image_run["state"]
+    features, from a (briefly) trained state's params and stored observations."""
+    state_v = first_chunk["state"]
     learner = jax.tree.map(lambda x: x[0], state_v.learner)
     nets = sac.make_networks(CFG, IMAGE, 3)
     obs = nets.from_buffer(state_v.buffer.data.obs[0, :8])
@@ -150,8 +157,8 @@ def test_pool_image_is_the_block_mean():
     assert networks.pool_image(x, 1, 2) is x
 
 
-def test_encoder_projection_and_the_stored_layout(image_run):
-    state = image_run["state"]
+def test_encoder_projection_and_the_stored_layout(first_chunk):
+    state = first_chunk["state"]
     critic = jax.tree.map(lambda x: x[0], state.learner.critic_params)
     enc = critic["encoder"]["params"]
     # 8 x 8 (pooled) -> 2 x 2 x 8 (kernel 4) -> 1 x 1 x 16 (kernel 2) -> Dense(50), LayerNorm, tanh

@@ -94,8 +94,9 @@ def work(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def reference(work):
-    out = work["base"] / "main"
+def reference(tmp_path_factory):
+    # no longer after ``work``'s subprocesses: those run in the slow tier only
+    out = tmp_path_factory.mktemp("sweep-main") / "main"
     log = []
     sweep.run_sweep(_tiny_spec(), str(out), progress=False, report_episodes=8, log=log.append)
     return out, "\n".join(log)
@@ -115,6 +116,7 @@ def resumed(killed, reference):
     return killed, "\n".join(log)
 
 
+@pytest.mark.slow  # three sweep subprocesses beside the in-process one (~4-8 min of the fast tier); in process: the Ctrl-C, full-disk and fallback-resume tests below
 def test_a_killed_sweep_leaves_a_consistent_folder(killed):
     assert (killed / "config.json").exists()
     assert not (killed / "groups" / GROUPS[0] / "done.json").exists()
@@ -130,6 +132,7 @@ def test_a_killed_sweep_leaves_a_consistent_folder(killed):
             assert read_csv(str(p))["chunk"].size >= 1
 
 
+@pytest.mark.slow  # three sweep subprocesses beside the in-process one (~4-8 min of the fast tier); in process: the Ctrl-C, full-disk and fallback-resume tests below
 def test_resume_after_a_kill_equals_an_uninterrupted_sweep(resumed, reference):
     out, log = resumed
     ref, _ = reference
@@ -154,6 +157,7 @@ def terminated(work, reference):
     return work["base"] / "terminated", work["terminated"].returncode, work["term"]["log"]
 
 
+@pytest.mark.slow  # three sweep subprocesses beside the in-process one (~4-8 min of the fast tier); in process: the Ctrl-C, full-disk and fallback-resume tests below
 def test_sigterm_stops_the_sweep_cleanly_after_the_chunk_and_its_checkpoint(terminated):
     """#28.11: SIGTERM had no handler (exit 143 from the signal, nothing saved); Ctrl-C at this point aborted in
     orbax's threads ("terminate called without an active exception", exit 134)."""
@@ -377,6 +381,7 @@ def test_only_leaves_the_other_groups_and_merge_joins_folders(reference, tmp_pat
         merge.main([str(tmp_path / "nowhere"), "--into", str(fresh)])
 
 
+@pytest.mark.slow  # three sweep subprocesses beside the in-process one (~4-8 min of the fast tier); in process: the Ctrl-C, full-disk and fallback-resume tests below
 def test_sharded_over_two_devices_equals_one_device(work, reference):
     """Same sweep on two forced CPU devices: the same numbers as the
     single-device run. Not bit for bit: XLA compiles a per-device batch of 1

@@ -62,6 +62,7 @@ def test_extra_blocks_are_checked(monkeypatch):
         presets.resolve("bad-extra")
 
 
+@pytest.mark.slow  # two tiny sweeps, ~1.5-3 min; the layout's names and refusals are tested above
 def test_a_folder_split_by_gamma_holds_the_same_runs_as_one_that_is_not(tmp_path):
     """Cutting a group by gamma changes which runs share a jitted batch, not
     what a run computes: its CSV agrees to float32 rounding (the batch size is
