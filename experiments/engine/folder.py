@@ -39,6 +39,8 @@ FORMAT_VERSION = 2  # 1: before the version was read; 2: the compatibility branc
 
 CONFIG, SUMMARY, REPORT, LOCK, X_STAR = "config.json", "summary.json", "report.md", "sweep.lock", "x_star.json"
 GROUPS, LAYOUT, RUNS, CKPT, DONE, FIGURES = "groups", "group.json", "runs", "ckpt", "done.json", "figures"
+# a finished group's policy export (temporl_jax.agents.export: kilobytes, committed where ckpt/ is not)
+POLICY = "policy"
 
 
 class FormatError(ValueError):

@@ -483,14 +483,31 @@ def load_policy(path: str, seed_index: int = 0, *, step: int | None = None) -> C
     """Deterministic policy ``obs -> action`` (jitted ``trainer.act``) of one
     seed of a checkpointed run. ``obs`` may carry leading batch axes. The
     returned function has ``.state`` (that seed's TrainState), ``.meta``,
-    ``.trainer``, ``.env`` and ``.env_params`` (the evaluation env)."""
-    loaded = load_run(path, step=step)
-    n = loaded.meta["num_seeds"]
-    if not isinstance(seed_index, (int, np.integer)) or not -n <= seed_index < n:
-        raise IndexError(f"seed_index must be an integer in [0, {n}), got {seed_index!r}")
-    state = jax.tree.map(lambda x: x[seed_index], loaded.states)
-    obs_ndim = len(loaded.env.observation_space(loaded.env_params).shape)
-    act = loaded.trainer.act
+    ``.trainer``, ``.env`` and ``.env_params`` (the evaluation env).
+
+    ``path`` may also be a policy export (``agents.export``: a folder with
+    ``policy.json``, kilobytes, no replay buffer); its policy acts as the
+    checkpoint's did, ``.state`` holding only the leaves the policy reads
+    (by index) and ``.meta`` the export's ``policy.json``."""
+    from . import export
+
+    if os.path.isdir(path) and export.is_export(path):
+        state_of, state, meta, trainer, env, env_params = export.export_policy_fn(path, seed_index)
+        if step is not None and step != meta["step"]:
+            raise FileNotFoundError(f"{path!r} is a policy export of step {meta['step']}, not {step}")
+    else:
+        loaded = load_run(path, step=step)
+        n = loaded.meta["num_seeds"]
+        if not isinstance(seed_index, (int, np.integer)) or not -n <= seed_index < n:
+            raise IndexError(f"seed_index must be an integer in [0, {n}), got {seed_index!r}")
+        state = jax.tree.map(lambda x: x[seed_index], loaded.states)
+        meta, trainer, env, env_params = loaded.meta, loaded.trainer, loaded.env, loaded.env_params
+        state_of = lambda s: s  # noqa: E731
+    obs_ndim = len(env.observation_space(env_params).shape)
+    trainer_act = trainer.act
+
+    def act(saved, obs):
+        return trainer_act(state_of(saved), obs)
 
     @jax.jit
     def policy_fn(state, obs):
@@ -503,6 +520,5 @@ def load_policy(path: str, seed_index: int = 0, *, step: int | None = None) -> C
         return actions.reshape(batch + actions.shape[1:])
 
     policy = functools.partial(policy_fn, state)
-    policy.__dict__.update(state=state, meta=loaded.meta, trainer=loaded.trainer, env=loaded.env,
-                           env_params=loaded.env_params)
+    policy.__dict__.update(state=state, meta=meta, trainer=trainer, env=env, env_params=env_params)
     return policy

@@ -1,0 +1,155 @@
+"""Policy exports (issue 29, item 1): a checkpointed run's policy in kilobytes,
+which load_policy reads as it reads the checkpoint, and which names nothing
+outside its folder (files, algorithms) whatever its policy.json says."""
+
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+import _toy_algo as toy
+from temporl_jax.agents import UnknownAlgorithmError, export, ppo, runner, sac
+
+SEEDS = [0, 1]
+OBS = np.random.default_rng(0).uniform(size=(5, 3)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def toy_run(tmp_path_factory):
+    d = str(tmp_path_factory.mktemp("toy") / "ckpt")
+    runner.run(toy, toy.Config(), "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
+    out = export.export_policy(d, str(tmp_path_factory.mktemp("toy_export") / "policy"))
+    return d, out
+
+
+def _same_actions(ckpt, out, n_seeds):
+    for i in range(n_seeds):
+        from_ckpt, from_export = runner.load_policy(ckpt, seed_index=i), runner.load_policy(out, seed_index=i)
+        np.testing.assert_array_equal(np.asarray(from_export(OBS)), np.asarray(from_ckpt(OBS)))
+        np.testing.assert_array_equal(np.asarray(from_export(OBS[0])), np.asarray(from_ckpt(OBS[0])))
+    return from_export
+
+
+def test_round_trip_acts_as_the_checkpoint(toy_run):
+    ckpt, out = toy_run
+    policy = _same_actions(ckpt, out, len(SEEDS))
+    assert policy.meta["format"] == export.FORMAT and policy.meta["step"] == 4
+    assert policy.meta["env_id"] == "PointProbe" and policy.meta["seeds"] == SEEDS
+    # only what act reads: the toy's buffer, optimiser state and key stay out
+    paths = [leaf["path"] for leaf in policy.meta["leaves"]]
+    assert paths and not any(p.startswith(("buffer", "opt_state", "key")) for p in paths), paths
+    assert len(paths) < policy.meta["num_leaves"]
+    with pytest.raises(IndexError, match="seed_index"):
+        runner.load_policy(out, seed_index=2)
+    with pytest.raises(FileNotFoundError, match="export of step 4, not 3"):
+        runner.load_policy(out, step=3)
+
+
+def _tampered(toy_run, tmp_path, edit=None, arrays=None):
+    out = str(tmp_path / "policy")
+    shutil.copytree(toy_run[1], out)
+    if edit is not None:
+        path = os.path.join(out, export.POLICY_JSON)
+        doc = json.load(open(path))
+        edit(doc)
+        json.dump(doc, open(path, "w"))
+    if arrays is not None:
+        arrays(os.path.join(out, export.ARRAYS))
+    return out
+
+
+def test_a_changed_array_file_is_named(toy_run, tmp_path):
+    def flip(path):
+        data = bytearray(open(path, "rb").read())
+        data[-40] ^= 1
+        open(path, "wb").write(bytes(data))
+
+    with pytest.raises(export.ExportError, match="arrays.npz does not match its checksum"):
+        runner.load_policy(_tampered(toy_run, tmp_path, arrays=flip))
+
+
+@pytest.mark.parametrize("edit, error, words", [
+    (lambda d: d.update(algo_module="os"), UnknownAlgorithmError, "never imported"),
+    (lambda d: d["files"].update({"../outside.txt": "0" * 64}), ValueError, "not a plain name"),
+    (lambda d: d.update(env_kwargs={"spectrum_path": "/etc/passwd"}), export.ExportError, "is not one of its files"),
+    (lambda d: d.update(format_version=99), export.ExportError, "format_version 99"),
+    (lambda d: d["leaves"][0].update(shape=[7, 7]), export.ExportError, "does not fit this version's state"),
+    (lambda d: d.update(num_leaves=3), export.ExportError, "has 3 leaves"),
+    (lambda d: d.pop("env_id"), export.ExportError, "KeyError"),
+])
+def test_what_policy_json_says_is_checked(toy_run, tmp_path, edit, error, words):
+    out = _tampered(toy_run, tmp_path, edit=edit)
+    with pytest.raises(error, match=words):
+        runner.load_policy(out)
+
+
+def test_leaf_shapes_are_checked_against_the_arrays(toy_run, tmp_path):
+    def shrink(path):
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+        first = sorted(arrays)[0]
+        arrays[first] = arrays[first][:1]  # one seed fewer than num_seeds
+        np.savez(path, **arrays)
+
+    out = _tampered(toy_run, tmp_path, arrays=shrink)
+    doc_path = os.path.join(out, export.POLICY_JSON)
+    doc = json.load(open(doc_path))
+    doc["files"][export.ARRAYS] = export._sha256(os.path.join(out, export.ARRAYS))  # a consistent checksum
+    json.dump(doc, open(doc_path, "w"))
+    with pytest.raises(export.ExportError, match="does not fit this version's state"):
+        runner.load_policy(out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo, config", [
+    ("sac", sac.Config(total_timesteps=240, eval_every=240, eval_episodes=2, num_envs=2, hidden=(16, 16),
+                       batch_size=32, learning_starts=100)),
+    ("ppo", ppo.Config(total_timesteps=400, num_envs=4, n_steps=50, batch_size=50, n_epochs=2, eval_every=200,
+                       eval_episodes=1, hidden=(16, 16), normalize_obs=True)),
+])
+def test_real_agents_round_trip_in_kilobytes(algo, config, tmp_path):
+    ckpt = str(tmp_path / "ckpt")
+    runner.run(algo, config, "PointProbe", SEEDS, progress=False, checkpoint_dir=ckpt)
+    out = export.export_policy(ckpt, str(tmp_path / "policy"))
+    policy = _same_actions(ckpt, out, len(SEEDS))
+    size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))
+    assert size < 20_000, size  # SAC's buffer and critics, PPO's critic and optimiser stay out
+    paths = [leaf["path"] for leaf in policy.meta["leaves"]]
+    assert all("actor" in p or p.startswith(("obs_rms", "hparams")) for p in paths), paths
+    if algo == "ppo":  # the observation normaliser travels with the actor
+        assert {"obs_rms/mean", "obs_rms/var"} <= set(paths)
+
+
+@pytest.mark.slow
+def test_the_sweep_writes_each_groups_export(tmp_path):
+    from experiments.engine import sweep
+
+    out = tmp_path / "sweep"
+    argv = ["--preset", "quick", "--algos", "ppo", "--seeds", "2", "--steps", "600", "--eval-every", "600",
+            "--eval-episodes", "2", "--set", "all.hidden=16,16", "--set", "ppo.n_steps=50", "--set",
+            "ppo.batch_size=100", "--set", "ppo.n_epochs=2", "--no-progress", "--no-report", "--out", str(out)]
+    assert sweep.main(argv) == 0
+    gdir = out / "groups" / "ppo_mdp2_c1-1"
+    assert export.is_export(str(gdir / "policy"))
+    _same_actions(str(gdir / "ckpt"), str(gdir / "policy"), 2)
+    assert jax.tree.leaves(runner.load_policy(str(gdir / "policy")).state)
+
+
+@pytest.mark.slow
+def test_measured_spectrum_files_travel_with_the_export(measured_paths, tmp_path):
+    spectrum, gain = (str(p) for p in measured_paths)
+    ckpt = str(tmp_path / "ckpt")
+    env = ("TempoRL-MDP2", {"spectrum_path": spectrum, "gain_path": gain})
+    runner.run(toy, toy.Config(total_timesteps=64), env, SEEDS, progress=False, checkpoint_dir=ckpt)
+    out = export.export_policy(ckpt, str(tmp_path / "policy"))
+    doc = json.load(open(os.path.join(out, export.POLICY_JSON)))
+    assert doc["env_kwargs"] == {"spectrum_path": "spectrum.csv", "gain_path": "gain.txt"}  # no outside path
+    assert open(os.path.join(out, "spectrum.csv"), "rb").read() == open(spectrum, "rb").read()
+    moved = str(tmp_path / "elsewhere")
+    shutil.move(out, moved)  # the export stands alone: its own copies are read
+    policy = runner.load_policy(moved)
+    np.testing.assert_array_equal(np.asarray(policy(OBS)), np.asarray(runner.load_policy(ckpt)(OBS)))
+    assert policy.meta["env_kwargs"]["spectrum_path"] == os.path.join(moved, "spectrum.csv")
