@@ -3,6 +3,7 @@ classifiers, one version), the console scripts' --help / --version / usage lines
 and (slow tier) the wheel installed into a fresh venv and used from outside any checkout."""
 
 import email
+import json
 import os
 import subprocess
 import sys
@@ -10,6 +11,7 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import temporl_jax
@@ -97,7 +99,7 @@ print(temporl_jax.__file__)
 env = gym.make("TempoRL-MDP2-v0", render_mode="rgb_array")
 obs, _ = env.reset(seed=0)
 for _ in range(3):
-    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    obs, r, term, trunc, info = env.step(np.zeros(3, np.float32))  # knobs held: no early termination
 frame = env.render()
 assert frame.dtype == np.uint8 and frame.shape == (360, 640, 3), frame.shape
 assert "is_success" in info and env.unwrapped.x_star > 0.8
@@ -144,3 +146,40 @@ def test_the_wheel_installed_in_a_fresh_venv_works_outside_a_checkout(wheel, tmp
     out = run(py, "-c", ROLLOUT)
     assert out.splitlines()[0].startswith(site), out  # the wheel's package, not the checkout's
     assert "rollout ok" in out
+    # a policy export loads from the wheel alone, acting as it does here
+    policy_dir, expected = _a_policy_export(tmp_path / "policy")
+    loaded = run(py, "-c", LOAD_POLICY.format(path=str(policy_dir)))
+    np.testing.assert_array_equal(np.array(json.loads(loaded.splitlines()[-1])), expected)
+
+
+LOAD_POLICY = """
+import json, numpy as np
+from temporl_jax.agents import runner
+policy = runner.load_policy({path!r}, seed_index=1)
+obs = np.linspace(0, 1, 6, dtype=np.float32).reshape(2, 3)
+print(json.dumps(np.asarray(policy(obs)).tolist()))
+"""
+
+
+def _a_policy_export(out):
+    """An export of freshly initialised PPO states on PointProbe (what load_policy reads needs no
+    training), and the actions of its seed 1 on LOAD_POLICY's observations, loaded here."""
+    import jax
+
+    from temporl_jax.agents import export, ppo, runner
+
+    cfg = ppo.Config(total_timesteps=200, num_envs=2, n_steps=50, batch_size=50, eval_every=100, hidden=(8,),
+                     normalize_obs=True)
+    env, params = runner.make_env("PointProbe")
+    trainer = runner.build_trainer(ppo, cfg, env, params)
+    states = jax.vmap(trainer.init)(jax.random.split(jax.random.key(0), 2))
+    meta = {"algo": "ppo", "algo_module": ppo.__name__, "config": runner.config_to_dict(cfg), "env_id": "PointProbe",
+            "env_kwargs": {}, "seeds": [0, 1], "num_seeds": 2}
+    export.write_export(str(out), states=states, meta=meta, trainer=trainer, env=env, env_params=params, step=0)
+    obs = np.linspace(0, 1, 6, dtype=np.float32).reshape(2, 3)
+    state1 = jax.tree.map(lambda x: x[1], states)
+    here = np.asarray(runner.load_policy(str(out), seed_index=1)(obs))
+    # eager trainer.act against the jitted policy: XLA may round 1 ulp apart
+    np.testing.assert_allclose(here, np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(state1, obs)),
+                               rtol=0, atol=1e-6)
+    return out, here  # the same program in another process: the same bits
