@@ -32,6 +32,27 @@ pulse in every auto-reset as well), all interleaved in one run; it reports
 each one's steps/s and its cost relative to the nominal env (the
 randomised env's acceptance: <= 10 %).
 
+Issue 27 (experiments/tools/bench_agents.py and bench_physics.py, whose
+docstrings say exactly how each figure is measured):
+
+    python -m experiments.bench --no-env --agents --obs knobs measured frog --json results/bench.json
+    python -m experiments.bench --no-env --floor --reset --json results/bench.json
+
+``--agents --obs ...`` trains SAC and PPO (``--algos``) on those observations
+with the robust preset's agent settings (``--preset`` another) for 1 and 5
+seeds, with the knob MLP SAC always in the same run as the reference, and the
+conv design of issue 13 as the "before" of FROG SAC (``--no-legacy`` skips
+it): env steps/s (compile and the first chunk excluded; ``--agent-steps``
+env steps per seed per timed chunk, two timed chunks) and the time per env
+step split (in CPU time, which other processes move least, and in wall
+time) into the env alone (a scanned rollout of the same batch, random
+actions), the encoder (SAC's jitted gradient step on the trained replay buffer
+minus the same step on the encoder's feature vectors) and the rest of the
+update (total minus those two; PPO: env and the rest). ``--floor``: MDP-2 and
+MDP-1 float32 batch 64 against the FFT floor, default, lean and
+``fast_trig=True``, interleaved. ``--reset``: ``measure_at_reset`` per step
+against the same env without it (measured, FROG), a scanned run at batch 64.
+
 ``--json FILE`` merges into FILE when it exists: the entries measured in
 this run replace theirs, the others stay.
 """
@@ -444,6 +465,43 @@ def merge_json(path, results: dict) -> dict:
     return {**read_entries(path), **results}
 
 
+def add_issue27_options(ap):
+    """Issue 27's options: the image agents (--obs with --agents) and the env figures."""
+    ap.add_argument("--obs", nargs="+", choices=["knobs", "measured", "frog"], default=None,
+                    help="with --agents: issue 27's image-agent benchmark on these observations (robust preset "
+                    "unless --preset; the knob MLP SAC is always timed as the reference)")
+    ap.add_argument("--agent-steps", type=int, default=None, metavar="N",
+                    help="with --obs: env steps per seed per timed chunk (default SAC 1200, PPO 1536)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 5], metavar="N",
+                    help="with --obs: seed counts (default 1 5)")
+    ap.add_argument("--no-legacy", action="store_true",
+                    help="with --obs: skip the issue-13 conv design (the 'before' of FROG SAC)")
+    ap.add_argument("--floor", action="store_true",
+                    help="issue 27: MDP-2 / MDP-1 float32 batch 64 vs the FFT floor, default and fast_trig, one run")
+    ap.add_argument("--reset", action="store_true",
+                    help="issue 27: measure_at_reset's cost per step (measured, frog), a scanned run at batch 64")
+
+
+def run_issue27(args) -> dict:
+    """The figures of issue 27's options that ``args`` asks for."""
+    results = {}
+    if args.agents and args.obs:
+        from experiments.tools.bench_agents import bench_image_agents
+
+        algos = [a for a in args.algos if a in ("sac", "ppo")] or ["sac"]
+        steps = None if args.agent_steps is None else {a: args.agent_steps for a in algos + ["sac"]}
+        results.update(bench_image_agents(algos, args.obs, tuple(args.seeds), preset=args.preset or "robust",
+                                          steps=steps, legacy=not args.no_legacy))
+    if args.floor or args.reset:
+        from experiments.tools import bench_physics
+
+        if args.floor:
+            results.update(bench_physics.bench_floor(repeats=max(args.repeats, 21)))
+        if args.reset:
+            results.update(bench_physics.bench_reset())
+    return results
+
+
 def main(argv=None):
     temporl_jax.configure_cpu()  # before jax starts its backend (allocator tuning, XLA flags)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -466,6 +524,7 @@ def main(argv=None):
                     help="issue 13: randomised-laser env vs nominal at batch 64, and the measured / FROG observations")
     ap.add_argument("--robust-repeats", type=int, default=31, metavar="N",
                     help="with --robust: interleaved repeats (default 31; the cost is their median paired ratio)")
+    add_issue27_options(ap)
     ap.add_argument("--pendulum", action="store_true",
                     help="train our PPO and SAC on gymnax Pendulum-v1 (5 seeds), beside published returns")
     args = ap.parse_args(argv)
@@ -498,9 +557,10 @@ def main(argv=None):
                         f"{r['ratio_floor_over_env']:9.2f} {r['speedup_vs_reference']:7.0f}x",
                         flush=True,
                     )
-    if args.agents:
+    if args.agents and not args.obs:
         results.update(bench_agents(args.algos, preset=args.preset))
         results["agents_config"] = args.preset or "defaults (SB3)"
+    results.update(run_issue27(args))
     if args.sb3:
         results.update(bench_sb3([a for a in args.algos if a in ("sac", "ppo")], sac_steps=args.sb3_steps))
     if args.robust:
