@@ -77,7 +77,7 @@ def _fake_case(algo, cfg, env, params, n_seeds, **kw):
 def test_assembly_ratios_goals_and_json(monkeypatch):
     monkeypatch.setattr(bench_agents, "make_env", _probe)
     monkeypatch.setattr(bench_agents, "time_agent", _fake_case)
-    out = bench_agents.bench_image_agents(("ppo",), ("frog", "measured"), (1, 5), quiet=True)["image_agents"]
+    out = bench_agents.bench_image_agents(("ppo",), ("frog", "measured"), (1, 5), quiet=True)["image_agents_ppo_frog_measured"]
     cases = out["cases"]
     expect = {f"{a}_{o}_{n}" for a in ("sac", "ppo") for o in ("knobs", "frog", "measured") for n in ("1seed", "5seeds")}
     assert set(cases) == expect | {"sac_frog_legacy_conv_1seed", "sac_frog_legacy_conv_5seeds"}  # SAC and knobs added
@@ -144,7 +144,7 @@ def test_real_programs_on_the_image_probe(monkeypatch):
     short = bench_agents.env_only_ms
     monkeypatch.setattr(bench_agents, "env_only_ms", lambda env, p, ne, ns, n, repeats=5: short(env, p, ne, ns, 4, 2))
     out = bench_agents.bench_image_agents(("sac",), ("frog",), (2,), steps={"sac": 24}, timed_chunks=1,
-                                          overrides=TINY, quiet=True)["image_agents"]
+                                          overrides=TINY, quiet=True)["image_agents_sac_frog"]
     cases = out["cases"]
     assert set(cases) == {"sac_knobs_2seeds", "sac_frog_2seeds", "sac_frog_legacy_conv_2seeds"}
     for name, r in cases.items():

@@ -249,10 +249,12 @@ def _fields(cfg) -> dict:
 
 def bench_image_agents(algos=("sac", "ppo"), observations=AGENT_OBS, seeds_list=(1, 5), preset="robust",
                        steps=None, legacy=True, timed_chunks=2, split=True, quiet=False, overrides=None) -> dict:
-    """Issue 27's agent figures, all in one run: {"image_agents": {...}}.
+    """Issue 27's agent figures, all in one run: {"image_agents_<algos>_<observations>": {...}}.
     The knob MLP SAC is always timed (the reference of every ratio).
     ``steps``: {algo: env steps per seed per chunk}; ``overrides``: {algo:
     Config fields} over the preset's (tests shrink the agents with it)."""
+    # one entry per (algorithms, observations) asked for: runs of other sets merge beside it
+    entry = "image_agents_" + "_".join(dict.fromkeys(algos)) + "_" + "_".join(dict.fromkeys(observations))
     observations = tuple(dict.fromkeys(("knobs",) + tuple(observations)))  # the reference first
     algos = tuple(dict.fromkeys(("sac",) + tuple(algos)))
     load_before = os.getloadavg()
@@ -287,7 +289,7 @@ def bench_image_agents(algos=("sac", "ppo"), observations=AGENT_OBS, seeds_list=
     if not quiet:
         for k, v in out["goals"].items():
             print(f"goal {k}: {v}", flush=True)
-    return {"image_agents": out}
+    return {entry: out}
 
 
 def goals(cases: dict) -> dict:
