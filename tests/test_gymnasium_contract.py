@@ -42,8 +42,19 @@ def _check(gym_id, recwarn):
     assert len(said) == 1, said
 
 
-@pytest.mark.parametrize("gym_id", list(ge.ENV_IDS))  # FROG ones included: ~8 s each here
+# Both MDPs and a measured observation in the default tier; the other variants
+# (each ~10 s of compiling here) in the slow one.
+FAST_IDS = ["TempoRL-MDP2-v0", "TempoRL-MDP1-Measured-v0"]
+
+
+@pytest.mark.parametrize("gym_id", FAST_IDS)
 def test_check_env_with_render_mode(gym_id, recwarn):
+    _check(gym_id, recwarn)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gym_id", [i for i in ge.ENV_IDS if i not in FAST_IDS])
+def test_check_env_with_render_mode_other_variants(gym_id, recwarn):
     _check(gym_id, recwarn)
 
 
@@ -93,10 +104,11 @@ def test_observations_and_info_are_writable():
     obs += 1  # read-only views of jax arrays refused this
     obs, *_ = env.step(np.zeros(3, np.float32))
     assert obs.flags.writeable
-    envs = ge.TempoRLVectorEnv(2, "TempoRL-MDP2", max_steps_in_episode=1)
+    envs = ge.TempoRLVectorEnv(2, "TempoRL-MDP2", max_steps_in_episode=3)  # the programs of the NEXT_STEP test
     obs, _ = envs.reset(seed=0)
     obs[0] = 0
-    obs, reward, term, trunc, info = envs.step(np.zeros((2, 3), np.float32))
+    for _ in range(3):
+        obs, reward, term, trunc, info = envs.step(np.zeros((2, 3), np.float32))
     for a in (obs, reward, info["x"], info["final_obs"][0], info["final_info"]["fwhm_ps"]):
         assert a.flags.writeable
 
