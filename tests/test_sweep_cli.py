@@ -92,3 +92,30 @@ def test_committed_sweep_folders_would_resume(name):
     spec = presets.resolve(sp["preset"], coefs=tuple(tuple(c) for c in sp["coefs"]), agent=sp["agent"], env=sp["env"],
                            group_by_gamma=sp.get("group_by_gamma", False), **kw)
     assert folder.config_differences(old, sweep._resolved(spec, sweep.make_groups(spec))) == []
+
+
+def test_wandb_offline_writes_a_run_per_seed(tmp_path, monkeypatch):
+    """With the real W&B package (where installed), offline: one run per seed, grouped."""
+    pytest.importorskip("wandb")
+    import glob
+
+    import numpy as np
+
+    from experiments.engine import live_log
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    out = str(tmp_path / "sweepX")
+    live_log.check_backends(["wandb"])  # >= 0.19.10
+    log = live_log.GroupLog(out, out + "/groups/g", "g", [(0, 0.7, 0), (1, 0.7, 1)], ["csv", "wandb"],
+                            config={"algo": "ppo"})
+    for chunk in (1, 2):
+        log(chunk, {"env_steps": np.array([600 * chunk] * 2, np.int32), "x_T": np.array([0.1, 0.2], np.float32),
+                    "pg_loss": np.array([1.0, 2.0], np.float32)}, 600 * chunk)
+    log.close()
+    runs = sorted(glob.glob(out + "/wandb/offline-run-*/run-*.wandb"))
+    assert len(runs) == 2
+    records = [open(r, "rb").read() for r in runs]
+    for seed, data in zip((0, 1), sorted(records, key=lambda d: b"seed1" in d)):
+        assert b"sweepX/g" in data and f"g/gamma0.7_seed{seed}".encode() in data
+        assert b"eval/x_T" in data and b"train/pg_loss" in data
