@@ -62,6 +62,7 @@ its action and returns the new episode's first observation with reward 0,
 both flags False, and its info keys masked out. ``reset(seed=...)`` takes an
 int (one key split over the copies) or a list of ``num_envs`` ints or None
 (copy i then starts as ``TempoRLEnv.reset(seed=seeds[i])`` does).
+``render_mode="rgb_array"``: ``render()`` is a tuple of one frame per copy.
 
 Both run the JAX physics per call, so they are as fast as a host loop over
 JAX can be (a dispatch per step); the on-device agents in
@@ -462,7 +463,7 @@ class TempoRLVectorEnv(VectorEnv):
     ``max_episode_steps`` (what ``gym.make_vec`` passes from the spec) sets
     ``max_steps_in_episode`` where that is not given itself."""
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS, "autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs: int = 1, env_id: str = "TempoRL-MDP2", render_mode: str | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.SAME_STEP, x_star: float | None = None,
@@ -470,9 +471,8 @@ class TempoRLVectorEnv(VectorEnv):
         env_id = ENV_IDS.get(env_id, env_id)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if render_mode is not None:
-            raise TypeError(f"TempoRLVectorEnv has no render modes, got render_mode={render_mode!r} "
-                            "(TempoRLEnv renders one copy)")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array' (a frame per copy), got {render_mode!r}")
         if max_episode_steps is not None and "max_steps_in_episode" not in make_kwargs:
             make_kwargs["max_steps_in_episode"] = max_episode_steps
         self.metadata = {**type(self).metadata, "autoreset_mode": _autoreset_mode(autoreset_mode)}
@@ -485,7 +485,7 @@ class TempoRLVectorEnv(VectorEnv):
         self.single_action_space = _box(gymnax_env.action_space(params))
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self.render_mode = None
+        self.render_mode = render_mode
         self._key = None
         self._states = None
         self._obs = None
@@ -576,6 +576,23 @@ class TempoRLVectorEnv(VectorEnv):
                     infos["final_info"][f"_{k}"] = ended.copy()
                 infos["_final_info"] = ended.copy()
         return (_writable(obs), np.array(reward, np.float64), terminated, truncated, infos)
+
+
+    def render(self):
+        """One (H, W, 3) uint8 frame per copy (``render_mode="rgb_array"``; a
+        figure each, ~0.1-0.3 s: for looking, not for every step of 64
+        copies); None without a render mode."""
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render mode: make the vector env with render_mode='rgb_array'")
+            return None
+        if self._states is None:
+            raise ResetNeeded("call reset() before render()")
+        states = jax.device_get(self._states)
+        frames = []
+        for i in range(self.num_envs):
+            state = jax.tree.map(lambda x: x[i], states)
+            frames.append(self._programs.frame(state, f"{self.env_id} copy {i}, step {int(state.time)}"))
+        return tuple(frames)
 
 
 def register_envs() -> None:

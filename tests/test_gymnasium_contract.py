@@ -253,3 +253,19 @@ def test_normalize_observation_accepts_the_next_step_vector_env():
 def test_bad_autoreset_mode(bad):
     with pytest.raises(ValueError, match="autoreset_mode must be 'SameStep' or 'NextStep'"):
         ge.TempoRLVectorEnv(2, autoreset_mode=bad)
+
+
+def test_the_vector_env_renders_a_frame_per_copy():
+    envs = gym.make_vec("TempoRL-MDP2-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                        render_mode="rgb_array", max_steps_in_episode=3)
+    envs.reset(seed=[1, 2])
+    frames = envs.render()
+    assert isinstance(frames, tuple) and len(frames) == 2
+    assert all(f.dtype == np.uint8 and f.shape == (360, 640, 3) for f in frames)
+    assert not np.array_equal(frames[0], frames[1])  # two starts, two pulses
+    single = ge.TempoRLEnv("TempoRL-MDP2", render_mode="rgb_array", max_steps_in_episode=3)
+    single.reset(seed=1)
+    # copy 0 draws the single env's pulse (the titles differ: "copy 0")
+    assert np.mean(np.any(frames[0] != single.render(), axis=2)) < 0.02
+    with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
+        ge.TempoRLVectorEnv(2, render_mode="human")
