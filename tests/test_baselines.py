@@ -140,6 +140,7 @@ def tiny_policy(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow  # the CLI end to end with a trained policy: ~1-2 min of the fast tier's 10; each method's search runs above
 def test_cli_quick_run_summary_report_resume_and_policy(tmp_path, tiny_policy, monkeypatch):
     import functools
 

@@ -95,7 +95,7 @@ def _reset_keys(keys):
     return jax.vmap(lambda k: jax.random.split(k)[1])(keys)
 
 
-@pytest.mark.parametrize("obs, atol", [("measured", 1e-5), ("frog", 1e-5)])
+@pytest.mark.parametrize("obs, atol", [("measured", 1e-5), pytest.param("frog", 1e-5, marks=pytest.mark.slow)])  # frog: ~1 min; its reset path is the same cond_rows
 def test_step_readings_equal_fresh_resets_for_every_count(obs, atol):
     # Each row's first observation is that of reset_env on the row's reset
     # key, up to float32 rounding (the reading is compiled in another program:
