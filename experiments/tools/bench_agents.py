@@ -21,7 +21,8 @@ variants nominal-knobs, nominal-measured and nominal-frog; gamma 0.7) for 1 and
   SAC whose observation is the encoder's output, a replay buffer of those
   vectors): the encoder's forward passes (s, s' current and target), its
   backward pass and its Adam / Polyak share, and reading images rather than
-  vectors from the buffer, times gradient steps per env step;
+  vectors from the buffer, times gradient steps per env step (env and
+  gradient-step timings: the best of 5 repeats of >= 0.3 s each);
   ``update_rest_ms``: total - env - encoder: the heads' and actor's update,
   acting, the replay buffer, one evaluation episode per chunk (PPO: the whole
   update, its two conv encoders included: PPO's split has no encoder line);
@@ -105,14 +106,20 @@ def _train_timing(trainer, n_seeds: int, timed_chunks: int):
     return state, int(np.asarray(m["env_steps"])[0]) - steps0, time.perf_counter() - t, time.process_time() - c
 
 
-def _best_of(fn, args, repeats: int) -> np.ndarray:
-    """(best wall s, best CPU s) of ``repeats`` calls, compile excluded."""
+def _best_of(fn, args, repeats: int, min_time: float = 0.3) -> np.ndarray:
+    """(best wall s, best CPU s) per call over ``repeats`` repeats of as many
+    calls as last ``min_time`` s together, compile excluded."""
     jax.block_until_ready(fn(*args))  # compile
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    n = max(1, int(np.ceil(min_time / max(time.perf_counter() - t, 1e-6))))
     best = np.array([np.inf, np.inf])
     for _ in range(repeats):
         c, t = time.process_time(), time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = np.minimum(best, [time.perf_counter() - t, time.process_time() - c])
+        for _ in range(n):
+            out = fn(*args)
+        jax.block_until_ready(out)
+        best = np.minimum(best, np.array([time.perf_counter() - t, time.process_time() - c]) / n)
     return best
 
 
