@@ -277,6 +277,8 @@ class _Programs:
         from .optimum import x_star_lookup
 
         params = self.params
+        if getattr(params, "laser", None) is None or getattr(params, "model", None) is None:
+            return None  # not a laser env (a probe): no optimum to compare with
         if getattr(params, "xi_low", None) is not None or getattr(params, "xi_high", None) is not None:
             return None
         try:

@@ -164,6 +164,9 @@ def test_x_star_is_found_once_per_laser_and_not_at_all_for_a_drifting_one(monkey
     drifting = ge.TempoRLEnv("TempoRL-MDP2", b_integral_range=(1.0, 3.0))
     drifting.reset(seed=0)
     assert "is_success" not in drifting.step(np.zeros(3, np.float32))[4] and drifting.x_star is None
+    probe = ge.TempoRLEnv("PointProbe")  # not a laser: no optimum, no is_success (it used to step fine)
+    probe.reset(seed=0)
+    assert "is_success" not in probe.step(np.zeros(probe.action_space.shape, np.float32))[4]
     given = ge.TempoRLEnv("TempoRL-MDP2", b_integral_range=(1.0, 3.0), x_star=0.8)
     given.reset(seed=0)
     assert "is_success" in given.step(np.zeros(3, np.float32))[4]
