@@ -29,5 +29,5 @@ def test_a_generated_report_cites_only_repository_files(tmp_path):
 def test_committed_reports_cite_no_outside_document():
     reports = sorted((ROOT / "results").rglob("report.md"))
     assert len(reports) >= 6
-    for path in reports:
+    for path in reports + [ROOT / "README.md", ROOT / "results" / "README.md", *(ROOT / "docs").glob("*.md")]:
         assert "PHYSICS.md" not in path.read_text(encoding="utf-8"), path
