@@ -153,3 +153,25 @@ def test_measured_spectrum_files_travel_with_the_export(measured_paths, tmp_path
     policy = runner.load_policy(moved)
     np.testing.assert_array_equal(np.asarray(policy(OBS)), np.asarray(runner.load_policy(ckpt)(OBS)))
     assert policy.meta["env_kwargs"]["spectrum_path"] == os.path.join(moved, "spectrum.csv")
+
+
+@pytest.mark.slow
+def test_image_sac_exports_the_shared_encoder_it_reads(tmp_path):
+    # SAC on FROG traces: the actor reads the critics' conv encoder (stop-gradient
+    # features), so the export holds the encoder and not the Q heads
+    cfg = sac.Config(total_timesteps=200, eval_every=198, num_envs=2, buffer_size=256, batch_size=16,
+                     learning_starts=50, hidden=(16, 16))
+    env, params = runner.make_env("TempoRL-MDP2-FROG")
+    trainer = runner.build_trainer(sac, cfg, env, params)
+    states = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(0), 2))
+    meta = {"algo": "sac", "algo_module": sac.__name__, "config": runner.config_to_dict(cfg),
+            "env_id": "TempoRL-MDP2-FROG", "env_kwargs": {}, "seeds": SEEDS, "num_seeds": 2}
+    out = export.write_export(str(tmp_path / "policy"), states=states, meta=meta, trainer=trainer, env=env,
+                              env_params=params, step=0)
+    paths = [leaf["path"] for leaf in json.load(open(os.path.join(out, export.POLICY_JSON)))["leaves"]]
+    assert any(p.startswith("learner/critic_params/encoder/") for p in paths)
+    assert all(p.startswith(("learner/actor_params/", "learner/critic_params/encoder/")) for p in paths), paths
+    obs = np.random.default_rng(0).uniform(size=(2, 64, 64)).astype(np.float32)
+    state1 = jax.tree.map(lambda x: x[1], states)
+    np.testing.assert_array_equal(np.asarray(runner.load_policy(out, 1)(obs)),
+                                  np.asarray(jax.jit(jax.vmap(trainer.act, in_axes=(None, 0)))(state1, obs)))
