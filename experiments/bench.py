@@ -3,4 +3,4 @@
 from experiments.tools.bench import main
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    main()  # exit status 0; main returns the figures (SystemExit(figures) printed them all and exited 1)
