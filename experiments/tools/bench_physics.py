@@ -142,7 +142,7 @@ def bench_floor(batch: int = 64, repeats: int = 21, mdps=(2, 1), variants=tuple(
     return {f"floor_b{batch}": out}
 
 
-def bench_reset(batch: int = 64, steps: int = 100, repeats: int = 15, observations=("measured", "frog"),
+def bench_reset(batch: int = 64, steps: int = 100, repeats: int = 9, observations=("measured", "frog"),
                 quiet: bool = False) -> dict:
     """measure_at_reset's cost per step against the same env without it (measured, frog), one run."""
     cases, ended = {}, {}
