@@ -15,7 +15,7 @@ FOLDERS = migrate.result_folders(str(RESULTS))
 
 def test_the_committed_folders_are_found():
     kinds = {k for k, _ in FOLDERS}
-    assert kinds == {"sweep", "robust", "baselines"} and len(FOLDERS) >= 8
+    assert kinds == {"sweep", "robust", "baselines", "drift"} and len(FOLDERS) >= 9
 
 
 @pytest.mark.parametrize("kind,path", FOLDERS, ids=[os.path.relpath(p, RESULTS) for _, p in FOLDERS])
@@ -31,7 +31,7 @@ def test_folder_loads_at_the_current_version(kind, path):
             assert len(done["diverged_at"]) == len(done["rows"]) and done["machine"]
         assert all(r["machine"] for r in rows)
     else:
-        pattern = ("policies", "*.json") if kind == "robust" else ("runs", "*", "*.json")
+        pattern = {"robust": ("policies", "*.json"), "drift": ("units", "*", "*.json")}.get(kind, ("runs", "*", "*.json"))
         files = glob.glob(os.path.join(path, *pattern))
         assert files and all(folder.read_versioned(p, kind)["format_version"] == folder.FORMAT_VERSION for p in files)
 
@@ -103,3 +103,35 @@ def test_a_report_into_a_read_only_folder_is_one_line(tmp_path, capsys):
         assert e.value.code == 2 and "cannot write the report into" in err and "Traceback" not in err
     finally:
         os.chmod(dst, 0o755)
+
+
+EXPORTS = sorted(glob.glob(str(RESULTS / "*" / "policies" / "*" / "policy.json")))
+
+
+def test_the_drift_study_commits_its_policy():
+    assert any("drift" in p for p in EXPORTS)
+
+
+@pytest.mark.parametrize("path", EXPORTS, ids=[os.path.relpath(p, RESULTS) for p in EXPORTS])
+def test_a_committed_policy_export_loads_and_corrects_the_pulse(path):
+    """A committed export (kilobytes, no replay buffer) is a working policy:
+    from a reset of its own env, 10 of its steps bring x close to x* of the
+    nominal laser (a random or untrained policy stays far below)."""
+    import json
+
+    import jax
+
+    from temporl_jax.agents import runner
+    from temporl_jax.optimum import x_star_lookup
+
+    policy = runner.load_policy(os.path.dirname(path), 0)
+    env, params = policy.env, policy.env_params
+    nominal = params.replace(xi_low=None, xi_high=None)
+    obs, state = env.reset(jax.random.key(0), nominal)
+    x0 = None
+    for i in range(10):
+        obs, state, _, _, _, info = env.step(jax.random.key(i), state, policy(obs), nominal)
+        x0 = float(info["x"]) if x0 is None else x0
+    table = json.loads((RESULTS / "optimum" / "summary.json").read_text())
+    x_star = float(x_star_lookup(nominal.model, nominal.laser, table=table).x_star)
+    assert float(info["x"]) >= 0.9 * x_star > x0, (float(info["x"]), x_star, x0)

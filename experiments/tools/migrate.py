@@ -90,14 +90,21 @@ def _baselines_changes(out: str) -> dict:
     return _version_changes(sorted(glob.glob(os.path.join(out, "runs", "*", "*.json"))))
 
 
+def _drift_changes(out: str) -> dict:
+    return _version_changes(sorted(glob.glob(os.path.join(out, "units", "*", "*.json"))))
+
+
 def result_folders(root: str) -> list[tuple[str, str]]:
     """(kind, path) of every result folder at or below ``root``: "sweep"
-    (config.json), "robust" (policies/) or "baselines" (runs/<set>/*.json)."""
+    (config.json), "drift" (units/<controller>/*.json; its policies/ holds
+    policy exports), "robust" (policies/) or "baselines" (runs/<set>/*.json)."""
     found = []
     for d, subdirs, files in os.walk(root):
         subdirs[:] = sorted(s for s in subdirs if s not in (folder.CKPT, folder.FIGURES))
         if folder.CONFIG in files:
             found.append(("sweep", d))
+        elif glob.glob(os.path.join(d, "units", "*", "*.json")) and folder.SUMMARY in files:
+            found.append(("drift", d))
         elif os.path.isdir(os.path.join(d, "policies")) and folder.SUMMARY in files:
             found.append(("robust", d))
         elif glob.glob(os.path.join(d, "runs", "*", "*.json")) and folder.SUMMARY in files:
@@ -107,7 +114,8 @@ def result_folders(root: str) -> list[tuple[str, str]]:
 
 def migrate(root: str, *, write: bool = True, log=print) -> int:
     """Migrate every result folder below ``root``; returns the files changed (or that would be)."""
-    kinds = {"sweep": _sweep_changes, "robust": _robust_changes, "baselines": _baselines_changes}
+    kinds = {"sweep": _sweep_changes, "robust": _robust_changes, "baselines": _baselines_changes,
+             "drift": _drift_changes}
     n = 0
     for kind, path in result_folders(root):
         changes = kinds[kind](path)
