@@ -112,3 +112,28 @@ def test_schedules_are_deterministic_per_key_and_differ_between_seeds():
     assert not np.allclose(np.asarray(a.b_integral[0]), np.asarray(a.b_integral[1]))
     still = drift.schedules(cell, "none", 2, 10, seed=0)
     assert np.all(np.asarray(still.compressor_gdd_ps2) == np.float32(-267.422))
+
+
+def test_a_committed_policy_export_runs_in_the_study(tmp_path):
+    """--policies takes a policy export (kilobytes, committed) as it takes a
+    checkpoint folder: the FROG policy of results/drift on one drifting cell,
+    every move within 10 %, x / x* well above where it started."""
+    import glob
+    import json
+    import pathlib
+    import shutil
+
+    from experiments.studies import drift
+
+    results = pathlib.Path(__file__).resolve().parents[1] / "results" / "drift"
+    (export,) = glob.glob(str(results / "policies" / "*"))
+    out = tmp_path / "drift"
+    out.mkdir()
+    shutil.copy(results / "x_star_cache.json", out)  # x*(xi_t) from the committed cache: no search
+    assert drift.main(["--b-grid", "2", "--gdd-grid", "-267.422", "--drift", "ramp", "--b-out", "--shots", "12",
+                       "--seeds", "2", "--starts", "2", "--controllers", "--policies", export, "--out", str(out),
+                       "--no-progress"]) == 0
+    (unit,) = glob.glob(str(out / "units" / "rl-*" / "*.json"))
+    data = json.loads(pathlib.Path(unit).read_text())
+    assert data["max_step"] <= 0.1 + 1e-6
+    assert data["median"][-1] >= 0.7 and data["median"][-1] > data["median"][0] + 0.2, data["median"]

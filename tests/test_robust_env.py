@@ -283,6 +283,7 @@ def test_measured_vmap_equals_loop_and_jit_equals_eager(drifting_rollout):
     _check_vmap_equals_loop_and_jit_equals_eager(env, p, batched, jax.random.key(0), 14)
 
 
+@pytest.mark.slow  # ~50 s; the measured case stays in the fast tier, FROG traces have their exact-property test
 def test_frog_vmap_equals_loop_and_jit_equals_eager():
     env, p = temporl_jax.make("TempoRL-MDP2-FROG", full_info=False, max_steps_in_episode=3, **TRAIN_RANGES)
     batched = _rollout(env, p, jax.random.key(11), 5, 3)  # 5 > 3 steps: auto-resets included

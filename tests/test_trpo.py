@@ -256,6 +256,7 @@ def test_hparams_are_the_traced_fields():
     assert hp["gamma"].dtype == jnp.float32 and float(hp["gamma"]) == pytest.approx(0.7)
 
 
+@pytest.mark.slow  # ~1 min; the normaliser (agents/normalize.py) is checked against numpy and PPO trains with it (test_optional_features_run) in the fast tier
 def test_normalize_obs_keeps_running_statistics():
     # VecNormalize semantics: the reset observations and every next observation
     # are counted; the networks (and act) see the normalised observation

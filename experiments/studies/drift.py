@@ -290,9 +290,13 @@ def controllers_of(args) -> list[tuple[str, object]]:
     """(name, (Policy, LoadedRun) or None) of every controller asked for."""
     found = [(c, None) for c in args.controllers]
     if args.policies:
-        from temporl_jax.agents import runner
+        from temporl_jax.agents import export, runner
 
-        for policy in folder.discover(args.policies):
+        exports = [p for p in args.policies if export.is_export(p)]  # a committed policy (kB, no buffer)
+        for path in exports:
+            label = os.path.basename(os.path.normpath(path))
+            found.append((f"rl:{label}", (folder.Policy(label, path, group=label), export.load_export_run(path))))
+        for policy in folder.discover([p for p in args.policies if p not in exports]):
             found.append((f"rl:{policy.label}", (policy, runner.load_run(policy.ckpt))))
     return found
 
@@ -353,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", nargs="*", default=list(CONTROLLERS), metavar="NAME",
                    help="baseline:<method> and model:scalar / model:frog (default: every safe baseline and "
                         "model:scalar); give the flag alone for none")
-    p.add_argument("--policies", nargs="+", metavar="DIR", help="RL checkpoint folders (sweep, group or ckpt folders)")
+    p.add_argument("--policies", nargs="+", metavar="DIR", help="RL policies: checkpoint folders (sweep, group or ckpt folders) or policy exports (results/drift/policies/*)")
     p.add_argument("--b-grid", nargs="+", type=grid_value("rad", *B_RANGE_RAD), default=list(B_GRID),
                    help="B-integral (rad)")
     p.add_argument("--gdd-grid", nargs="+", type=grid_value("ps^2", *COMPRESSOR_GDD_RANGE_PS2), default=list(GDD_GRID),

@@ -257,3 +257,22 @@ def _zeros_like(s):
     if jax.dtypes.issubdtype(s.dtype, jax.dtypes.prng_key):
         return jax.random.key(0) if s.shape == () else jax.random.split(jax.random.key(0), s.shape)
     return jnp.zeros(s.shape, s.dtype)
+
+
+def load_export_run(path: str):
+    """An export as ``runner.LoadedRun`` (every seed, seed axis first), for
+    studies that take checkpoint folders: the leaves the policy does not read
+    are zeros, so only ``trainer.act`` on ``states`` is meaningful."""
+    from .runner import LoadedRun
+
+    doc, trainer, env, env_params, leaves, template = load_export(path)
+    n = int(doc["num_seeds"])
+    flat, treedef = jax.tree_util.tree_flatten(template)
+    batched = [jax.ShapeDtypeStruct((n, *s.shape), s.dtype) for s in flat]
+    states = jax.tree_util.tree_unflatten(treedef, [leaves[i] if i in leaves else _zeros_like(s)
+                                                    for i, s in enumerate(batched)])
+    module = doc["module"]
+    config = ckpt.config_from_dict(module.Config, doc["config"])
+    meta = {k: v for k, v in doc.items() if k != "module"}
+    return LoadedRun(states=states, meta=meta, metrics={}, trainer=trainer, config=config, module=module,
+                     env=env, env_params=env_params, step=int(doc["step"]))
