@@ -37,7 +37,8 @@ def _check(gym_id, recwarn):
     env = gym.make(gym_id, render_mode="rgb_array")
     check_env(env.unwrapped)  # also makes the env in each declared render mode, "human" included
     # the only warning: "human" under the tests' Agg backend has no window
-    said = [str(w.message) for w in recwarn]
+    # (a ResourceWarning is the garbage collector closing some earlier test's file in this worker, not the env)
+    said = [str(w.message) for w in recwarn if not issubclass(w.category, ResourceWarning)]
     assert all(HUMAN_WARNING in m for m in said), said
     assert len(said) == 1, said
 

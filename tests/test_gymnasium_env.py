@@ -22,7 +22,9 @@ def test_check_env_passes(gym_id, recwarn):
         if any(env.step(env.action_space.sample())[2:4]):
             env.reset()
     # check_env also makes the env with render_mode="human", which warns once that Agg opens no window
-    assert all("opens no window" in str(w.message) for w in recwarn), [str(w.message) for w in recwarn]
+    # (a ResourceWarning is the garbage collector closing some earlier test's file in this worker, not the env)
+    seen = [w for w in recwarn if not issubclass(w.category, ResourceWarning)]
+    assert all("opens no window" in str(w.message) for w in seen), [str(w.message) for w in seen]
 
 
 def test_ids_registered_and_module_prefix():
