@@ -89,6 +89,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 import temporl_jax
 from temporl_jax.envs.laser import LaserEnvParams
 
+from .gymnasium_window import HumanWindow  # render_mode="human"
+
 # The Gymnasium id of every laser env: "-v0" after each gymnax id (the MDP and
 # observation tables of temporl_jax, so a new variant is registered here too).
 ENV_IDS = {
@@ -324,47 +326,6 @@ def _success(x, x_star):
     return np.asarray(x) >= SUCCESS_FRACTION * x_star
 
 
-class _HumanWindow:
-    """render_mode="human": the rgb frame in one matplotlib window."""
-
-    def __init__(self):
-        self._fig = self._image = None
-        self._warned = False
-
-    def show(self, frame: np.ndarray):
-        import matplotlib
-
-        backend = matplotlib.get_backend().lower()
-        if not backend.startswith(_INTERACTIVE):
-            # pyplot would only warn at every frame that Agg cannot show it
-            if not self._warned:
-                warnings.warn(f"render_mode='human': matplotlib's backend {backend!r} opens no window (no "
-                              "display?); use render_mode='rgb_array' to get the frames", stacklevel=4)
-                self._warned = True
-            return
-        import matplotlib.pyplot as plt
-
-        if self._fig is None or not plt.fignum_exists(self._fig.number):
-            self._fig = plt.figure(figsize=(frame.shape[1] / _RENDER_DPI, frame.shape[0] / _RENDER_DPI))
-            ax = self._fig.add_axes((0, 0, 1, 1))
-            ax.set_axis_off()
-            self._image = ax.imshow(frame)
-        else:
-            self._image.set_data(frame)
-        plt.pause(1 / RENDER_FPS)  # draws and lets the window's event loop run
-
-    def close(self):
-        if self._fig is not None:
-            import matplotlib.pyplot as plt
-
-            plt.close(self._fig)
-            self._fig = self._image = None
-
-
-# matplotlib backends that open windows (the rest: agg, pdf, svg, ... and the inline one)
-_INTERACTIVE = ("qt", "tk", "gtk", "wx", "macosx", "nbagg", "webagg", "ipympl", "widget")
-
-
 class TempoRLEnv(gym.Env):
     """One TempoRL MDP as a ``gymnasium.Env`` (see the module docstring).
 
@@ -389,7 +350,7 @@ class TempoRLEnv(gym.Env):
         self.observation_space = _box(gymnax_env.observation_space(params))
         self.action_space = _box(gymnax_env.action_space(params))
         self.render_mode = render_mode
-        self._window = _HumanWindow() if render_mode == "human" else None
+        self._window = HumanWindow(RENDER_FPS, _RENDER_DPI) if render_mode == "human" else None
         self._key = None
         self._state = None
         self._ended = None

@@ -508,3 +508,17 @@ def training_of(ckpt: str, gamma, seeds) -> tuple[float | None, dict | None]:
         for k in ("x_T", "fwhm_T"):
             curves[k].append([float(v) for v in table[k]])
     return wall, curves
+
+
+def write_policy_export(gdir: str, res, multi):
+    """``<group>/policy``: the policy export of every batch row (as the
+    checkpoint's rows). One process holds all rows' states only when it is
+    the only one; otherwise the export is read back from the checkpoint."""
+    from temporl_jax.agents import export
+
+    out = os.path.join(gdir, POLICY)
+    if multi is None:
+        export.write_export(out, states=res.states, meta=res.meta, trainer=res.trainer, env=res.env,
+                            env_params=res.env_params, step=res.chunks_done)
+    else:
+        export.export_policy(os.path.join(gdir, CKPT), out)

@@ -177,27 +177,13 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
     if is_main:
         # the policy export before done.json: a rerun skips a finished group,
         # so a group is finished only with its export written
-        _write_policy(gdir, res, multi)
+        folder.write_policy_export(gdir, res, multi)
         for i, (g, s) in enumerate(layout["rows"]):
             write_atomic(os.path.join(gdir, folder.RUNS, run_csv_name(g, s)), metrics_csv(metrics, i))
         folder.write_done(gdir, result)
     if multi is not None:
         multi.sync(f"done {group.name}")
     return result
-
-
-def _write_policy(gdir: str, res, multi):
-    """``<group>/policy``: the policy export of every batch row (as the
-    checkpoint's rows). One process holds all rows' states only when it is
-    the only one; otherwise the export is read back from the checkpoint."""
-    from temporl_jax.agents import export
-
-    out = os.path.join(gdir, folder.POLICY)
-    if multi is None:
-        export.write_export(out, states=res.states, meta=res.meta, trainer=res.trainer, env=res.env,
-                            env_params=res.env_params, step=res.chunks_done)
-    else:
-        export.export_policy(os.path.join(gdir, folder.CKPT), out)
 
 
 # --- The sweep ---
