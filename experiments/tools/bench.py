@@ -122,16 +122,9 @@ def bench_env(mdp: int, batch: int, x64: bool, repeats: int = 5, min_time: float
 def _vmapped_step(env, params, batch):
     """A jitted auto-resetting batched step of ``env`` (params closed over, as
     the trainers do) and its inputs: (step, (keys, states, actions))."""
-    keys = jax.random.split(jax.random.key(0), batch)
-    _, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-    actions = jax.random.uniform(jax.random.key(1), (batch, 3), minval=-1, maxval=1)
+    from experiments.tools.bench_physics import vmapped_step  # the one copy (issue 27's floor uses it too)
 
-    @jax.jit
-    def step(keys, state, actions):
-        out = jax.vmap(env.step, in_axes=(0, 0, 0, None))(keys, state, actions, params)
-        return out[0], out[1], out[2]
-
-    return step, (keys, state, actions)
+    return vmapped_step(env, params, batch)
 
 
 ROBUST_RANGES = {"b_integral_range": (1.0, 3.5), "compressor_gdd_range_ps2": (-287.0, -247.0)}
