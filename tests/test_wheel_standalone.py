@@ -68,10 +68,19 @@ def test_usage_lines_name_the_program_as_invoked(monkeypatch, capsys):
     assert cli.main(["--help"]) == 0
     assert capsys.readouterr().out.startswith("usage: python -m temporl_jax {pulse")
     assert sweep.build_parser().prog == "python -m experiments.sweep"
+    from temporl_jax.control import cli as control_cli
+
+    assert control_cli._parser().prog == "python -m temporl_jax control"
     monkeypatch.setattr(sys, "argv", ["/venv/bin/temporl-jax"])
     assert cli.main(["--help"]) == 0
     assert capsys.readouterr().out.startswith("usage: temporl-jax {pulse")
     assert cli._pulse_parser().prog == "temporl-jax pulse"
+    from temporl_jax.control import cli as control_cli
+
+    assert control_cli._parser().prog == "temporl-jax control"
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["control", "--help"])
+    assert stop.value.code == 0 and capsys.readouterr().out.startswith("usage: temporl-jax control ")
     monkeypatch.setattr(sys, "argv", ["/venv/bin/temporl-sweep"])
     assert sweep.build_parser().prog == "temporl-sweep"
     assert cli._pulse_parser().prog == "python -m temporl_jax pulse"  # another script's name changes nothing

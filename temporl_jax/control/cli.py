@@ -25,7 +25,9 @@ after a crash, a kill or a stop: nothing is lost and nothing fired twice.
 
 
 def _parser():
-    ap = argparse.ArgumentParser(prog="python -m temporl_jax control", description=HELP,
+    from ..scripts import prog
+
+    ap = argparse.ArgumentParser(prog=prog("python -m temporl_jax control"), description=HELP,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controller", required=True)
     ap.add_argument("--laser", required=True, help="sim or epics:PREFIX")
