@@ -137,3 +137,31 @@ def test_a_committed_policy_export_runs_in_the_study(tmp_path):
     data = json.loads(pathlib.Path(unit).read_text())
     assert data["max_step"] <= 0.1 + 1e-6
     assert data["median"][-1] >= 0.7 and data["median"][-1] > data["median"][0] + 0.2, data["median"]
+
+
+def test_the_oracles_reach_x_star_and_bound_what_a_random_walk_allows(tmp_path):
+    """oracle:now (it knows xi of this shot) holds x*(xi_t) once there, so the table's x* that every
+    score divides by is reachable, not an overestimate; oracle:lag1 (one shot behind) is the same on a
+    still laser and loses on a random walk, whose next step no causal controller can know."""
+    import glob
+    import pathlib
+    import shutil
+
+    from experiments.studies import drift
+
+    results = pathlib.Path(__file__).resolve().parents[1] / "results" / "drift"
+    out = tmp_path / "drift"
+    out.mkdir()
+    shutil.copy(results / "x_star_cache.json", out)  # x*(xi_t) from the committed cache: no search
+    assert drift.main(["--b-grid", "2", "--gdd-grid", "-267.422", "--drift", "none", "random_walk", "--b-out",
+                       "--noise", "0", "--shots", "30", "--seeds", "2", "--starts", "3", "--controllers",
+                       "oracle:now", "oracle:lag1", "--out", str(out), "--no-progress"]) == 0
+    unit = {(pathlib.Path(p).parent.name, "walk" if "random_walk" in p else "still"): json.loads(pathlib.Path(p).read_text())
+            for p in glob.glob(str(out / "units" / "*" / "*.json"))}
+    now, lag = unit[("oracle-now", "still")], unit[("oracle-lag1", "still")]
+    assert now["median"] == lag["median"] and min(now["median"][10:]) >= 0.995
+    assert unit[("oracle-now", "walk")]["late_mean"]["median"] >= 0.99
+    assert unit[("oracle-lag1", "walk")]["late_mean"]["median"] < unit[("oracle-now", "walk")]["late_mean"]["median"] - 0.05
+    assert all(u["max_step"] <= 0.1 + 1e-5 for u in unit.values())
+    rows = json.loads((out / "summary.json").read_text())
+    assert {r["kind"] for r in rows} == {"reference"}

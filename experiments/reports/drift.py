@@ -22,7 +22,7 @@ LASER_KEYS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compres
 
 
 def _kind(controller: str) -> str:
-    return {"baseline": "baseline", "model": "model"}.get(controller.split(":")[0], "rl")
+    return {"baseline": "baseline", "model": "model", "oracle": "reference"}.get(controller.split(":")[0], "rl")
 
 
 def summary_rows(results: list[dict], ks) -> list[dict]:
@@ -100,7 +100,8 @@ def _worst(rows, controller, cells, noise, k, drift="none", key="x_over_x_star_m
 def goal_lines(rows, noise: float, b_out: float = 5.0) -> list[str]:
     """Each goal of issue #26 with its verdict and numbers."""
     cells = [c for c in _still_cells(rows, noise) if 1.0 <= c[0] <= 3.5]
-    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    every = list(dict.fromkeys(r["controller"] for r in rows))
+    ctrls = [c for c in every if _kind(c) != "reference"]  # the oracles know xi: no laser has them
     out = []
     best = max(ctrls, key=lambda c: _worst(rows, c, cells, noise, 10) or -1.0) if ctrls else None
     w10 = _worst(rows, best, cells, noise, 10) if best else None
@@ -114,6 +115,7 @@ def goal_lines(rows, noise: float, b_out: float = 5.0) -> list[str]:
                    + (f"mean x / x*(xi_t) over shots 10-50 on the {len(drift_cells)} drifting cells x schedules "
                       f"{np.mean(late):.3f} (goal 0.97)" if late else "no drifting lasers run")
                    + f": **{'met' if ok else 'not met'}**.")
+        out += _ceiling_lines(rows, best, [c for c in every if _kind(c) == "reference"], noise)
     rl = [c for c in ctrls if _kind(c) == "rl"]
     if not rl:
         out.append("- RL goals (0.95 x* in every cell within 20 shots, ahead of the best safe baseline at 10 and "
@@ -149,6 +151,33 @@ def goal_lines(rows, noise: float, b_out: float = 5.0) -> list[str]:
     return out
 
 
+def _late(rows, controller, noise, drift):
+    """Mean over the drifting cells of the per-run mean x / x*(xi_t) over shots 10-50 (median over runs)."""
+    v = [r["late_mean_median"] for r in rows if r["controller"] == controller and r["drift"] == drift
+         and r["noise"] == noise and r["shots"] == max(r2["shots"] for r2 in rows)]
+    return float(np.mean(v)) if v else None
+
+
+def _ceiling_lines(rows, best, references, noise) -> list[str]:
+    """The drifting goal per schedule, beside what knowing xi allows (the oracles)."""
+    out = []
+    for drift in [d for d in ("random_walk", "ramp") if any(r["drift"] == d for r in rows)]:
+        mine = _late(rows, best, noise, drift)
+        refs = [(c, _late(rows, c, noise, drift)) for c in references]
+        refs = [(c, v) for c, v in refs if v is not None]
+        if mine is None:
+            continue
+        text = f"  - {drift}: `{best}` {mine:.3f} x*(xi_t) over shots 10-50 (goal 0.97)"
+        if refs:
+            text += "; " + ", ".join(f"`{c}` {v:.3f}" for c, v in refs)
+            lag = dict(refs).get("oracle:lag1")
+            if lag is not None and lag < 0.97:
+                text += (f": knowing every past shot's laser exactly gives {lag:.3f}, so 0.97 is out of reach of any "
+                         f"controller that cannot foresee the next step; `{best}` has {mine / lag:.1%} of that")
+        out.append(text + ".")
+    return out
+
+
 def curves_figure(results: list[dict], noise: float, drift: str):
     """x / x*(xi_t) against shots per controller: the median over the units' medians (still or drifting)."""
     plt = figures.pyplot()
@@ -160,8 +189,8 @@ def curves_figure(results: list[dict], noise: float, drift: str):
             by.setdefault(sp["controller"], []).append(u["median"])
     for c, curves in sorted(by.items()):
         m = np.median(np.asarray(curves), axis=0)
-        ax.plot(np.arange(1, len(m) + 1), m, label=c, lw=2.0 if _kind(c) != "baseline" else 1.2,
-                ls="-" if _kind(c) != "baseline" else "--")
+        style = {"baseline": dict(lw=1.2, ls="--"), "reference": dict(lw=1.0, ls=":", color="0.35")}
+        ax.plot(np.arange(1, len(m) + 1), m, label=c, **style.get(_kind(c), dict(lw=2.0, ls="-")))
     ax.axhline(0.98, color="k", lw=0.6, ls=":")
     ax.set(xscale="log", xlabel="shots", ylabel="x / x*($\\xi_t$) (median over cells of the median over runs)",
            title=f"{'still' if drift == 'none' else drift} lasers, B in [1, 3.5] rad, noise {noise:g}")

@@ -9,6 +9,9 @@ Controllers (``--controllers``; RL policies with ``--policies``, sweep or checkp
 - ``baseline:<method>``: each method of ``temporl_jax.baselines`` in its safe variant;
 - ``model:scalar``, ``model:frog``: the controller that calibrates the digital twin online
   (``temporl_jax.baselines.model_based``) on (x, FWHM) readings or on SHG-FROG traces;
+- ``oracle:now``, ``oracle:lag1``: references, not controllers: they know xi of this shot (the
+  ceiling of any safe controller) or of the last one (what knowing the whole past allows when the
+  laser moves unpredictably between shots) and step safely toward that laser's optimum;
 - ``rl:<label>``: a trained policy (``baselines.policy.drift_rollout``), observing what it
   observed in training; each of its training seeds is one run of the seed axis.
 
@@ -58,7 +61,7 @@ DRIFT_SCALE = {"random_walk": (0.05, 1.0, 0.0, 0.0), "ramp": (0.5, 10.0, 0.0, 0.
 X_STAR_B_GRID = tuple(np.round(np.arange(0.25, 7.01, 0.25), 2))
 FROG_COUNTS = 1e4
 CONTROLLERS = tuple(f"baseline:{m}" for m in ("nelder_mead", "bo", "cmaes", "random", "fd_gradient", "gradient")) \
-    + ("model:scalar",)
+    + ("model:scalar", "oracle:now", "oracle:lag1")
 
 
 # ----------------------------------------------------------------------------- lasers and their schedules
@@ -156,6 +159,49 @@ def run_model(readings: str, setup, lasers, starts, key, noise: float) -> dict:
         points.append(np.asarray(tr.points))
         xs.append(np.asarray(tr.values))
     return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+@functools.lru_cache(maxsize=4)
+def _oracle_program(lag: int):
+    import jax
+    import jax.numpy as jnp
+
+    from temporl_jax.baselines.core import SAFE_STEP
+    from temporl_jax.drift import table_state
+
+    def one_path(table, path, starts):  # path leaves (shots,), starts (n, 3) -> points (n, shots, 3)
+        aims = table_state(table, path)[jnp.maximum(jnp.arange(path.b_integral.shape[0]) - lag, 0)]
+
+        def shot(p, aim):  # the safe move: each knob by at most SAFE_STEP toward its aim
+            q = p + jnp.clip(aim - p, -SAFE_STEP, SAFE_STEP)
+            return q, q
+
+        def per_start(s0):
+            return jnp.concatenate([s0[None], jax.lax.scan(shot, s0, aims[1:])[1]], axis=0)
+
+        return jax.vmap(per_start)(starts)
+
+    return jax.jit(one_path)
+
+
+def run_oracle(lag: int, setup, lasers, starts) -> dict:
+    """A reference, not a controller a laser has: it knows xi of shot t - ``lag`` exactly and moves
+    safely toward that laser's optimum (``drift.table_state``). ``lag`` 0 is the ceiling of every safe
+    controller (x*(xi_t) reached as fast as 10 % steps allow); ``lag`` 1 knows all the past and nothing
+    of the next step: on a random walk that step is unknown until its shot is read, so no causal
+    controller is expected to beat it by more than what a setting robust to the step gains."""
+    import jax
+
+    points, xs = [], []
+    for s in range(np.shape(lasers.b_integral)[0]):
+        path = jax.tree.map(lambda a: a[s], lasers)
+        pts = _oracle_program(lag)(setup["table"], path, starts)
+        points.append(np.asarray(pts))
+        xs.append(np.asarray(_true_x_program()(setup["problem"], path, pts)))
+    return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+ORACLES = {"oracle:now": 0, "oracle:lag1": 1}
 
 
 @functools.lru_cache(maxsize=8)
@@ -277,6 +323,8 @@ def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=No
         res = run_baseline(name, setup, lasers, starts, key, noise)
     elif kind == "model":
         res = run_model(name, setup, lasers, starts, key, noise)
+    elif kind == "oracle":
+        res = run_oracle(ORACLES[controller], setup, lasers, starts)
     else:
         policy, loaded_run = loaded
         rows = policy.rows if policy.rows is not None else list(range(int(loaded_run.meta["num_seeds"])))
@@ -355,8 +403,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=os.path.join("results", "drift"), help="output folder (default results/drift)")
     p.add_argument("--controllers", nargs="*", default=list(CONTROLLERS), metavar="NAME",
-                   help="baseline:<method> and model:scalar / model:frog (default: every safe baseline and "
-                        "model:scalar); give the flag alone for none")
+                   help="baseline:<method>, model:scalar / model:frog, and the references oracle:now / "
+                        "oracle:lag1 (they know xi of this shot / the last one; default: every safe baseline, "
+                        "model:scalar and both references); give the flag alone for none")
     p.add_argument("--policies", nargs="+", metavar="DIR", help="RL policies: checkpoint folders (sweep, group or ckpt folders) or policy exports (results/drift/policies/*)")
     p.add_argument("--b-grid", nargs="+", type=grid_value("rad", *B_RANGE_RAD), default=list(B_GRID),
                    help="B-integral (rad)")
@@ -398,12 +447,14 @@ def parse_args(argv) -> argparse.Namespace:
         values = getattr(args, name)
         if len(set(values)) != len(values):
             parser.error(f"--{name.replace('_', '-')} has duplicates: {values}")
-    unknown = [c for c in args.controllers if not (c.startswith("baseline:") or c in ("model:scalar", "model:frog"))]
+    unknown = [c for c in args.controllers
+               if not (c.startswith("baseline:") or c in ("model:scalar", "model:frog", *ORACLES))]
     from temporl_jax.baselines import METHODS
 
     unknown += [c for c in args.controllers if c.startswith("baseline:") and c.split(":", 1)[1] not in METHODS]
     if unknown:
-        parser.error(f"unknown controllers {unknown}; expected baseline:<{'|'.join(METHODS)}>, model:scalar, model:frog")
+        parser.error(f"unknown controllers {unknown}; expected baseline:<{'|'.join(METHODS)}>, model:scalar, "
+                     f"model:frog, {', '.join(ORACLES)}")
     try:  # side by side: x* of every (start, shot) of a laser path, and a policy's (seed, start) pairs
         check_memory(f"--starts {args.starts} x --shots {args.shots} / x --seeds {args.seeds}",
                      max(args.starts * args.shots, args.seeds * args.starts))
