@@ -38,6 +38,8 @@ def test_round_trip_acts_as_the_checkpoint(toy_run):
     policy = _same_actions(ckpt, out, len(SEEDS))
     assert policy.meta["format"] == export.FORMAT and policy.meta["step"] == 4
     assert policy.meta["env_id"] == "PointProbe" and policy.meta["seeds"] == SEEDS
+    # each row's vmapped hyperparameters, as the checkpoint holds them (config has only the defaults)
+    assert policy.meta["hparams"] == runner.load_run(ckpt).meta["hparams"] is not None
     # only what act reads: the toy's buffer, optimiser state and key stay out
     paths = [leaf["path"] for leaf in policy.meta["leaves"]]
     assert paths and not any(p.startswith(("buffer", "opt_state", "key")) for p in paths), paths

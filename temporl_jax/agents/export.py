@@ -131,6 +131,8 @@ def write_export(out: str, *, states, meta: dict, trainer, env, env_params, step
         "algo": meta["algo"], "algo_module": meta["algo_module"], "config": meta["config"],
         "env_id": meta["env_id"], "env_kwargs": env_kwargs,
         "seeds": meta.get("seeds"), "num_seeds": int(meta["num_seeds"]), "step": int(step),
+        # each row's vmapped hyperparameters (gamma, ...): config holds only their defaults
+        "hparams": meta.get("hparams"),
         "num_leaves": n_leaves, "leaves": leaves, "files": files,
     }
     write_json(os.path.join(out, POLICY_JSON), doc, sort_keys=True)
