@@ -59,12 +59,43 @@ def test_check_env_with_render_mode_other_variants(gym_id, recwarn):
     _check(gym_id, recwarn)
 
 
-@pytest.mark.parametrize("gym_id", ["TempoRL-MDP2-v0", "TempoRL-MDP1-Measured-v0"])
-def test_sb3_check_env(gym_id):
-    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+SB3_SKIP = ("stable-baselines3 not installed: install a CPU torch first (`pip install torch --index-url "
+            "https://download.pytorch.org/whl/cpu`), then `pip install -e .[sb3]`")
+
+
+SB3_2D_ADVICE = "unconventional shape (neither an image, nor a 1D vector)"
+
+
+def _sb3_check(gym_id):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker", reason=SB3_SKIP)
+    envs = [gym.make(gym_id, render_mode="rgb_array").unwrapped,
+            gym.make(gym_id, render_mode="rgb_array")]  # as gym.make wraps it (order, checker, time limit)
+    if gym_id.endswith("-FROG-v0"):
+        # A 64 x 64 float trace is neither SB3's image (uint8 H x W x C) nor a vector:
+        # its checker advises flattening (or a policy of one's own), and with
+        # FlattenObservation (what MlpPolicy reads) it has nothing to say.
+        for env in envs:
+            with warnings.catch_warnings(record=True) as said:
+                warnings.simplefilter("always")
+                sb3_checker.check_env(env)
+            messages = [str(w.message) for w in said if not issubclass(w.category, ResourceWarning)]
+            assert messages and all(SB3_2D_ADVICE in m for m in messages), messages
+        envs = [gym.wrappers.FlattenObservation(gym.make(gym_id, render_mode="rgb_array"))]
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # SB3 warns where a space or a return misfits
-        sb3_checker.check_env(gym.make(gym_id, render_mode="rgb_array").unwrapped)
+        for env in envs:
+            sb3_checker.check_env(env)
+
+
+@pytest.mark.parametrize("gym_id", FAST_IDS)
+def test_sb3_check_env(gym_id):
+    _sb3_check(gym_id)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gym_id", [i for i in ge.ENV_IDS if i not in FAST_IDS])
+def test_sb3_check_env_other_variants(gym_id):
+    _sb3_check(gym_id)
 
 
 def test_rgb_array_frames_show_the_current_pulse():
