@@ -136,6 +136,8 @@ def test_a_committed_policy_export_runs_in_the_study(tmp_path):
     (unit,) = glob.glob(str(out / "units" / "rl-*" / "*.json"))
     data = json.loads(pathlib.Path(unit).read_text())
     assert data["max_step"] <= 0.1 + 1e-6
+    assert data["training"]["env_id"] == "TempoRL-MDP2-FROG" and data["training"]["seeds"] == 5
+    assert "## Trainings" in (out / "report.md").read_text()
     assert data["median"][-1] >= 0.7 and data["median"][-1] > data["median"][0] + 0.2, data["median"]
 
 

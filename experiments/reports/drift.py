@@ -219,6 +219,24 @@ def heatmap_figure(rows, controller: str, noise: float, k: int):
     return fig
 
 
+def training_lines(results: list[dict]) -> list[str]:
+    """A line per RL policy: what its training took (one group, its seeds in one jit(vmap))."""
+    seen = {}
+    for u in results:
+        if u.get("training"):
+            seen.setdefault(u["spec"]["controller"], u["training"])
+    if not seen:
+        return []
+    out = ["## Trainings", "", "Each policy's group trained at once (its seeds vmapped in one program) on this "
+           "project's 2-core CPU; wall time summed over resumes, compilation included.", ""]
+    for c, t in seen.items():
+        steps = f"{t['env_steps']:,}" if t.get("env_steps") is not None else "?"
+        wall = f"{t['wall_s'] / 3600:.2f} h" if t.get("wall_s") is not None else "not recorded"
+        out.append(f"- `{c}`: {str(t.get('algo') or '').upper()} on {t['env_id']}, {t['seeds']} seeds x {steps} "
+                   f"env steps, {wall}.")
+    return out + [""]
+
+
 def write_report(out: str, rows: list[dict], results: list[dict], *, command: str) -> str:
     noises = sorted({r["noise"] for r in rows})
     drifts = [d for d in ("none", "random_walk", "ramp") if any(r["drift"] == d for r in rows)]
@@ -235,6 +253,7 @@ def write_report(out: str, rows: list[dict], results: list[dict], *, command: st
                 md += [f"### {'Still lasers' if drift == 'none' else drift}, after {k} shots", "",
                        *table_at(rows, k, noise, drift), ""]
     wall = sum(u.get("wall_s", 0.0) for u in results)
+    md += training_lines(results)
     md += ["## Figures", ""]
     for noise in noises:
         for drift in drifts:

@@ -379,7 +379,7 @@ def run_study(args, log=print) -> list[dict]:
             if data is None:
                 bar.set_postfix_str(f"{controller} {cell_name(cell)} {drift}")
                 data = dict(run_unit(controller, cell, drift, noise, setup, starts, args, loaded), spec=spec,
-                            obs=_obs_of(loaded), format_version=folder.FORMAT_VERSION)
+                            obs=_obs_of(loaded), training=_training_of(loaded), format_version=folder.FORMAT_VERSION)
                 write_json(path, data)
             results.append(data)
             bar.update()
@@ -388,6 +388,15 @@ def run_study(args, log=print) -> list[dict]:
     write_json(os.path.join(args.out, folder.SUMMARY), rows)
     report.write_report(args.out, rows, results, command=" ".join(["python -m experiments.drift", *args.argv]))
     return rows
+
+
+def _training_of(loaded) -> dict | None:
+    """What an RL policy's training cost, from its checkpoint or export (None for the others)."""
+    if loaded is None:
+        return None
+    meta = loaded[1].meta
+    return {"env_id": meta["env_id"], "algo": meta.get("algo"), "seeds": int(meta["num_seeds"]),
+            "env_steps": meta.get("env_steps"), "wall_s": meta.get("wall_time_total")}
 
 
 def _obs_of(loaded) -> str:

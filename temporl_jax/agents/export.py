@@ -133,6 +133,8 @@ def write_export(out: str, *, states, meta: dict, trainer, env, env_params, step
         "seeds": meta.get("seeds"), "num_seeds": int(meta["num_seeds"]), "step": int(step),
         # each row's vmapped hyperparameters (gamma, ...): config holds only their defaults
         "hparams": meta.get("hparams"),
+        # what the training cost (wall time summed over resumes, compilation included)
+        "env_steps": meta.get("env_steps"), "wall_time_total": meta.get("wall_time_total"),
         "num_leaves": n_leaves, "leaves": leaves, "files": files,
     }
     write_json(os.path.join(out, POLICY_JSON), doc, sort_keys=True)
