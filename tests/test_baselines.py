@@ -220,6 +220,24 @@ def test_policy_rollout_matches_the_env(tiny_policy):
         np.testing.assert_allclose(tr.values[:, k], info["x"], rtol=1e-5)
 
 
+def test_policy_rollout_reads_an_export_as_the_checkpoint(tiny_policy, tmp_path):
+    """A committed policy export (kilobytes, .state only the leaves act reads) rolls out as its checkpoint."""
+    import temporl_jax
+    from temporl_jax.agents import export
+    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.baselines.policy import rollout
+
+    _, params = temporl_jax.make("TempoRL-MDP2")
+    problem = BL.laser_problem(params.model, params.laser)
+    out = export.export_policy(tiny_policy, str(tmp_path / "policy"))
+    starts = jnp.array([[0.3, 0.6, 0.5], [0.9, 0.2, 0.1]], jnp.float32)
+    for seed in (0, 1):
+        a = jax.device_get(rollout(load_policy(tiny_policy, seed), problem, starts, 4))
+        b = jax.device_get(rollout(load_policy(out, seed), problem, starts, 4))
+        np.testing.assert_array_equal(b.points, a.points)
+        np.testing.assert_array_equal(b.values, a.values)
+
+
 def test_policy_specs_and_missing_policies(tmp_path, capsys):
     """--policies DIR[:SEED]: a sweep, group or checkpoint folder means its checkpoints (engine.folder)."""
     from experiments.studies import baselines as EB

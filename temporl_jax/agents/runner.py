@@ -482,8 +482,10 @@ def load_run(path: str, *, step: int | None = None) -> LoadedRun:
 def load_policy(path: str, seed_index: int = 0, *, step: int | None = None) -> Callable:
     """Deterministic policy ``obs -> action`` (jitted ``trainer.act``) of one
     seed of a checkpointed run. ``obs`` may carry leading batch axes. The
-    returned function has ``.state`` (that seed's TrainState), ``.meta``,
-    ``.trainer``, ``.env`` and ``.env_params`` (the evaluation env).
+    returned function has ``.state`` (that seed's TrainState), ``.act``
+    (``act(state, obs)``, unbatched and not jitted: what to trace with
+    ``.state``), ``.meta``, ``.trainer``, ``.env`` and ``.env_params`` (the
+    evaluation env).
 
     ``path`` may also be a policy export (``agents.export``: a folder with
     ``policy.json``, kilobytes, no replay buffer); its policy acts as the
@@ -520,5 +522,5 @@ def load_policy(path: str, seed_index: int = 0, *, step: int | None = None) -> C
         return actions.reshape(batch + actions.shape[1:])
 
     policy = functools.partial(policy_fn, state)
-    policy.__dict__.update(state=state, meta=meta, trainer=trainer, env=env, env_params=env_params)
+    policy.__dict__.update(state=state, act=act, meta=meta, trainer=trainer, env=env, env_params=env_params)
     return policy

@@ -40,7 +40,8 @@ def _rollout(act, budget, objective, agent_state, problem, starts, fraction):
 
 
 def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_fraction: float | None = None) -> Trace:
-    """``budget`` steps of a policy from ``agent_runner.load_policy`` (or any
+    """``budget`` steps of a policy from ``agents.runner.load_policy`` (its
+    ``.act`` and ``.state``, a checkpoint's or a policy export's; or any
     callable with ``.trainer.act`` and ``.state``) from every row of
     ``starts``; x from ``objective(problem, s)``. ``action_fraction``: the
     step scale (default: the policy's env's, 0.1)."""
@@ -48,7 +49,9 @@ def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_f
         params = getattr(policy, "env_params", None)
         action_fraction = 0.1 if params is None else float(params.action_fraction)
     starts = jnp.asarray(starts, jnp.float32)
-    return _rollout(policy.trainer.act, int(budget), objective, policy.state, problem, starts, action_fraction)
+    # an export's .state holds only the leaves act reads: trainer.act needs the whole TrainState, .act rebuilds it
+    act = getattr(policy, "act", None) or policy.trainer.act
+    return _rollout(act, int(budget), objective, policy.state, problem, starts, action_fraction)
 
 
 def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
