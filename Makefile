@@ -19,7 +19,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-slow test-all bench quick sweep notebooks clean
+.PHONY: install test test-slow test-all bench quick sweep notebooks notebooks-small clean
 
 $(STAMP): pyproject.toml constraints.txt constraints-py311.txt
 	"$(PY)" -m venv $(VENV)
@@ -49,9 +49,15 @@ bench: $(STAMP)
 quick: $(STAMP)
 	$(BIN)/python -m experiments.sweep --preset quick
 
-# executes the notebooks (small budgets) and saves them with their outputs and figures
+# executes the notebooks at their real settings (brief training cells, then the committed
+# study policies under results/*/policies) and saves them with their outputs and figures;
+# about 15 minutes on this project's 2-core CPU. notebooks-small checks the code path with
+# tiny budgets and saves nothing (what the slow tests run).
 notebooks: $(STAMP)
-	$(BIN)/python -m experiments.tools.run_notebooks --small --inplace
+	$(BIN)/python -m experiments.tools.run_notebooks --inplace
+
+notebooks-small: $(STAMP)
+	$(BIN)/python -m experiments.tools.run_notebooks --small
 
 clean:
 	rm -rf $(VENV) .pytest_cache

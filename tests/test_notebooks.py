@@ -1,8 +1,8 @@
 """The guided-tour notebooks: committed with their outputs, and each runs top to bottom.
 
-The committed notebooks are what ``make notebooks`` saves (small budgets,
-figures as PNG): every code cell ran, none failed, each notebook shows
-figures, and all of them together stay a few MB.
+The committed notebooks are what ``make notebooks`` saves (figures as PNG):
+every code cell ran, none failed, each notebook shows figures, and all of
+them together stay a few MB.
 
 The execution tests run every notebook in small-budget mode (TEMPORL_SMALL=1)
 in a fresh kernel, with experiments/tools/run_notebooks.py's figure check (axis
@@ -107,6 +107,13 @@ def test_panel_degrades_without_ipywidgets(tmp_path, kernel_env):
     text = "".join(o.get("text", "") for c in saved.cells for o in c.outputs)
     assert "ipywidgets is not installed" in text
     assert any("image/png" in o.get("data", {}) for o in saved.cells[-1].outputs)
+
+
+def test_inplace_saves_only_the_real_settings(capsys):
+    """The committed notebooks show the real settings: --inplace with --small is refused before any kernel starts."""
+    with pytest.raises(SystemExit):
+        rn.main(["--small", "--inplace", "03"])
+    assert "--inplace saves the committed notebooks" in capsys.readouterr().err
 
 
 def test_find_notebooks_by_prefix():

@@ -1,12 +1,16 @@
 """Execute the guided-tour notebooks top to bottom (what CI and `make notebooks` run).
 
-    TEMPORL_SMALL=1 python -m experiments.tools.run_notebooks           # all, small budgets
-    python -m experiments.tools.run_notebooks --small --inplace         # what `make notebooks` does
-    python -m experiments.tools.run_notebooks --small 01 03             # a subset, by name prefix
-    python -m experiments.tools.run_notebooks --full --save /tmp/nb     # the real budgets, keep outputs
+    python -m experiments.tools.run_notebooks --inplace                 # what `make notebooks` does (real settings)
+    python -m experiments.tools.run_notebooks --inplace 03 05           # a subset, by name prefix
+    python -m experiments.tools.run_notebooks --small                   # all, small budgets, outputs dropped (CI smoke)
+    python -m experiments.tools.run_notebooks --small --save /tmp/nb    # small budgets, keep outputs elsewhere
 
 The budget is the notebooks' own business: each reads ``TEMPORL_SMALL``
-(``--small`` / ``--full`` set it for the kernels). The kernel is this very
+(``--small`` / ``--full`` set it for the kernels). The committed notebooks
+are saved at their real settings (brief training cells, then the committed
+study policies), so ``--inplace`` runs them with ``TEMPORL_SMALL=0`` and
+refuses ``--small``: small budgets are for checking the code path (the
+slow-tier tests), never for what the repository shows. The kernel is this very
 interpreter (a throw-away kernelspec with ``sys.executable``), so a fresh
 ``make install`` venv works whatever kernels the user has registered.
 
@@ -211,9 +215,15 @@ def main(argv=None) -> int:
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--save", type=Path, default=None, help="write the executed notebooks here")
     where.add_argument("--inplace", action="store_true",
-                       help="write each notebook that ran back into notebooks/ with its outputs (make notebooks)")
+                       help="write each notebook that ran back into notebooks/ with its outputs, at the real settings "
+                            "(TEMPORL_SMALL=0; make notebooks)")
     parser.add_argument("--no-figure-check", action="store_true", help="skip the labels-and-titles check")
     args = parser.parse_args(argv)
+    if args.inplace:
+        if args.small:
+            parser.error("--inplace saves the committed notebooks, which show the real settings: drop --small "
+                         "(small budgets only check the code path; keep their outputs with --save DIR)")
+        args.small = False
 
     notebooks = find_notebooks(args.names)
     if not notebooks:
