@@ -2,7 +2,7 @@
 
     git clone https://github.com/luchris429/purejaxrl   # a folder of scripts, not a package
     pip install distrax                                 # what its PPO imports (or: pip install -e ".[examples]")
-    python examples/purejaxrl_ppo.py --purejaxrl ./purejaxrl --plot purejaxrl.png
+    python examples/purejaxrl_ppo.py --purejaxrl ./purejaxrl --plot purejaxrl.png   # 40k env steps: ~1 min
     PUREJAXRL=./purejaxrl python examples/purejaxrl_ppo.py --steps 200000
 
 ``purejaxrl/ppo_continuous_action.py``'s ``make_train`` builds its env as

@@ -1,7 +1,7 @@
 """rejax's PPO and SAC on TempoRL-MDP2, trained entirely on the device.
 
     pip install -e ".[examples]"                  # rejax 0.1.3 (and distrax)
-    python examples/rejax_ppo_sac.py              # both, 40k env steps each: minutes on a CPU
+    python examples/rejax_ppo_sac.py              # both, 40k env steps each: ~3 min on 2 busy cores
     python examples/rejax_ppo_sac.py --algos ppo --steps 100000 --plot rejax.png
 
 rejax speaks gymnax's older API, a step returning five values (one ``done``):

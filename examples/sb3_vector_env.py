@@ -2,7 +2,7 @@
 
     pip install torch --index-url https://download.pytorch.org/whl/cpu   # a CPU torch first (not GBs of CUDA)
     pip install -e ".[sb3]"
-    python examples/sb3_vector_env.py                       # both, 10k env steps each: minutes on a CPU
+    python examples/sb3_vector_env.py                       # both, 10k env steps each: ~6 min on 2 busy cores
     python examples/sb3_vector_env.py --algos ppo --steps 100000 --plot sb3.png
 
 ``gym.make_vec("TempoRL-MDP2-v0", num_envs=N)`` steps N copies in one jitted
