@@ -36,10 +36,17 @@ install: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not slow" tests
 
-test-slow: $(STAMP)
+# The slow tier runs examples/ too: rejax's (the examples extra, installed here once); SB3's where a CPU torch
+# and stable-baselines3 are installed (README), PureJaxRL's with PUREJAXRL=<checkout>; each skips saying how.
+EXAMPLES_STAMP := $(VENV)/.examples-installed
+$(EXAMPLES_STAMP): $(STAMP)
+	$(BIN)/pip install -q -c $(CONSTRAINTS) -e ".[examples]"
+	touch $(EXAMPLES_STAMP)
+
+test-slow: $(EXAMPLES_STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile -m slow tests
 
-test-all: $(STAMP)
+test-all: $(EXAMPLES_STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile tests
 
 bench: $(STAMP)
