@@ -159,6 +159,14 @@ def test_the_wheel_installed_in_a_fresh_venv_works_outside_a_checkout(wheel, tmp
     policy_dir, expected = _a_policy_export(tmp_path / "policy")
     loaded = run(py, "-c", LOAD_POLICY.format(path=str(policy_dir)))
     np.testing.assert_array_equal(np.array(json.loads(loaded.splitlines()[-1])), expected)
+    # and a committed one: the paper study's SAC that the notebooks show
+    from temporl_jax.agents import runner
+
+    committed = Path(__file__).resolve().parents[1] / "results" / "paper-mdp2" / "policies" / "sac_mdp2_c1-1_gamma0.7"
+    loaded = run(py, "-c", LOAD_POLICY.format(path=str(committed)).replace("seed_index=1", "seed_index=0"))
+    obs = np.linspace(0, 1, 6, dtype=np.float32).reshape(2, 3)
+    here = np.asarray(runner.load_policy(str(committed), seed_index=0)(obs))
+    np.testing.assert_array_equal(np.array(json.loads(loaded.splitlines()[-1]), np.float32), here)
 
 
 LOAD_POLICY = """
