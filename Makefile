@@ -58,7 +58,7 @@ quick: $(STAMP)
 
 # executes the notebooks at their real settings (brief training cells, then the committed
 # study policies under results/*/policies) and saves them with their outputs and figures;
-# about 15 minutes on this project's 2-core CPU. notebooks-small checks the code path with
+# about 7 minutes on this project's 2-core CPU (2026-12-22). notebooks-small checks the code path with
 # tiny budgets and saves nothing (what the slow tests run).
 notebooks: $(STAMP)
 	$(BIN)/python -m experiments.tools.run_notebooks --inplace

@@ -1,8 +1,8 @@
 """The guided-tour notebooks: committed with their outputs, and each runs top to bottom.
 
-The committed notebooks are what ``make notebooks`` saves (figures as PNG):
-every code cell ran, none failed, each notebook shows figures, and all of
-them together stay a few MB.
+The committed notebooks are what ``make notebooks`` saves (the real
+settings, figures as PNG): every code cell ran, none failed, none in small
+mode, each notebook shows figures, and all of them together stay a few MB.
 
 The execution tests run every notebook in small-budget mode (TEMPORL_SMALL=1)
 in a fresh kernel, with experiments/tools/run_notebooks.py's figure check (axis
@@ -12,6 +12,7 @@ marked ``slow``; with ``-n 2`` they spread over both workers.
 """
 
 import json
+import re
 from pathlib import Path
 
 import nbformat
@@ -46,6 +47,8 @@ def test_the_four_notebooks_are_committed_with_their_outputs():
         assert "SMALL" in "".join(c.source for c in code), path.name
         params = [c for c in code if "parameters" in c.metadata.get("tags", [])]
         assert len(params) == 1 and "import" not in params[0].source, f"{path.name}: one parameters cell"
+        first_out = "".join(o.get("text", "") for o in code[0].outputs)
+        assert "mode: False" in first_out, f"{path.name}: saved in small mode ({first_out.strip()!r}): make notebooks"
         counts = [c.execution_count for c in code]
         assert counts == list(range(1, len(code) + 1)), f"{path.name}: not executed top to bottom ({counts})"
         errors = [o for c in code for o in c.outputs if o.output_type == "error"]
@@ -54,6 +57,30 @@ def test_the_four_notebooks_are_committed_with_their_outputs():
         assert images, f"{path.name}: no figure saved"
         assert all("execution" not in c.metadata for c in code), f"{path.name}: timing metadata"
     assert total < 4_000_000, f"notebooks total {total / 1e6:.1f} MB"
+
+
+def _saved_text(name):
+    nb = nbformat.read(rn.NOTEBOOK_DIR / f"{name}.ipynb", as_version=4)
+    return "".join(o.get("text", "") + o.get("data", {}).get("text/markdown", "")
+                   for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+
+
+def test_the_committed_notebooks_show_the_trained_agents():
+    """Issue 29: notebook 03 tests the paper-mdp2 study's SAC export (700k steps) at the study's x_T
+    (~0.865, x* 0.8706), 05 rolls it out beside the baselines, 06 runs the drift study's FROG SAC export."""
+    nb03 = _saved_text("03_train_and_evaluate")
+    assert re.search(r"from results/paper-mdp2/policies/sac_mdp2_c1-1_gamma0.7: \d+ seed\(s\) x 700,\d{3} env steps",
+                     nb03)
+    # the mean over 100 episodes moves with the few starts that terminate early (0-4 %); the median hardly
+    x_t = re.search(r"Sigma \(training distribution\): median over \d+ seed\(s\) of the mean x_T over 100 "
+                    r"episodes: ([0-9.]+) \(IQR [0-9.]+\); median over all episodes ([0-9.]+)", nb03)
+    assert x_t and float(x_t.group(1)) >= 0.8 and 0.85 <= float(x_t.group(2)) <= 0.871, x_t
+    nb05 = _saved_text("05_baselines")
+    x_50 = re.search(r"live: SAC export, \d+ seed\(s\) x 64 starts from rho0: x after 50 steps median ([0-9.]+)",
+                     nb05)
+    assert x_50 and float(x_50.group(1)) >= 0.85, x_50
+    nb06 = _saved_text("06_robust_control")
+    assert "loaded SAC on TempoRL-MDP2-FROG from results/drift/policies/sac_mdp2_c1-1_adaptive-frog" in nb06
 
 
 def test_parameters_cells_name_the_inputs():
