@@ -107,13 +107,12 @@ def goal_lines(rows, noise: float, b_out: float = 5.0) -> list[str]:
     w10 = _worst(rows, best, cells, noise, 10) if best else None
     drift_cells = sorted({(r["b_integral"], r["compressor_gdd_ps2"], r["compressor_tod_ps3"], r["compressor_fod_ps4"])
                           for r in rows if r["drift"] != "none" and r["noise"] == noise})
-    late = [r["late_mean_median"] for r in rows if r["controller"] == best and r["drift"] != "none"
-            and r["noise"] == noise and r["shots"] == max(r2["shots"] for r2 in rows)]
+    late = _late(rows, best, noise, DRIFTING)
     if best and w10 is not None:
-        ok = w10 >= 0.98 and (not late or np.mean(late) >= 0.97)
+        ok = w10 >= 0.98 and (late is None or late >= 0.97)
         out.append(f"- Best controller `{best}`: worst still cell after 10 shots {w10:.3f} x* (goal 0.98); "
                    + (f"mean x / x*(xi_t) over shots 10-50 on the {len(drift_cells)} drifting cells x schedules "
-                      f"{np.mean(late):.3f} (goal 0.97)" if late else "no drifting lasers run")
+                      f"{late:.3f} (goal 0.97)" if late is not None else "no drifting lasers run")
                    + f": **{'met' if ok else 'not met'}**.")
         out += _ceiling_lines(rows, best, [c for c in every if _kind(c) == "reference"], noise)
     rl = [c for c in ctrls if _kind(c) == "rl"]
@@ -151,19 +150,24 @@ def goal_lines(rows, noise: float, b_out: float = 5.0) -> list[str]:
     return out
 
 
-def _late(rows, controller, noise, drift):
-    """Mean over the drifting cells of the per-run mean x / x*(xi_t) over shots 10-50 (median over runs)."""
-    v = [r["late_mean_median"] for r in rows if r["controller"] == controller and r["drift"] == drift
-         and r["noise"] == noise and r["shots"] == max(r2["shots"] for r2 in rows)]
+DRIFTING = ("random_walk", "ramp")
+
+
+def _late(rows, controller, noise, drifts):
+    """Mean over the cells x schedules of ``drifts`` of the per-run mean x / x*(xi_t) over shots 10-50
+    (median over runs; one value per unit, read off its last-shot row)."""
+    last = max(r["shots"] for r in rows)
+    v = [r["late_mean_median"] for r in rows if r["controller"] == controller and r["drift"] in drifts
+         and r["noise"] == noise and r["shots"] == last]
     return float(np.mean(v)) if v else None
 
 
 def _ceiling_lines(rows, best, references, noise) -> list[str]:
     """The drifting goal per schedule, beside what knowing xi allows (the oracles)."""
     out = []
-    for drift in [d for d in ("random_walk", "ramp") if any(r["drift"] == d for r in rows)]:
-        mine = _late(rows, best, noise, drift)
-        refs = [(c, _late(rows, c, noise, drift)) for c in references]
+    for drift in [d for d in DRIFTING if any(r["drift"] == d for r in rows)]:
+        mine = _late(rows, best, noise, (drift,))
+        refs = [(c, _late(rows, c, noise, (drift,))) for c in references]
         refs = [(c, v) for c, v in refs if v is not None]
         if mine is None:
             continue
