@@ -281,16 +281,17 @@ def test_cli_dispatch_and_bad_input(tmp_path, capsys):
     assert e.value.code == 0 and "at most 10 % of each knob's range" in capsys.readouterr().out
     log = str(tmp_path / "x.jsonl")
     base = ["--laser", "epics:NONE:", "--shots", "3", "--log", log]
-    with pytest.raises(SystemExit, match="--controller 'foo': expected one of bo, nelder-mead"):
-        main(["--controller", "foo", *base])
-    with pytest.raises(SystemExit, match="no checkpoint folder '/no/such/dir'"):
-        main(["--controller", "policy:/no/such/dir:1", *base])
-    with pytest.raises(SystemExit, match="--shots must be >= 1, got 0"):
-        main(["--controller", "bo", "--laser", "sim", "--shots", "0", "--log", log])
-    with pytest.raises(SystemExit, match="--laser 'xyz': expected sim or epics:PREFIX"):
-        main(["--controller", "bo", "--laser", "xyz", "--shots", "3", "--log", log])
-    with pytest.raises(SystemExit, match="collapse_fraction must be a number in \\(0, 1\\], got 2.0"):
-        main(["--controller", "bo", "--collapse-fraction", "2", *base])
+    for argv, message in [
+            (["--controller", "foo", *base], "--controller 'foo': expected one of bo, nelder-mead"),
+            (["--controller", "policy:/no/such/dir:1", *base], "no checkpoint folder '/no/such/dir'"),
+            (["--controller", "bo", "--laser", "sim", "--shots", "0", "--log", log], "--shots must be >= 1, got 0"),
+            (["--controller", "bo", "--laser", "xyz", "--shots", "3", "--log", log],
+             "--laser 'xyz': expected sim or epics:PREFIX"),
+            (["--controller", "bo", "--collapse-fraction", "2", *base],
+             "collapse_fraction must be a number in (0, 1], got 2.0")]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.startswith("error: ") and err.count("\n") == 1, err
     assert not os.path.exists(log)
 
 

@@ -7,6 +7,8 @@ import json
 import os
 import sys
 
+from ..cli import UsageError
+
 HELP = """\
 Run a controller on a laser for --shots shots: every setting passes the safety
 guard (knob bounds, at most 10 % of each knob's range per shot, NaN / late
@@ -92,7 +94,7 @@ def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path:
         if not sep or not index.isdigit():
             path, index = rest, "0"
         if not os.path.isdir(path):
-            raise SystemExit(f"error: --controller {spec}: no checkpoint folder {path!r}")
+            raise UsageError(f"--controller {spec}: no checkpoint folder {path!r}")
         return PolicyController(load_policy(path, int(index or 0)), name=f"policy:{path}")
     if spec in ("model", "model-frog"):
         from ..baselines import model_based as MB
@@ -101,7 +103,7 @@ def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path:
         table = _model_table(model, table_path, log_path)
         return ModelBasedController(model, table, shots, seed=seed,
                                     settings=MB.Settings(readings="frog" if spec == "model-frog" else "scalar"))
-    raise SystemExit(f"error: --controller {spec!r}: expected one of {', '.join(s.replace('_', '-') for s in SAFE_METHODS)}, "
+    raise UsageError(f"--controller {spec!r}: expected one of {', '.join(s.replace('_', '-') for s in SAFE_METHODS)}, "
                      "policy:DIR[:SEED], model or model-frog")
 
 
@@ -113,7 +115,7 @@ def _laser(args, needs_frog: bool, physics):
             settings = SimSettings(seed=args.sim_seed, noise_rel=args.sim_noise, drift=args.sim_drift,
                                    drift_scale=tuple(args.sim_drift_scale), frog=needs_frog)
         except ValueError as e:
-            raise SystemExit(f"error: {e}")
+            raise UsageError(f"{e}")
         return SimLaser(settings, physics), {"laser": "sim", "sim": settings.to_json()}
     if args.laser.startswith("epics:"):
         from .epics import EpicsLaser, address_list
@@ -128,25 +130,51 @@ def _laser(args, needs_frog: bool, physics):
             laser = EpicsLaser(args.laser[len("epics:"):], pv_map=pv_map, frog=needs_frog, pi_tl=args.pi_tl,
                                timeout_s=min(args.timeout, 5.0))
         except (DeviceError, ValueError) as e:
-            raise SystemExit(f"error: --laser {args.laser}: {e}")
+            raise UsageError(f"--laser {args.laser}: {e}")
         return laser, {"laser": args.laser, "pv_map": pv_map}
-    raise SystemExit(f"error: --laser {args.laser!r}: expected sim or epics:PREFIX")
+    raise UsageError(f"--laser {args.laser!r}: expected sim or epics:PREFIX")
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    """The command's exit status: 0 done, 1 stopped by the guard, 2 bad input (one line on stderr)."""
+    try:
+        return _main(sys.argv[1:] if argv is None else argv)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(argv) -> int:
+    args = _parser().parse_args(argv)
     from .guard import GuardSettings
-    from .loop import run_control
     from .shotlog import LogError
 
     if args.shots < 1:
-        raise SystemExit(f"error: --shots must be >= 1, got {args.shots}")
+        raise UsageError(f"--shots must be >= 1, got {args.shots}")
     try:
         settings = GuardSettings(timeout_s=args.timeout, retries=args.retries, max_invalid=args.max_invalid,
                                  collapse_fraction=args.collapse_fraction, collapse_shots=args.collapse_shots,
                                  dry_run=args.dry_run)
     except ValueError as e:
-        raise SystemExit(f"error: {e}")
+        raise UsageError(f"{e}")
+    from .shotlog import ShotLog
+
+    try:  # the log's lock first: a second run on the same log stops before it computes anything
+        log = ShotLog(args.log)
+    except (LogError, OSError) as e:
+        raise UsageError(f"--log {args.log}: {e}")
+    if log.note:
+        print(f"note: {log.note}", file=sys.stderr)
+    try:
+        return _run(args, settings, log)
+    finally:
+        log.close()
+
+
+def _run(args, settings, log) -> int:
+    from .loop import run_control
+    from .shotlog import LogError
+
     physics = None
     if args.laser == "sim" or args.controller.startswith("model"):
         from .simlaser import SimPhysics
@@ -157,10 +185,10 @@ def main(argv=None) -> int:
     laser, laser_spec = _laser(args, controller.needs_frog, physics)
     spec = {"controller": args.controller, "seed": args.seed, **laser_spec}
     try:
-        out = run_control(controller, laser, args.log, args.shots, spec=spec, settings=settings,
+        out = run_control(controller, laser, log, args.shots, spec=spec, settings=settings,
                           progress=not args.no_progress)
     except LogError as e:
-        raise SystemExit(f"error: --log {args.log}: {e}")
+        raise UsageError(f"--log {args.log}: {e}")
     finally:
         laser.close()
     best = max(out.xs) if out.xs else float("nan")

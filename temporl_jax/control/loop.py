@@ -79,22 +79,32 @@ def _check_header(records, header):
 
 def _replay(records, controller: Controller, guard: Guard) -> _State:
     st = _State()
-    for rec in records[1:]:
-        kind = rec["type"]
-        if kind == "intent":
-            if rec["ask"] is not None:
-                asked = controller.ask(_unfloats(rec["current"]))
-                if not _same(asked, _unfloats(rec["asked"])) or controller.digest() != rec["digest"]:
-                    raise LogError(f"replaying shot {rec['shot']}: the controller asks {asked.tolist()} (digest "
-                                   f"{controller.digest()}), the log {rec['asked']} ({rec['digest']}): another controller")
-                st.pending = (asked, rec["ask"])
-                st.asks = rec["ask"] + 1
-            st.open_intent = rec
-            st.shot = rec["shot"] + 1
-        elif kind == "result":
-            st.open_intent = None
-            _account(st, rec, controller, guard, replay=True)
+    for i, rec in enumerate(records[1:], start=2):
+        try:
+            _replay_one(st, rec, controller, guard)
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            if isinstance(e, LogError):
+                raise
+            raise LogError(f"record {i} is not a whole {rec.get('type')} record ({type(e).__name__}: {e}); "
+                           "the log was edited or is not this version's") from None
     return st
+
+
+def _replay_one(st: _State, rec: dict, controller: Controller, guard: Guard):
+    kind = rec["type"]
+    if kind == "intent":
+        if rec["ask"] is not None:
+            asked = controller.ask(_unfloats(rec["current"]))
+            if not _same(asked, _unfloats(rec["asked"])) or controller.digest() != rec["digest"]:
+                raise LogError(f"replaying shot {rec['shot']}: the controller asks {asked.tolist()} (digest "
+                               f"{controller.digest()}), the log {rec['asked']} ({rec['digest']}): another controller")
+            st.pending = (asked, rec["ask"])
+            st.asks = rec["ask"] + 1
+        st.open_intent = rec
+        st.shot = rec["shot"] + 1
+    elif kind == "result":
+        st.open_intent = None
+        _account(st, rec, controller, guard, replay=True)
 
 
 def _account(st: _State, rec: dict, controller: Controller, guard: Guard, replay: bool):
@@ -169,16 +179,18 @@ def _progress(total, initial, enabled):
     return tqdm(total=total, initial=initial, desc="shots", unit="shot", dynamic_ncols=True)
 
 
-def run_control(controller: Controller, laser: Laser, log_path: str, shots: int, *, spec: dict | None = None,
+def run_control(controller: Controller, laser: Laser, log_path, shots: int, *, spec: dict | None = None,
                 settings: GuardSettings = GuardSettings(), progress: bool = False) -> RunSummary:
     """``shots`` shots of ``controller`` on ``laser`` through the guard, logged to
-    ``log_path`` (module docstring; resumes when the log exists). ``spec``: what
-    identifies the run in the header (controller, seed, laser), checked on resume."""
+    ``log_path`` (module docstring; resumes when the log exists), a path or a
+    ``ShotLog`` already open (and locked) by the caller, closed at the end.
+    ``spec``: what identifies the run in the header (controller, seed,
+    laser), checked on resume."""
     if isinstance(shots, bool) or not isinstance(shots, int) or shots < 1:
         raise ValueError(f"shots must be an integer >= 1, got {shots!r}")
     guard = Guard(settings)
     header = _header(spec or {"controller": controller.name}, shots, settings)
-    with ShotLog(log_path) as log:
+    with (log_path if isinstance(log_path, ShotLog) else ShotLog(log_path)) as log:
         if log.records:
             _check_header(log.records, header)
             st = _replay(log.records, controller, guard)
