@@ -35,7 +35,7 @@ from .. import constants as K
 from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
 
 __all__ = ["SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem", "laser_x",
-           "laser_problem", "run", "tree_select"]
+           "laser_problem", "run", "tree_select", "safe_step"]
 
 SAFE_STEP = 0.1  # the machine-safety limit: 10% of each knob's range per shot
 # What the ramp and the safe proposals use: a hair under 0.1, so that float32
@@ -114,6 +114,19 @@ def tree_select(pred, on_true, on_false):
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
+def safe_step(target, prev):
+    """The one safe-step rule: the knobs of the next shot towards ``target`` from the last shot's ``prev``.
+
+    ``target`` is clipped into the cube; where every knob is within ``SAFE_LIMIT`` of ``prev`` the shot lands
+    there (``arrived``), otherwise each knob ramps by at most ``SAFE_LIMIT`` towards it (a ramp shot).
+    Returns (point, arrived, the clipped target); the batched shot loop and the laser loop both call it."""
+    target = jnp.clip(target, 0.0, 1.0).astype(prev.dtype)
+    d = target - prev
+    arrived = jnp.all(jnp.abs(d) <= SAFE_LIMIT)
+    ramp = jnp.clip(prev + jnp.clip(d, -SAFE_LIMIT, SAFE_LIMIT), 0.0, 1.0)
+    return jnp.where(arrived, target, ramp), arrived, target
+
+
 def _run_one(method: Method, objective, budget: int, safe: bool, problem, x0, key):
     drifting = isinstance(problem, DriftingProblem)  # static: the fixed laser's program is unchanged
     k_noise = jax.random.fold_in(key, 0x6E6F) if drifting else None
@@ -136,15 +149,11 @@ def _run_one(method: Method, objective, budget: int, safe: bool, problem, x0, ke
 
     def body(carry, inputs):
         (state, prev), (k, t) = carry, inputs
-        target = jnp.clip(method.ask(state, prev, k), 0.0, 1.0).astype(x0.dtype)
+        target = method.ask(state, prev, k)
         if safe:
-            d = target - prev
-            arrived = jnp.all(jnp.abs(d) <= SAFE_LIMIT)
-            ramp = jnp.clip(prev + jnp.clip(d, -SAFE_LIMIT, SAFE_LIMIT), 0.0, 1.0)
-            point = jnp.where(arrived, target, ramp)
+            point, arrived, _ = safe_step(target, prev)
         else:
-            arrived = jnp.asarray(True)
-            point = target
+            point, arrived = jnp.clip(target, 0.0, 1.0).astype(x0.dtype), jnp.asarray(True)
         v, g = evaluate(point, t)
         state = method.tell(state, point, v, g, arrived)
         return (state, point), (point, v, arrived)

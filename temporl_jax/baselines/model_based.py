@@ -53,9 +53,9 @@ with its readings (chi^2 per reading above ``probe_chi2``), the probe has its
 largest size: the readings so far do not tell the truth from a wrong xi.
 Every move is clipped to ``SAFE_LIMIT`` per knob.
 
-Pure JAX: one ``lax.scan`` over shots inside one jitted program vmapped over
-runs (``run``); the trace records per shot the knobs, the reading, the true
-x, xi-hat and whether it probed.
+Pure JAX: ``first`` / ``ask`` / ``tell`` over pytrees, driven by one ``lax.scan`` over shots vmapped over runs
+(``run``; the laser loop's ``control.twin`` jits the same three); the trace records per shot the knobs, the
+reading, the true x, xi-hat and whether it probed.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
 from .core import SAFE_LIMIT
 
 __all__ = ["Settings", "Sensor", "ControlTrace", "run", "controller", "fit_window", "Fit", "Window", "Prior",
-           "predictor", "reading", "READINGS"]
+           "predictor", "reading", "READINGS", "make_twin", "first", "ask", "tell", "Pending", "Chosen"]
 
 READINGS = ("scalar", "frog")
 
@@ -122,8 +122,6 @@ class ControlTrace(NamedTuple):
     fit_loss: jax.Array  # (S, B) the fit's loss per reading (chi^2 / readings; ~1 when twin and noise are right)
 
 
-# ------------------------------------------------------------------ the twin
-
 
 def _check(settings: Settings):
     if settings.readings not in READINGS:
@@ -131,8 +129,8 @@ def _check(settings: Settings):
     fit = settings.fit
     if not fit or any(k not in LASER_FIELDS for k in fit) or len(set(fit)) != len(fit):
         raise ValueError(f"fit must be distinct names from {LASER_FIELDS}, got {settings.fit!r}")
-    for name in ("window", "hypotheses", "iterations"):
-        v = getattr(settings, name)
+    for name, v in (("window", settings.window), ("hypotheses", settings.hypotheses),
+                    ("iterations", settings.iterations)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
     if settings.hypotheses < 2:
@@ -168,8 +166,6 @@ def _sigma(settings: Settings, y_meas):
         return jnp.sqrt(frog_variance(y_meas, settings.peak_counts, settings.background_counts))
     return jnp.full((2 if settings.use_fwhm else 1,), settings.rel_noise, y_meas.dtype)
 
-
-# ------------------------------------------------------------------ the fit
 
 
 class Window(NamedTuple):
@@ -381,7 +377,7 @@ def predictor(settings: Settings, model: PulseModel, low_ps, high_ps):
 
 
 def _shoot(settings: Settings, twin: _Twin, laser: LaserParams, state, key):
-    """One real shot: (fitted reading, its sigma, the whole noisy reading, the true x)."""
+    """One simulated shot: (the whole noisy reading, the true x)."""
     y, x = reading(twin.model, laser, state, twin.table.low_ps, twin.table.high_ps, settings.readings)
     sen = twin.sensor
     if settings.readings == "frog":
@@ -389,7 +385,7 @@ def _shoot(settings: Settings, twin: _Twin, laser: LaserParams, state, key):
         y = jnp.where(sen.peak_counts > 0, noisy, y)
     else:
         y = scalar_noise(key, y, sen.rel_std)
-    return _fitted(settings, y), _sigma(settings, y), y, x
+    return y, x
 
 
 def _target(settings: Settings, twin: _Twin, idx, theta):
@@ -454,10 +450,30 @@ def _reseed(settings: Settings, twin: _Twin, idx, fit: Fit, newest_state, prior0
     return fit.theta.at[i_worst].set(jnp.where(i_worst == i_best, fit.theta[i_worst], seed)), i_best
 
 
-def _initial_carry(settings: Settings, twin: _Twin, idx, predict, lasers, x0, key):
-    """Shot 1 at the start, and the fit's starts: the best points of the first-shot grid."""
+class Pending(NamedTuple):
+    """What ``ask`` hands to ``tell`` about the shot it chose."""
+
+    fit: Fit
+    best: jax.Array  # int: the start whose fit was best
+    hyps: jax.Array  # (M, p) the next fit's starts (before the dynamics)
+
+
+class Chosen(NamedTuple):
+    """What the trace records of a chosen shot."""
+
+    xi_hat: jax.Array  # (4,)
+    probed: jax.Array  # bool
+    target_sd: jax.Array  # (2,)
+    fit_loss: jax.Array  # ()
+
+
+def first(settings: Settings, twin: _Twin, x0, raw0) -> _Carry:
+    """The controller after shot 1 (at the start ``x0``, its whole reading ``raw0``): the fit's window,
+    prior and starts (the best points of the first-shot grid)."""
+    idx = _fit_index(settings)
+    predict = predictor(settings, twin.model, twin.table.low_ps, twin.table.high_ps)
     dtype = x0.dtype
-    y0, s0, raw0, v0 = _shoot(settings, twin, jax.tree.map(lambda a: a[0], lasers), x0, key)
+    y0, s0 = _fitted(settings, raw0), _sigma(settings, raw0)
     w = settings.window
     window = Window(jnp.zeros((w, 3), dtype).at[0].set(x0), jnp.zeros((w,) + y0.shape, dtype).at[0].set(y0),
                     jnp.ones((w,) + y0.shape, dtype).at[0].set(s0), jnp.arange(w) == 0)
@@ -465,45 +481,65 @@ def _initial_carry(settings: Settings, twin: _Twin, idx, predict, lasers, x0, ke
     grid = _grid_starts(settings, idx, dtype)
     losses = jax.vmap(lambda th: _loss_only(predict, th, window, prior, twin.base, twin.scale, idx,
                                             settings.drift, settings.robust))(grid)
-    hyps = grid[jnp.argsort(losses)[: settings.hypotheses]]
-    return _Carry(x0, window, prior, hyps), raw0, v0
+    return _Carry(x0, window, prior, grid[jnp.argsort(losses)[: settings.hypotheses]])
+
+
+def ask(settings: Settings, twin: _Twin, carry: _Carry, t, key):
+    """The knobs of shot ``t`` (0-based; t >= 1): fit the window from every start, reseed (``key``), move
+    safely towards the twin's optimum. Returns (knobs (3,), Pending for ``tell``, Chosen for the trace)."""
+    idx = _fit_index(settings)
+    predict = predictor(settings, twin.model, twin.table.low_ps, twin.table.high_ps)
+    prior0 = _initial_prior(settings, idx, carry.state.dtype)
+    fit = fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
+                     settings.iterations, settings.trust, settings.robust, _box(settings, twin, idx))
+    hyps, i = _reseed(settings, twin, idx, fit, carry.state, prior0, key, t)
+    best = fit.theta[i]
+    xi_hat = _xi_of(best, 0.0, twin.base, twin.scale, idx, settings.drift)
+    n_read = jnp.sum(carry.window.valid) * fit.residuals.shape[-1]
+    state, probed, sd = _move(settings, twin, idx, carry.state, best, jnp.linalg.inv(fit.hess[i]),
+                              fit.loss[i] / n_read, t)
+    return state, Pending(fit, i, hyps), Chosen(xi_hat, probed, sd, fit.loss[i] / n_read)
+
+
+def tell(settings: Settings, twin: _Twin, carry: _Carry, pending: Pending, point, raw) -> _Carry:
+    """The controller after the shot ``ask`` chose was fired at ``point`` (where it really was) and read
+    ``raw``: the reading enters the window, the oldest shot is folded into the prior."""
+    idx = _fit_index(settings)
+    f, q = _dynamics(settings, idx, point.dtype)
+    prior0 = _initial_prior(settings, idx, point.dtype)
+    fit, i = pending.fit, pending.best
+    y, sig = _fitted(settings, raw), _sigma(settings, raw)
+    n_read = jnp.sum(carry.window.valid) * fit.residuals.shape[-1]
+    prior = _update_prior(settings, carry.prior, fit, i, carry.window.valid[-1], fit.loss[i] / n_read, prior0)
+    prior = Prior(f @ prior.mean, f @ prior.cov @ f.T + q)  # to the new shot's time
+    shift = lambda a, new: jnp.concatenate([new[None], a[:-1]])
+    window = Window(shift(carry.window.states, point), shift(carry.window.readings, y),
+                    shift(carry.window.sigmas, sig), shift(carry.window.valid, jnp.asarray(True)))
+    return _Carry(point, window, prior, pending.hyps @ f.T)
 
 
 def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
-    idx = _fit_index(settings)
-    predict = predictor(settings, twin.model, twin.table.low_ps, twin.table.high_ps)
+    """The batched driver's run: shot 1 at the start, then ask, shoot, tell per shot."""
     k0, k_loop = jax.random.split(key)
-    carry0, raw0, v0 = _initial_carry(settings, twin, idx, predict, lasers, x0, k0)
-    f, q = _dynamics(settings, idx, x0.dtype)
-    prior0 = _initial_prior(settings, idx, x0.dtype)
+    raw0, v0 = _shoot(settings, twin, jax.tree.map(lambda a: a[0], lasers), x0, k0)
+    carry0 = first(settings, twin, x0, raw0)
 
     def body(carry: _Carry, inp):
         t, laser, k = inp  # t: the shot about to be fired (0-based)
         k_shot, k_seed = jax.random.split(k)
-        fit = fit_window(predict, carry.hyps, carry.window, carry.prior, twin.base, twin.scale, idx, settings.drift,
-                         settings.iterations, settings.trust, settings.robust, _box(settings, twin, idx))
-        hyps, i = _reseed(settings, twin, idx, fit, carry.state, prior0, k_seed, t)
-        best = fit.theta[i]
-        xi_hat = _xi_of(best, 0.0, twin.base, twin.scale, idx, settings.drift)
-        n_read = jnp.sum(carry.window.valid) * fit.residuals.shape[-1]
-        state, probed, sd = _move(settings, twin, idx, carry.state, best, jnp.linalg.inv(fit.hess[i]),
-                                  fit.loss[i] / n_read, t)
-        y, sig, raw, x = _shoot(settings, twin, laser, state, k_shot)
-        prior = _update_prior(settings, carry.prior, fit, i, carry.window.valid[-1], fit.loss[i] / n_read, prior0)
-        prior = Prior(f @ prior.mean, f @ prior.cov @ f.T + q)  # to the new shot's time
-        shift = lambda a, new: jnp.concatenate([new[None], a[:-1]])
-        window = Window(shift(carry.window.states, state), shift(carry.window.readings, y),
-                        shift(carry.window.sigmas, sig), shift(carry.window.valid, jnp.asarray(True)))
-        return _Carry(state, window, prior, hyps @ f.T), (state, x, raw, xi_hat, probed, sd, fit.loss[i] / n_read)
+        state, pending, chosen = ask(settings, twin, carry, t, k_seed)
+        raw, x = _shoot(settings, twin, laser, state, k_shot)
+        return tell(settings, twin, carry, pending, state, raw), (state, x, raw, chosen)
 
     budget = lasers.b_integral.shape[0]
     steps = (jnp.arange(1, budget), jax.tree.map(lambda a: a[1:], lasers), jax.random.split(k_loop, budget - 1))
-    _, (pts, xs, raws, xis, probed, sds, losses) = jax.lax.scan(body, carry0, steps)
+    _, (pts, xs, raws, ch) = jax.lax.scan(body, carry0, steps)
     cat = lambda first, rest: jnp.concatenate([first[None], rest])
     return ControlTrace(points=cat(x0, pts), values=cat(v0, xs), arrived=jnp.ones((budget,), bool),
-                        readings=cat(raw0, raws), xi_hat=cat(twin.base, xis), probed=cat(jnp.asarray(False), probed),
-                        target_sd=cat(jnp.full((2,), jnp.nan, x0.dtype), sds),
-                        fit_loss=cat(jnp.asarray(jnp.nan, x0.dtype), losses))
+                        readings=cat(raw0, raws), xi_hat=cat(twin.base, ch.xi_hat),
+                        probed=cat(jnp.asarray(False), ch.probed),
+                        target_sd=cat(jnp.full((2,), jnp.nan, x0.dtype), ch.target_sd),
+                        fit_loss=cat(jnp.asarray(jnp.nan, x0.dtype), ch.fit_loss))
 
 
 @functools.lru_cache(maxsize=None)
@@ -516,6 +552,16 @@ def _program(backend: str):
                                                                                                   keys)
 
     return jax.jit(batch, static_argnums=(0, 5), compiler_options=options)
+
+
+def make_twin(settings: Settings, model: PulseModel, table: OptimumTable, *, sensor: Sensor = Sensor(),
+              belief: LaserParams | None = None) -> _Twin:
+    """What every shot of a run shares: the twin's model and optimum table, the belief (prior mean;
+    default nominal) and its scale, the simulated sensor (``first`` / ``ask`` / ``tell`` take it)."""
+    _check(settings)
+    base = laser_vector(LaserParams() if belief is None else belief)
+    scale = jnp.asarray(np.asarray(settings.prior_std, np.float64)[_fit_index(settings)], base.dtype)
+    return _Twin(model, table, base, scale, Sensor(*(jnp.asarray(v, base.dtype) for v in sensor)))
 
 
 def run(settings: Settings, model: PulseModel, table: OptimumTable, lasers: LaserParams, starts, key, *,
@@ -535,11 +581,7 @@ def run(settings: Settings, model: PulseModel, table: OptimumTable, lasers: Lase
     if leaves.ndim not in (2, 3) or leaves.shape[-2] < 2 or (leaves.ndim == 3 and leaves.shape[0] != starts.shape[0]):
         raise ValueError(f"lasers must have leaves (B,) or (S, B) with B >= 2 and S = {starts.shape[0]} runs, "
                          f"got xi shaped {leaves.shape}")
-    base = laser_vector(LaserParams() if belief is None else belief)
-    idx = _fit_index(settings)
-    scale = jnp.asarray(np.asarray(settings.prior_std, np.float64)[idx], base.dtype)
-    sensor = Sensor(*(jnp.asarray(v, base.dtype) for v in sensor))
-    twin = _Twin(model, table, base, scale, sensor)
+    twin = make_twin(settings, model, table, sensor=sensor, belief=belief)
     keys = jax.random.split(key, starts.shape[0])
     return _program(jax.default_backend())(settings, twin, vector_laser(leaves), starts, keys,
                                            0 if leaves.ndim == 3 else None)

@@ -44,22 +44,12 @@ def _jitted(method):
 
 
 @functools.lru_cache(maxsize=None)
-def _ramp_program():
+def _safe_step():
     import jax
-    import jax.numpy as jnp
 
-    from ..baselines.core import SAFE_LIMIT
+    from ..baselines.core import safe_step
 
-    @jax.jit
-    def ramp(target, prev):
-        # core._run_one's safe step, op for op
-        target = jnp.clip(target, 0.0, 1.0).astype(prev.dtype)
-        d = target - prev
-        arrived = jnp.all(jnp.abs(d) <= SAFE_LIMIT)
-        point = jnp.where(arrived, target, jnp.clip(prev + jnp.clip(d, -SAFE_LIMIT, SAFE_LIMIT), 0.0, 1.0))
-        return point, arrived, target
-
-    return ramp
+    return jax.jit(safe_step)
 
 
 class MethodController:
@@ -99,7 +89,7 @@ class MethodController:
         if self.asks >= self.budget - 1:
             raise RuntimeError(f"{self.name}: asked for more than its budget of {self.budget} shots")
         target = self._ask(self.state, self.prev, self._keys[self.asks])
-        point, arrived, target = _ramp_program()(target, self.prev)
+        point, arrived, target = _safe_step()(target, self.prev)
         self._pending = (point, arrived, target)
         self.asks += 1
         return from_unit(np.asarray(point, np.float64))
