@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import _toy_algo as toy
-from temporl_jax.agents import UnknownAlgorithmError, export, ppo, runner, sac
+from temporl_jax.agents import UnknownAlgorithmError, checkpoint, export, ppo, runner, sac
 
 SEEDS = [0, 1]
 OBS = np.random.default_rng(0).uniform(size=(5, 3)).astype(np.float32)
@@ -177,3 +177,117 @@ def test_image_sac_exports_the_shared_encoder_it_reads(tmp_path):
     state1 = jax.tree.map(lambda x: x[1], states)
     np.testing.assert_array_equal(np.asarray(runner.load_policy(out, 1)(obs)),
                                   np.asarray(jax.jit(jax.vmap(trainer.act, in_axes=(None, 0)))(state1, obs)))
+
+
+# --------------------------------------------------------------------------
+# No loader follows a path out of its folder (issue 34, item 1): a
+# checkpoint's metadata naming /etc/passwd, and links planted in a checkpoint
+# or an export, are refused naming the path, never showing the file's bytes
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def secret(tmp_path):
+    path = tmp_path / "secret.txt"
+    path.write_text("TOP-SECRET-LINE 1 2 3\n")
+    return str(path)
+
+
+def _copy_folder(src, tmp_path, name):
+    dst = str(tmp_path / name)
+    shutil.copytree(src, dst, symlinks=True)
+    return dst
+
+
+def _craft_meta(ckpt, edit):
+    """Rewrite every step's metadata and recompute its checksums, as an attacker can."""
+    for step in (s for s in os.listdir(ckpt) if s.isdigit()):
+        path = os.path.join(ckpt, step, "meta", "metadata")
+        meta = json.load(open(path))
+        edit(meta)
+        json.dump(meta, open(path, "w"))
+        checkpoint.record_checksums(ckpt, int(step))
+
+
+def test_metadata_naming_a_file_outside_is_refused_unread(toy_run, tmp_path, secret):
+    ckpt = _copy_folder(toy_run[0], tmp_path, "ckpt")
+    _craft_meta(ckpt, lambda m: m.update(env_kwargs={"spectrum_path": secret, "gain_path": "/etc/passwd"}))
+    for load in (runner.load_run, runner.load_policy, lambda p: export.export_policy(p, str(tmp_path / "e"))):
+        with pytest.raises(checkpoint.UnsafePathError) as e:
+            load(ckpt)
+        msg = str(e.value)
+        assert f"spectrum_path {secret!r} names a file outside the checkpoint folder" in msg
+        assert "TOP-SECRET" not in msg and "root:" not in msg
+    # a copy planted as a link out of the folder is refused too
+    os.makedirs(os.path.join(ckpt, checkpoint.ENV_FILES))
+    os.symlink(secret, os.path.join(ckpt, checkpoint.ENV_FILES, "spectrum.csv"))
+    with pytest.raises(checkpoint.UnsafePathError, match="leads outside") as e:
+        runner.load_run(ckpt)
+    assert "TOP-SECRET" not in str(e.value)
+
+
+def test_the_measured_files_a_run_reads_are_kept_inside_and_read_from_there(tmp_path):
+    spectrum, gain = tmp_path / "s.csv", tmp_path / "g.txt"
+    spectrum.write_text("1,2\n")
+    gain.write_text("3 4\n")
+    ckpt = str(tmp_path / "ckpt")
+    kwargs = {"spectrum_path": str(spectrum), "gain_path": str(gain), "b_integral": 2.0}
+    checkpoint.keep_env_files(ckpt, kwargs)
+    meta = checkpoint.files_inside({"env_kwargs": kwargs, "algo": "x"}, ckpt)
+    assert meta["env_kwargs"] == {"spectrum_path": os.path.join(ckpt, "env_files", "spectrum.csv"),
+                                  "gain_path": os.path.join(ckpt, "env_files", "gain.txt"), "b_integral": 2.0}
+    assert open(meta["env_kwargs"]["spectrum_path"]).read() == "1,2\n" and meta["algo"] == "x"
+    spectrum.write_text("5,6\n")  # a later save keeps the copy the run reads now
+    checkpoint.keep_env_files(ckpt, kwargs)
+    assert open(meta["env_kwargs"]["spectrum_path"]).read() == "5,6\n"
+    assert checkpoint.files_inside({"env_kwargs": None}, ckpt) == {"env_kwargs": {}}
+
+
+def test_a_link_out_of_a_checkpoint_step_breaks_that_step(toy_run, tmp_path, secret):
+    ckpt = _copy_folder(toy_run[0], tmp_path, "ckpt")
+    steps = sorted(int(s) for s in os.listdir(ckpt) if s.isdigit())
+    for step in steps:
+        meta = os.path.join(ckpt, str(step), "meta", "metadata")
+        os.replace(meta, str(tmp_path / f"meta{step}"))
+        os.symlink(str(tmp_path / f"meta{step}"), meta)  # the same bytes, through a link out: checksums match
+        assert checkpoint.verify_checksums(ckpt, step) == f"{step}/meta/metadata is a link out of the checkpoint folder"
+    with pytest.raises(checkpoint.CheckpointError, match="is a link out of the checkpoint folder"):
+        runner.load_run(ckpt)
+
+
+@pytest.mark.parametrize("name", [export.POLICY_JSON, export.ARRAYS])
+def test_an_export_file_linked_out_of_its_folder_is_refused(toy_run, tmp_path, name):
+    out = _copy_folder(toy_run[1], tmp_path, "policy")
+    outside = str(tmp_path / ("moved-" + name))
+    os.replace(os.path.join(out, name), outside)
+    os.symlink(outside, os.path.join(out, name))  # the same bytes, so every checksum matches
+    with pytest.raises(export.ExportError, match=f"{name}' leads outside"):
+        runner.load_policy(out)
+
+
+def test_a_truncated_array_file_with_a_matching_checksum_is_named(toy_run, tmp_path):
+    out = _copy_folder(toy_run[1], tmp_path, "policy")
+    arrays = os.path.join(out, export.ARRAYS)
+    data = open(arrays, "rb").read()
+    open(arrays, "wb").write(data[: len(data) // 2])
+    doc = json.load(open(os.path.join(out, export.POLICY_JSON)))
+    doc["files"][export.ARRAYS] = export._sha256(arrays)
+    json.dump(doc, open(os.path.join(out, export.POLICY_JSON), "w"))
+    with pytest.raises(export.ExportError, match="arrays.npz is not readable \\(BadZipFile"):
+        runner.load_policy(out)
+
+
+def test_control_names_a_crafted_policy_in_one_line(toy_run, tmp_path, secret, capsys):
+    from temporl_jax.control.cli import main
+
+    ckpt = _copy_folder(toy_run[0], tmp_path, "ckpt")
+    _craft_meta(ckpt, lambda m: m.update(env_kwargs={"spectrum_path": secret, "gain_path": secret}))
+    linked = _copy_folder(toy_run[1], tmp_path, "policy")
+    os.replace(os.path.join(linked, export.POLICY_JSON), str(tmp_path / "p.json"))
+    os.symlink(str(tmp_path / "p.json"), os.path.join(linked, export.POLICY_JSON))
+    log = str(tmp_path / "shots.jsonl")
+    for folder, words in ((ckpt, "names a file outside the checkpoint folder"), (linked, "leads outside")):
+        assert main(["--controller", f"policy:{folder}", "--laser", "sim", "--shots", "2", "--log", log]) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1 and "TOP-SECRET" not in err, err
+    assert sorted(os.listdir(tmp_path)) == ["ckpt", "p.json", "policy", "secret.txt"]  # no log, no lock

@@ -25,6 +25,12 @@ tried (a writer moves the broken ones aside as ``<step>.corrupt``); with
 none intact it raises ``CheckpointError`` naming the folder. A step without
 a manifest (written before checksums existed, or killed before it was
 recorded) is restored unverified, with a note.
+
+A step holding a link out of ``<dir>`` is broken like a changed file. The
+measured files a run reads (``env_kwargs`` ``spectrum_path``, ``gain_path``)
+are copied into ``<dir>/env_files/`` at each save and loaders open only
+those copies (``files_inside``): a path in the metadata (kept as given, for
+resuming) is never opened; without a copy it is an ``UnsafePathError``.
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from temporl_jax.agents import UnknownAlgorithmError
-from temporl_jax.files import read_json, write_json
+from temporl_jax.files import inside, read_json, write_atomic, write_json
 
 FORMAT_VERSION = 1
 MANIFEST = "sha256.json"  # per step folder: {"algorithm": "sha256", "files": {relative path: hex digest}}
@@ -52,6 +58,14 @@ class CheckpointError(ValueError):
 
 class DifferentRunError(ValueError):
     """A checkpoint of another run (algo, config, env, keys or hparams differ)."""
+
+
+class UnsafePathError(CheckpointError):
+    """Metadata naming a file outside its checkpoint folder, or a link out of it."""
+
+
+ENV_FILES = "env_files"  # the copies of the measured files a run reads
+FILE_KWARGS = {"spectrum_path": "spectrum.csv", "gain_path": "gain.txt"}
 
 
 class CheckpointWarning(UserWarning):
@@ -380,7 +394,58 @@ def save(mngr, step: int, state, save_buffer: bool, meta: dict, processes=None):
     )
     mngr.wait_until_finished()
     if processes is None or processes.index == 0:
+        keep_env_files(os.fspath(mngr.directory), meta.get("env_kwargs"))
         record_checksums(os.fspath(mngr.directory), step)
+
+
+def keep_env_files(directory: str, env_kwargs):
+    """Copy the files ``env_kwargs`` names (FILE_KWARGS) into ``<directory>/env_files/``
+    where they are not there already, byte for byte (module docstring)."""
+    for key, name in FILE_KWARGS.items():
+        src = (env_kwargs or {}).get(key)
+        if not src:
+            continue
+        data, dst = _bytes(src), os.path.join(directory, ENV_FILES, name)
+        if os.path.islink(dst) or not os.path.isfile(dst) or _bytes(dst) != data:
+            write_atomic(dst, data)
+
+
+def _bytes(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def files_inside(meta: dict, directory: str) -> dict:
+    """``meta`` with each file of its ``env_kwargs`` (FILE_KWARGS) replaced by
+    its copy in ``<directory>/env_files/``, links resolved inside the folder;
+    UnsafePathError naming the key and the path (never opened) where there is
+    no such copy."""
+    env_kwargs = dict(meta.get("env_kwargs") or {})
+    for key, name in FILE_KWARGS.items():
+        given = env_kwargs.get(key)
+        if given is None:
+            continue
+        copy = os.path.join(directory, ENV_FILES, name)
+        if not isinstance(given, str) or not os.path.lexists(copy):
+            raise UnsafePathError(
+                f"checkpoint {directory}: env_kwargs {key} {given!r} names a file outside the checkpoint folder "
+                f"and the folder holds no copy of it ({ENV_FILES}/{name}); a checkpoint opens only files inside "
+                f"its folder (if that file is the run's, copy it to {copy})")
+        try:
+            env_kwargs[key] = inside(directory, ENV_FILES, name, what=f"checkpoint {directory}: env_kwargs {key}")
+        except ValueError as e:
+            raise UnsafePathError(str(e)) from None
+        if not os.path.isfile(env_kwargs[key]):
+            raise UnsafePathError(f"checkpoint {directory}: {ENV_FILES}/{name} is not a file")
+    return {**meta, "env_kwargs": env_kwargs}
+
+
+def links_out(folder: str, root: str) -> list:
+    """Paths below ``folder`` (itself included) that are links leading out of ``root``."""
+    real_root = os.path.realpath(root)
+    paths = [folder] + [os.path.join(here, n) for here, dirs, names in os.walk(folder) for n in dirs + names]
+    return [os.path.relpath(p, root) for p in paths
+            if os.path.islink(p) and os.path.commonpath([real_root, os.path.realpath(p)]) != real_root]
 
 
 def restore_meta(mngr, step: int) -> dict:
@@ -448,6 +513,9 @@ def verify_checksums(directory: str, step: int) -> str | None:
     if it has none, else what is wrong."""
     folder = os.path.join(os.path.abspath(directory), str(step))
     path = os.path.join(folder, MANIFEST)
+    out = links_out(folder, directory)
+    if out:
+        return f"{out[0]} is a link out of the checkpoint folder" + (f" ({len(out)} such links)" if len(out) > 1 else "")
     if not os.path.exists(path):
         return UNRECORDED
     try:
@@ -505,7 +573,7 @@ def restore_intact(mngr, directory: str, restore, *, step: int | None = None, wr
         if problem in (None, UNRECORDED):
             try:
                 result = restore(s)
-            except (DifferentRunError, UnknownAlgorithmError):  # not a broken step: the same in every step
+            except (DifferentRunError, UnknownAlgorithmError, UnsafePathError):  # not a broken step: in every step
                 raise
             except Exception as e:
                 if processes is not None:

@@ -38,6 +38,8 @@ import hashlib
 import io
 import os
 import shutil
+import zipfile
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -60,7 +62,7 @@ class ExportError(ValueError):
 
 def is_export(path: str) -> bool:
     """``path`` is a policy export folder (it holds ``policy.json``)."""
-    return os.path.isfile(os.path.join(path, POLICY_JSON))
+    return os.path.lexists(os.path.join(path, POLICY_JSON))  # a link too: read_export refuses one leading out
 
 
 def _sha256(path: str) -> str:
@@ -159,6 +161,10 @@ def read_export(path: str) -> dict:
 
     where = os.path.join(path, POLICY_JSON)
     try:
+        inside(path, POLICY_JSON, what="policy export file")  # a link out of the folder is not followed
+    except ValueError as e:
+        raise ExportError(f"{where}: {e}") from None
+    try:
         doc = read_json(where)
     except (OSError, ValueError) as e:
         raise ExportError(f"{where}: not readable JSON ({e})") from None
@@ -213,10 +219,10 @@ def load_export(path: str):
         raise ExportError(f"{path}: the export's state has {doc['num_leaves']} leaves, this version's "
                           f"{module.__name__} state {len(flat)}: export it again from its checkpoint")
     try:
-        with np.load(os.path.join(path, ARRAYS), allow_pickle=False) as z:
+        with np.load(inside(path, ARRAYS, what="policy export file"), allow_pickle=False) as z:
             stored = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise ExportError(f"{path}: {ARRAYS} is not readable ({e})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:  # a truncated zip, its hash matching
+        raise ExportError(f"{path}: {ARRAYS} is not readable ({type(e).__name__}: {e})") from None
     n = int(doc["num_seeds"])
     leaves = {}
     for entry in doc["leaves"]:

@@ -457,7 +457,7 @@ def load_run(path: str, *, step: int | None = None) -> LoadedRun:
     mngr = ckpt.manager(path, None, read_only=True)
 
     def restore(step):
-        meta = ckpt.restore_meta(mngr, step)
+        meta = ckpt.files_inside(ckpt.restore_meta(mngr, step), os.path.abspath(path))  # no path outside opened
         module = algorithm_of_checkpoint(meta["algo_module"])
         config = config_from_dict(module.Config, meta["config"])
         compiled = _compiled(module, config, meta["env_id"], meta["env_kwargs"])

@@ -79,6 +79,11 @@ def _model_table(model, path_table: str, log_path: str):
                         jnp.asarray(c, f32), jnp.asarray(K.BOUNDS_LOW_PS, f32), jnp.asarray(K.BOUNDS_HIGH_PS, f32))
 
 
+def _first_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return (lines[0] if lines else type(e).__name__)[:500]
+
+
 def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path: str = "", log_path: str = ""):
     """The controller named on the command line (HELP)."""
     from .controllers import SAFE_METHODS, MethodController, PolicyController
@@ -95,7 +100,11 @@ def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path:
             path, index = rest, "0"
         if not os.path.isdir(path):
             raise UsageError(f"--controller {spec}: no checkpoint folder {path!r}")
-        return PolicyController(load_policy(path, int(index or 0)), name=f"policy:{path}")
+        try:  # the loaders name the file and what is wrong (ExportError, CheckpointError: ValueErrors)
+            policy = load_policy(path, int(index or 0))
+        except (ValueError, OSError, IndexError, KeyError) as e:
+            raise UsageError(f"--controller {spec}: {_first_line(e)}") from None
+        return PolicyController(policy, name=f"policy:{path}")
     if spec in ("model", "model-frog"):
         from ..baselines import model_based as MB
         from .twin import ModelBasedController
