@@ -42,6 +42,7 @@ __all__ = [
     "PulseMetrics",
     "build_pulse_model",
     "spectral_phase",
+    "fifth_order_phase",
     "compressed_spectrum",
     "temporal_profile",
     "pulse_metrics",
@@ -140,6 +141,11 @@ def spectral_phase(omega_ps, gdd_ps2, tod_ps3, fod_ps4):
     return omega_ps**2 * (gdd_ps2 / 2 + omega_ps * (tod_ps3 / 6 + omega_ps * fod_ps4 / 24))
 
 
+def fifth_order_phase(omega_ps, beta5_ps5):
+    """beta5 w^5 / 120: the fifth order of a stretcher's phase (ps^5)."""
+    return beta5_ps5 * omega_ps**5 / 120
+
+
 def _fit_sincos():
     """Coefficients of sin r = r + r^3 (a0 + a1 z + a2 z^2) and cos r = 1 -
     z/2 + z^2 (b0 + b1 z + b2 z^2), z = r^2, on |r| <= pi/4: least squares on
@@ -211,11 +217,19 @@ def _cis(phi, fast=False):
 def compressed_spectrum(model: PulseModel, laser: LaserParams, control_ps):
     """Spectrum after stretcher (control), gain, SPM and compressor: E3 (N,).
 
-    ``control_ps`` = (GDD ps^2, TOD ps^3, FOD ps^4) of the stretcher.
+    ``control_ps`` = (GDD ps^2, TOD ps^3, FOD ps^4) of the stretcher, or
+    (GDD, TOD, FOD, beta5 ps^5) with the stretcher's fifth order (a TPSR
+    applies it; the paper's model has none). The fifth order is a static
+    choice by the length of ``control_ps``: three terms compute exactly what
+    they always did.
     """
     control_ps = jnp.asarray(control_ps, _float())
     w = model.omega_ps
     phi_s = spectral_phase(w, control_ps[0], control_ps[1], control_ps[2])
+    if control_ps.shape[-1] == 4:
+        phi_s = phi_s + fifth_order_phase(w, control_ps[3])
+    elif control_ps.shape[-1] != 3:
+        raise ValueError(f"control_ps must hold 3 (GDD, TOD, FOD) or 4 (..., beta5) terms, got {control_ps.shape}")
     e1 = jnp.fft.ifft(model.amplitude * _cis(phi_s, model.fast_trig))  # to time, no shift
     i1 = _abs2(e1)
     # DIRA self-phase modulation: B radians at the peak of the stretched pulse.
