@@ -62,15 +62,15 @@ from flax import struct
 from . import constants as K
 from .optimum import LASER_FIELDS, find_optimum, x_star_lookup
 from .physics import LaserParams, PulseModel
+from .ranges import DRIFT_XI_HIGH, DRIFT_XI_LOW
 
 __all__ = ["Drift", "DRIFT_KINDS", "drift_schedule", "linear_ramp", "laser_vector", "vector_laser",
            "scalar_noise", "frog_noise", "frog_variance", "OptimumTable", "build_optimum_table",
            "table_x_star", "table_state", "exact_x_star", "XI_LOW", "XI_HIGH"]
 
 DRIFT_KINDS = ("none", "random_walk", "ramp")
-# Where a drifting xi is kept: B > 0 and the compressor within what the knobs can undo.
-XI_LOW = (0.1, -300.0, -50.0, -1.0)
-XI_HIGH = (6.0, -235.0, 50.0, 1.0)
+# Where a drifting xi is kept (temporl_jax.ranges, the one table of the lasers supported)
+XI_LOW, XI_HIGH = DRIFT_XI_LOW, DRIFT_XI_HIGH
 
 
 def _float():

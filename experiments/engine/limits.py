@@ -1,12 +1,10 @@
 """What the command lines accept: the lasers of the studies' grids, and how
 much a sweep or a study may ask to compute side by side.
 
-Lasers: inside ``B_RANGE_RAD`` x ``COMPRESSOR_GDD_RANGE_PS2`` every pulse the
-stretcher can make stays far inside the model's time window (at the worst
-corners, B 7 rad with the compressor at -235 or -300 ps^2, FWHM <= 135 ps; a
-quarter of the window is 642 ps, ``temporl_jax.cli.window_warnings``), so
-x*(xi) and the policies' x_T are the physics'. ``robust --gdd 1e30`` ran,
-on pulses capped by the window.
+Lasers: ``B_RANGE_RAD`` x ``COMPRESSOR_GDD_RANGE_PS2``, from the one table of
+the lasers supported (``temporl_jax.ranges``: why these, and the narrower
+ranges of schedules, training and x* tables); ``robust --gdd 1e30`` ran, on
+pulses capped by the window, before they were checked.
 
 Memory: a sweep group steps its runs' environments side by side, and the
 studies evaluate their episodes, starts or laser paths so (``vmap``), each
@@ -23,9 +21,12 @@ from __future__ import annotations
 
 import argparse
 
+from temporl_jax.ranges import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2
+
+__all__ = ["INT32_MAX", "B_RANGE_RAD", "COMPRESSOR_GDD_RANGE_PS2", "memory_limit", "grid_value", "bounded_int",
+           "memory_needed", "check_memory"]
+
 INT32_MAX = 2**31 - 1
-B_RANGE_RAD = (0.0, 7.0)
-COMPRESSOR_GDD_RANGE_PS2 = (-300.0, -235.0)
 PULSE_ROW_BYTES = 0.56e6  # XLA temporaries of one row's pulse evaluation (measured, see above)
 SHOT_BYTES = 40  # one recorded shot of a trace: x, the 3 knobs, the method's own buffer row (float32)
 

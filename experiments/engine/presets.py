@@ -18,6 +18,7 @@ from temporl_jax.agents import ALGORITHMS as ALGOS  # the one table of algorithm
 # The registry's tables: what the agent observes -> the env id's suffix, MDP -> id.
 from temporl_jax import MDP_IDS, OBSERVATION_SUFFIX as OBS_SUFFIX
 from temporl_jax import env_id as env_id_of
+from temporl_jax.ranges import TRAINING_B_RANGE_RAD, TRAINING_COMPRESSOR_GDD_RANGE_PS2, TRAINING_RANGES
 
 # Per-algorithm Config overrides of the paper presets (the Config defaults
 # are SB3's; --set restores any of them).
@@ -36,10 +37,12 @@ PAPER_AGENTS: dict[str, dict] = {
             "normalize_reward": True, "hidden": (256, 256)},
 }
 
-# The drifting laser of issue #13 (the follow-up work's ranges; our compressor
-# GDD is negative): B-integral uniform in [1, 3.5] rad, compressor GDD uniform
-# in [-287, -247] ps^2, drawn per episode (envs.make_params).
-RANDOMISED_LASER = {"b_integral_range": (1.0, 3.5), "compressor_gdd_range_ps2": (-287.0, -247.0)}
+# The drifting laser of issue #13: B-integral and compressor GDD uniform in the
+# training ranges (temporl_jax.ranges), drawn per episode (envs.make_params).
+RANDOMISED_LASER = dict(TRAINING_RANGES)
+# how the presets' docs name it: "B in [1, 3.5] rad and compressor GDD in [-287, -247] ps^2"
+_TRAINING_TEXT = (f"B in [{TRAINING_B_RANGE_RAD[0]:g}, {TRAINING_B_RANGE_RAD[1]:g}] rad and compressor GDD in "
+                  f"[{TRAINING_COMPRESSOR_GDD_RANGE_PS2[0]:g}, {TRAINING_COMPRESSOR_GDD_RANGE_PS2[1]:g}] ps^2")
 
 
 def robust_variants(frog_steps: int, frog_buffer: int) -> tuple:
@@ -127,7 +130,7 @@ PRESETS["paper-mdp1"] = dict(
 PRESETS["robust"] = dict(
     PRESETS["paper-mdp2"],
     doc="robust control (#13): SAC (paper settings, gamma 0.7, c = (1, 1)), 5 seeds x 700k steps, "
-    "trained at the nominal laser or with B in [1, 3.5] rad and compressor GDD in [-287, -247] ps^2 "
+    f"trained at the nominal laser or with {_TRAINING_TEXT} "
     "drawn per episode, observing the knobs or knobs + measured FWHM / peak intensity (also with "
     "an asymmetric critic that sees xi), and the SHG-FROG trace (conv encoder) at 200k steps; "
     "then python -m experiments.robust --policies DIR",
@@ -171,7 +174,7 @@ def drift_variants(frog_steps: int, frog_buffer: int) -> tuple:
 PRESETS["drift"] = dict(
     PRESETS["robust"],
     doc="drift control (#26): SAC (paper settings, gamma 0.9), 5 seeds x 700k steps (FROG 200k), the "
-    "randomised laser (B in [1, 3.5] rad, compressor GDD in [-287, -247] ps^2 per episode), no "
+    f"randomised laser ({_TRAINING_TEXT} per episode), no "
     "termination, a first reading at reset, an asymmetric critic; observing knobs + 8 readings of "
     "(FWHM, x) or the SHG-FROG trace; then python -m experiments.drift --policies DIR",
     out="runs/drift-rl",

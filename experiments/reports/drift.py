@@ -17,12 +17,16 @@ import numpy as np
 
 from experiments.reports import figures
 from temporl_jax.files import write_atomic
+from temporl_jax.ranges import TRAINING_B_RANGE_RAD, inside
 
 LASER_KEYS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 
 
 def _kind(controller: str) -> str:
-    return {"baseline": "baseline", "model": "model", "oracle": "reference"}.get(controller.split(":")[0], "rl")
+    """baseline, model, reference or rl (``temporl_jax.controllers.kind_of``; an unknown name is a ValueError)."""
+    from temporl_jax.controllers import kind_of
+
+    return kind_of(controller)
 
 
 def summary_rows(results: list[dict], ks) -> list[dict]:
@@ -99,7 +103,7 @@ def _worst(rows, controller, cells, noise, k, drift="none", key="x_over_x_star_m
 
 def goal_lines(rows, noise: float, b_out: float = 5.0) -> list[str]:
     """Each goal of issue #26 with its verdict and numbers."""
-    cells = [c for c in _still_cells(rows, noise) if 1.0 <= c[0] <= 3.5]
+    cells = [c for c in _still_cells(rows, noise) if inside(c[0], TRAINING_B_RANGE_RAD)]
     every = list(dict.fromkeys(r["controller"] for r in rows))
     ctrls = [c for c in every if _kind(c) != "reference"]  # the oracles know xi: no laser has them
     out = []
@@ -189,7 +193,7 @@ def curves_figure(results: list[dict], noise: float, drift: str):
     by = {}
     for u in results:
         sp = u["spec"]
-        if sp["noise"] == noise and sp["drift"] == drift and 1.0 <= sp["cell"]["b_integral"] <= 3.5:
+        if sp["noise"] == noise and sp["drift"] == drift and inside(sp["cell"]["b_integral"], TRAINING_B_RANGE_RAD):
             by.setdefault(sp["controller"], []).append(u["median"])
     for c, curves in sorted(by.items()):
         m = np.median(np.asarray(curves), axis=0)
@@ -197,7 +201,8 @@ def curves_figure(results: list[dict], noise: float, drift: str):
         ax.plot(np.arange(1, len(m) + 1), m, label=c, **style.get(_kind(c), dict(lw=2.0, ls="-")))
     ax.axhline(0.98, color="k", lw=0.6, ls=":")
     ax.set(xscale="log", xlabel="shots", ylabel="x / x*($\\xi_t$) (median over cells of the median over runs)",
-           title=f"{'still' if drift == 'none' else drift} lasers, B in [1, 3.5] rad, noise {noise:g}")
+           title=f"{'still' if drift == 'none' else drift} lasers, B in [{TRAINING_B_RANGE_RAD[0]:g}, "
+                 f"{TRAINING_B_RANGE_RAD[1]:g}] rad, noise {noise:g}")
     ax.legend(fontsize=7, loc="lower right")
     return fig
 
@@ -205,7 +210,7 @@ def curves_figure(results: list[dict], noise: float, drift: str):
 def heatmap_figure(rows, controller: str, noise: float, k: int):
     plt = figures.pyplot()
     sel = [r for r in _pick(rows, controller=controller, drift="none", noise=noise, shots=k)
-           if 1.0 <= r["b_integral"] <= 3.5]
+           if inside(r["b_integral"], TRAINING_B_RANGE_RAD)]
     bs = sorted({r["b_integral"] for r in sel})
     gs = sorted({r["compressor_gdd_ps2"] for r in sel})
     grid = np.full((len(bs), len(gs)), np.nan)

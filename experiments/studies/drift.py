@@ -49,6 +49,8 @@ from experiments.engine.overrides import positive_int
 from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
                                       grid_value)
 from temporl_jax.files import inside, read_json, write_json
+from temporl_jax.ranges import (COMPRESSOR_FOD_RANGE_PS4, COMPRESSOR_TOD_RANGE_PS3, DRIFT_X_STAR_B_GRID_RAD,
+                                DRIFT_XI_HIGH, DRIFT_XI_LOW)
 
 VERSION = 1  # of a unit's computation: a change here recomputes every unit
 KS = (1, 5, 10, 20, 50)
@@ -58,7 +60,7 @@ B_OUT = (4.0, 5.0, 6.0)
 DRIFTS = ("none", "random_walk", "ramp")
 # xi = (B rad, compressor GDD ps^2, TOD ps^3, FOD ps^4): per shot for the walk, over the run for the ramp
 DRIFT_SCALE = {"random_walk": (0.05, 1.0, 0.0, 0.0), "ramp": (0.5, 10.0, 0.0, 0.0)}
-X_STAR_B_GRID = tuple(np.round(np.arange(0.25, 7.01, 0.25), 2))
+X_STAR_B_GRID = DRIFT_X_STAR_B_GRID_RAD
 FROG_COUNTS = 1e4
 CONTROLLERS = tuple(f"baseline:{m}" for m in ("nelder_mead", "bo", "cmaes", "random", "fd_gradient", "gradient")) \
     + ("model:scalar", "oracle:now", "oracle:lag1")
@@ -80,6 +82,34 @@ def laser_cells(b_grid, gdd_grid, tods, fods, b_out) -> list[dict]:
               if not any(abs(c["b_integral"] - b) < 1e-9 and c["compressor_gdd_ps2"] == nominal["compressor_gdd_ps2"]
                          for c in cells)]
     return cells
+
+
+def unhonoured(cell: dict, drift: str) -> str | None:
+    """Why the study cannot run ``cell`` under ``drift`` as its name says, in one line (None where it can).
+    Every shot is scored against x* from a table interpolated in B and clamped to its grid's ends, so B
+    must lie in the grid's span, and a ramp's reach too (``DRIFT_SCALE``); a drifting laser starts where
+    its schedule keeps it (``temporl_jax.ranges.DRIFT_XI_*``: the schedule clips into them). A random
+    walk may still wander below the table's first B (0.25 rad) down to the schedule's 0.1 rad."""
+    b, (t0, t1) = cell["b_integral"], (float(X_STAR_B_GRID[0]), float(X_STAR_B_GRID[-1]))
+    flag = "--b-grid" if cell.get("grid", True) else "--b-out"
+    if not t0 <= b <= t1:
+        return (f"{flag} {b:g}: B {b:g} rad is outside the x* table's span [{t0:g}, {t1:g}] rad "
+                "(temporl_jax.ranges.DRIFT_X_STAR_B_GRID_RAD), against which every shot is scored")
+    if drift == "none":
+        return None
+    from temporl_jax.optimum import LASER_FIELDS
+
+    for key, low, high in zip(LASER_FIELDS, DRIFT_XI_LOW, DRIFT_XI_HIGH):
+        if not low <= cell[key] <= high:
+            return (f"{key} {cell[key]:g} drifting ({drift}): outside [{low:g}, {high:g}], where a drifting "
+                    "laser is kept (temporl_jax.ranges.DRIFT_XI_LOW/HIGH; the schedule would clip it)")
+    reach = DRIFT_SCALE[drift][0] if drift == "ramp" else 0.0
+    lo, hi = max(b - reach, DRIFT_XI_LOW[0]), min(b + reach, DRIFT_XI_HIGH[0])
+    if lo < t0 or hi > t1:  # (a ramp stopped at the schedule's bound is kept where the table reaches it)
+        ok = (t0 + reach if DRIFT_XI_LOW[0] < t0 else t0, t1 - reach if DRIFT_XI_HIGH[0] > t1 else t1)
+        return (f"{flag} {b:g} --drift ramp: the ramp moves B by up to {reach:g} rad, to [{lo:g}, {hi:g}] rad, "
+                f"outside the x* table's span [{t0:g}, {t1:g}] rad; a B in [{ok[0]:g}, {ok[1]:g}] rad ramps inside it")
+    return None
 
 
 def cell_name(cell: dict) -> str:
@@ -408,6 +438,8 @@ def _obs_of(loaded) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from temporl_jax import constants as K
+
     p = argparse.ArgumentParser(prog="python -m experiments.drift", description=__doc__.split("\n\n")[0],
                                 epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=os.path.join("results", "drift"), help="output folder (default results/drift)")
@@ -420,10 +452,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="B-integral (rad)")
     p.add_argument("--gdd-grid", nargs="+", type=grid_value("ps^2", *COMPRESSOR_GDD_RANGE_PS2), default=list(GDD_GRID),
                    help="compressor GDD (ps^2)")
-    p.add_argument("--tod", nargs="+", type=grid_value("ps^3", -50.0, 50.0), default=[0.0],
-                   help="compressor TOD offsets from nominal (ps^3)")
-    p.add_argument("--fod", nargs="+", type=grid_value("ps^4", -1.0, 1.0), default=[0.0],
-                   help="compressor FOD offsets from nominal (ps^4)")
+    (tod0, fod0), tods, fods = K.COMPRESSOR_PS[1:], COMPRESSOR_TOD_RANGE_PS3, COMPRESSOR_FOD_RANGE_PS4
+    p.add_argument("--tod", nargs="+", type=grid_value("ps^3 offset", tods[0] - tod0, tods[1] - tod0), default=[0.0],
+                   help=f"compressor TOD offsets from the nominal {tod0:g} ps^3 (ps^3; the TOD stays in "
+                        f"[{tods[0]:g}, {tods[1]:g}] ps^3)")
+    p.add_argument("--fod", nargs="+", type=grid_value("ps^4 offset", fods[0] - fod0, fods[1] - fod0), default=[0.0],
+                   help=f"compressor FOD offsets from the nominal {fod0:g} ps^4 (ps^4; the FOD stays in "
+                        f"[{fods[0]:g}, {fods[1]:g}] ps^4)")
     p.add_argument("--b-out", nargs="*", type=grid_value("rad", *B_RANGE_RAD), default=list(B_OUT),
                    help="B outside the training range, at the nominal compressor (rad)")
     p.add_argument("--drift", nargs="+", choices=DRIFTS, default=list(DRIFTS), help="drift schedules of the grid cells")
@@ -464,6 +499,10 @@ def parse_args(argv) -> argparse.Namespace:
     if unknown:
         parser.error(f"unknown controllers {unknown}; expected baseline:<{'|'.join(METHODS)}>, model:scalar, "
                      f"model:frog, {', '.join(ORACLES)}")
+    for cell, drift, _ in units_of(args):  # never a unit that runs another laser than its name's
+        why = unhonoured(cell, drift)
+        if why:
+            parser.error(why)
     try:  # side by side: x* of every (start, shot) of a laser path, and a policy's (seed, start) pairs
         check_memory(f"--starts {args.starts} x --shots {args.shots} / x --seeds {args.seeds}",
                      max(args.starts * args.shots, args.seeds * args.starts))

@@ -5,7 +5,8 @@
 
 The grid is the one the robust-control study evaluates on: B in {1, 1.5, 2, 2.5,
 3, 3.5} rad x compressor GDD in {-287, -277, -267.422, -257, -247} ps^2
-(compressor TOD and FOD nominal). Every cell's x*, the state reaching it, its
+(compressor TOD and FOD nominal), ``temporl_jax.ranges.OPTIMUM_*``: the
+training range's corners and inner points. Every cell's x*, the state reaching it, its
 FWHM and L1, and L1* (``temporl_jax.optimum.find_optimum``, one jit for all
 30 cells) go to ``summary.json`` with the call's wall time, split into
 compile and run, its CPU time and the machine's load average (``--note``:
@@ -24,9 +25,8 @@ import platform
 import time
 
 from experiments.reports.robust import cell_row, x_star_figure
-
-B_GRID = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5)
-COMPRESSOR_GDD_GRID = (-287.0, -277.0, -267.422, -257.0, -247.0)
+from temporl_jax.ranges import OPTIMUM_B_GRID_RAD as B_GRID
+from temporl_jax.ranges import OPTIMUM_COMPRESSOR_GDD_GRID_PS2 as COMPRESSOR_GDD_GRID
 _ROW_NUMBERS = ("b_integral", "compressor_gdd_ps2", "x_star", "fwhm_ps")
 
 

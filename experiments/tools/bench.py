@@ -72,6 +72,7 @@ import numpy as np
 
 import temporl_jax
 from temporl_jax.files import write_json
+from temporl_jax.ranges import TRAINING_RANGES
 
 REFERENCE_STEPS_PER_S = {"mdp1": 62.2, "mdp2": 27.6}  # shared/reference/README.md, this machine
 SB3_STEPS_PER_S = {"sac": 15.6, "ppo": 26.3}
@@ -127,7 +128,7 @@ def _vmapped_step(env, params, batch):
     return vmapped_step(env, params, batch)
 
 
-ROBUST_RANGES = {"b_integral_range": (1.0, 3.5), "compressor_gdd_range_ps2": (-287.0, -247.0)}
+ROBUST_RANGES = dict(TRAINING_RANGES)  # the robust study's randomised laser
 
 
 def bench_robust(batch: int = 64, repeats: int = 31, min_time: float = 0.2, quiet: bool = False):

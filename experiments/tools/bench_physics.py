@@ -33,8 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import temporl_jax
+from temporl_jax.ranges import TRAINING_RANGES
 
-RANDOMISED = {"b_integral_range": (1.0, 3.5), "compressor_gdd_range_ps2": (-287.0, -247.0)}
+RANDOMISED = dict(TRAINING_RANGES)  # the robust study's randomised laser
 FLOOR_GOAL, RESET_GOAL = 1.4, 0.15
 
 
