@@ -284,7 +284,7 @@ def test_cli_dispatch_and_bad_input(tmp_path, capsys):
     for argv, message in [
             (["--controller", "foo", *base], "--controller 'foo': expected one of bo, nelder-mead"),
             (["--controller", "policy:/no/such/dir:1", *base], "no checkpoint folder '/no/such/dir'"),
-            (["--controller", "bo", "--laser", "sim", "--shots", "0", "--log", log], "--shots must be >= 1, got 0"),
+            (["--controller", "bo", "--laser", "sim", "--shots", "0", "--log", log], "--shots must be an integer in [1, 2147483647], got 0"),
             (["--controller", "bo", "--laser", "xyz", "--shots", "3", "--log", log],
              "--laser 'xyz': expected sim or epics:PREFIX"),
             (["--controller", "bo", "--collapse-fraction", "2", *base],
@@ -293,6 +293,58 @@ def test_cli_dispatch_and_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and err.startswith("error: ") and err.count("\n") == 1, err
     assert not os.path.exists(log)
+
+
+class NanAsker(Jumper):
+    """A policy that outputs only NaN."""
+
+    def ask(self, current_ps):
+        return np.full(3, np.nan)
+
+
+def test_nothing_valid_is_said_and_counted(physics, tmp_path):
+    """Issue 34, item 2: a NaN-only controller is stopped, NaN-only readings are invalid, the line says so."""
+    laser = SimLaser(SimSettings(seed=1), physics)
+    out = run_control(NanAsker(HIGH_PS), laser, str(tmp_path / "nan-asks.jsonl"), 6)
+    assert out.stopped == "3 invalid shots in a row (last: a wish that is not finite)"
+    assert (out.confirmed, out.invalid, out.fired) == (3, 3, 3) and laser.shot_count() == 3
+    assert out.line(6).startswith("3 of 6 shots fired; 3 invalid; 3 valid;")
+    laser.inject(nan_shots=100)
+    settings = GuardSettings(retries=0, max_invalid=3)
+    out = run_control(MethodController("random", 2, seed=0), laser, str(tmp_path / "nan.jsonl"), 2, settings=settings)
+    assert out.stopped is None and out.xs == [] and (out.confirmed, out.invalid) == (2, 2)
+    assert out.line(2) == "2 of 2 shots fired; 2 invalid; 0 valid; no valid reading; done"
+    dry = run_control(MethodController("random", 2, seed=0), laser, str(tmp_path / "dry.jsonl"), 2,
+                      settings=GuardSettings(retries=0, dry_run=True))
+    assert dry.line(2, dry_run=True).startswith("2 of 2 shots observed (dry run: nothing set); 2 invalid")
+
+
+def test_shots_that_never_fire_over_epics_count_none_and_exit_non_zero(fast_server, loopback, tmp_path, capsys):
+    """A PV map without the trigger on a laser that fires only when triggered: the counter never moves."""
+    from temporl_jax.control.cli import main
+    from temporl_jax.control.epics import PV_NAMES, EpicsLaser
+
+    fast_server.wait_ready()
+    loopback(fast_server)
+    pv_map = tmp_path / "map.json"
+    pv_map.write_text(json.dumps({r: n for r, n in PV_NAMES.items() if r not in ("fire", "frog")}))
+    log = str(tmp_path / "never.jsonl")
+    argv = ["--controller", "random", "--laser", "epics:FAST:", "--pv-map", str(pv_map), "--shots", "2",
+            "--log", log, "--timeout", "0.2", "--retries", "0", "--no-progress"]
+    for bad in ("-1", "0", "inf", "nan"):
+        assert main(argv + ["--pi-tl", bad]) == 2
+        assert "--pi-tl (the transform-limited peak, W/m^2) must be a finite number > 0" in capsys.readouterr().err
+    assert main(argv) == 3
+    out, err = capsys.readouterr()
+    assert out.startswith("0 of 2 shots fired; 3 invalid; 0 valid; no valid reading; stopped: 3 invalid shots in a "
+                          "row (last: missing)"), out
+    assert "no valid reading in the whole run" in err
+    assert [(r["fired"], r["status"]) for r in _records(log, "result")] == [(False, "missing")] * 3
+    laser = EpicsLaser("FAST:", timeout_s=5.0)
+    try:
+        assert laser.shot_count() == 0
+    finally:
+        laser.close()
 
 
 def test_over_epics_equals_in_process(physics, tmp_path, loopback, fast_server):

@@ -43,6 +43,8 @@ class Server:
             env={**os.environ, **self.env}, stdout=subprocess.PIPE, stderr=self.err, text=True, cwd=ROOT)
 
     def wait_ready(self, timeout=240):
+        if getattr(self, "ready", None):
+            return self.ready
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             ready, _, _ = select.select([self.proc.stdout], [], [], max(deadline - time.monotonic(), 0))
@@ -50,6 +52,7 @@ class Server:
                 break
             line = self.proc.stdout.readline()
             if line.startswith("READY"):
+                self.ready = line
                 return line
             if not line and self.proc.poll() is not None:
                 break

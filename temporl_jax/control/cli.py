@@ -26,6 +26,9 @@ after a crash, a kill or a stop: nothing is lost and nothing fired twice.
 """
 
 
+DEFAULT_TABLE = os.path.join("results", "optimum", "summary.json")
+
+
 def _parser():
     from ..scripts import prog
 
@@ -44,8 +47,9 @@ def _parser():
     ap.add_argument("--max-invalid", type=int, default=3, help="invalid shots in a row that stop the run")
     ap.add_argument("--collapse-fraction", type=float, default=0.5)
     ap.add_argument("--collapse-shots", type=int, default=5, help="shots below fraction x best that stop the run")
-    ap.add_argument("--optimum-table", metavar="FILE.json", default=os.path.join("results", "optimum", "summary.json"),
-                    help="x* table for the model-based controller (default: the committed one, if here)")
+    ap.add_argument("--optimum-table", metavar="FILE.json", default=None,
+                    help="x* table for the model-based controller (default: the committed "
+                    f"{DEFAULT_TABLE}, if here; else x* is computed)")
     ap.add_argument("--sim-seed", type=int, default=0)
     ap.add_argument("--sim-noise", type=float, default=0.0)
     ap.add_argument("--sim-drift", default="none")
@@ -66,14 +70,22 @@ def _model_table(model, path_table: str, log_path: str):
 
     b = np.arange(1.0, 3.51, 0.5)
     table = None
-    if path_table and os.path.exists(path_table):
-        with open(path_table) as f:
-            table = json.load(f)
+    path_table = path_table or (DEFAULT_TABLE if os.path.isfile(DEFAULT_TABLE) else None)
+    if path_table:
+        try:
+            with open(path_table) as f:
+                table = json.load(f)
+        except (OSError, ValueError) as e:
+            raise UsageError(f"--optimum-table {path_table}: not a readable JSON file ({_first_line(e)})") from None
     c = K.COMPRESSOR_PS
     lasers = LaserParams(b_integral=b, compressor_gdd_ps2=np.full(b.shape, c[0]),
                          compressor_tod_ps3=np.full(b.shape, c[1]), compressor_fod_ps4=np.full(b.shape, c[2]))
-    got = x_star_lookup(model, lasers, table=table, cache=log_path + ".x_star.json",
-                        log=lambda m: print(m, file=sys.stderr))
+    try:
+        got = x_star_lookup(model, lasers, table=table, cache=log_path + ".x_star.json",
+                            log=lambda m: print(m, file=sys.stderr))
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise UsageError(f"--optimum-table {path_table}: not an x* table ({type(e).__name__}: {_first_line(e)})"
+                         if table is not None else f"x* for the model-based controller: {_first_line(e)}") from None
     f32 = jnp.float32
     return OptimumTable(jnp.asarray(b, f32), jnp.asarray(got.x_star, f32), jnp.asarray(got.state, f32),
                         jnp.asarray(c, f32), jnp.asarray(K.BOUNDS_LOW_PS, f32), jnp.asarray(K.BOUNDS_HIGH_PS, f32))
@@ -116,36 +128,91 @@ def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path:
                      "policy:DIR[:SEED], model or model-frog")
 
 
-def _laser(args, needs_frog: bool, physics):
+def _sim_settings(args, frog: bool):
+    from .simlaser import SimSettings
+
+    try:
+        return SimSettings(seed=args.sim_seed, noise_rel=args.sim_noise, drift=args.sim_drift,
+                           drift_scale=tuple(args.sim_drift_scale), frog=frog)
+    except ValueError as e:
+        raise UsageError(f"--sim-*: {e}") from None
+
+
+def _pv_map(path):
+    """The --pv-map file: a JSON object {role: PV name}, else UsageError naming the file."""
+    if path is None:
+        return None
+    try:
+        with open(path) as f:
+            pv_map = json.load(f)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--pv-map {path}: not a readable JSON file ({_first_line(e)})") from None
+    if not isinstance(pv_map, dict) or not all(isinstance(k, str) and isinstance(v, str) and v.strip()
+                                               for k, v in pv_map.items()):
+        raise UsageError(f"--pv-map {path}: expected a JSON object of role: PV name strings, got {pv_map!r:.120}")
+    return pv_map
+
+
+def _laser(args, needs_frog: bool, physics, pv_map):
     if args.laser == "sim":
-        from .simlaser import SimLaser, SimSettings
+        from .simlaser import SimLaser
 
-        try:
-            settings = SimSettings(seed=args.sim_seed, noise_rel=args.sim_noise, drift=args.sim_drift,
-                                   drift_scale=tuple(args.sim_drift_scale), frog=needs_frog)
-        except ValueError as e:
-            raise UsageError(f"{e}")
+        settings = _sim_settings(args, needs_frog)
         return SimLaser(settings, physics), {"laser": "sim", "sim": settings.to_json()}
-    if args.laser.startswith("epics:"):
-        from .epics import EpicsLaser, address_list
-        from .protocol import DeviceError
+    from .epics import EpicsLaser, address_list
+    from .protocol import DeviceError
 
-        pv_map = None
-        if args.pv_map:
-            with open(args.pv_map) as f:
-                pv_map = json.load(f)
-        print(f"Channel Access searches {address_list()}", file=sys.stderr)
-        try:
-            laser = EpicsLaser(args.laser[len("epics:"):], pv_map=pv_map, frog=needs_frog, pi_tl=args.pi_tl,
-                               timeout_s=min(args.timeout, 5.0))
-        except (DeviceError, ValueError) as e:
-            raise UsageError(f"--laser {args.laser}: {e}")
-        return laser, {"laser": args.laser, "pv_map": pv_map}
-    raise UsageError(f"--laser {args.laser!r}: expected sim or epics:PREFIX")
+    print(f"Channel Access searches {address_list()}", file=sys.stderr)
+    try:
+        laser = EpicsLaser(args.laser[len("epics:"):], pv_map=pv_map, frog=needs_frog, pi_tl=args.pi_tl,
+                           timeout_s=min(args.timeout, 5.0))
+    except (DeviceError, ValueError) as e:
+        raise UsageError(f"--laser {args.laser}: {e}") from None
+    return laser, {"laser": args.laser, "pv_map": pv_map}
+
+
+# What a controller keeps per shot (a key, BO's points and values, the model's
+# plan: under 64 B) and the programs' int32 shot counters bound --shots.
+BYTES_PER_SHOT = 64
+MAX_SHOTS = 2**31 - 1
+
+
+def _memory_bytes() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def _check_args(args):
+    """Every value the run takes, checked before the log is touched (UsageError naming the option)."""
+    import math
+
+    if not 1 <= args.shots <= MAX_SHOTS:
+        raise UsageError(f"--shots must be an integer in [1, {MAX_SHOTS}], got {args.shots}")
+    half = _memory_bytes() // 2
+    if args.shots * BYTES_PER_SHOT > half:
+        raise UsageError(f"--shots {args.shots}: the controller keeps ~{BYTES_PER_SHOT} B per shot "
+                         f"({args.shots * BYTES_PER_SHOT / 1e9:.3g} GB), more than half of this machine's memory "
+                         f"({half / 1e9:.3g} GB): at most {half // BYTES_PER_SHOT} shots per run")
+    for name in ("seed", "sim_seed"):
+        v = getattr(args, name)
+        if not -2**63 <= v < 2**63:
+            raise UsageError(f"--{name.replace('_', '-')} must be a 64-bit integer, got {v}")
+    if args.pi_tl is not None and not (math.isfinite(args.pi_tl) and args.pi_tl > 0):
+        raise UsageError(f"--pi-tl (the transform-limited peak, W/m^2) must be a finite number > 0, got {args.pi_tl}")
+    if args.laser != "sim" and not args.laser.startswith("epics:"):
+        raise UsageError(f"--laser {args.laser!r}: expected sim or epics:PREFIX")
+    if args.laser == "sim":
+        _sim_settings(args, False)
+    if args.optimum_table is not None and not os.path.isfile(args.optimum_table):
+        raise UsageError(f"--optimum-table {args.optimum_table}: no such file")
 
 
 def main(argv=None) -> int:
-    """The command's exit status: 0 done, 1 stopped by the guard, 2 bad input (one line on stderr)."""
+    """The command's exit status: 0 done, 1 stopped by the guard, 2 bad input or
+    a storage error (one line on stderr), 3 no valid reading in the whole run,
+    130 / 143 interrupted by SIGINT / SIGTERM (a ``stop`` event logged)."""
     try:
         return _main(sys.argv[1:] if argv is None else argv)
     except UsageError as e:
@@ -156,31 +223,41 @@ def main(argv=None) -> int:
 def _main(argv) -> int:
     args = _parser().parse_args(argv)
     from .guard import GuardSettings
-    from .shotlog import LogError
+    from .shotlog import LogError, ShotLog
 
-    if args.shots < 1:
-        raise UsageError(f"--shots must be >= 1, got {args.shots}")
+    _check_args(args)
     try:
         settings = GuardSettings(timeout_s=args.timeout, retries=args.retries, max_invalid=args.max_invalid,
                                  collapse_fraction=args.collapse_fraction, collapse_shots=args.collapse_shots,
                                  dry_run=args.dry_run)
     except ValueError as e:
-        raise UsageError(f"{e}")
-    from .shotlog import ShotLog
-
+        raise UsageError(f"{e}") from None
+    pv_map = _pv_map(args.pv_map)
     try:  # the log's lock first: a second run on the same log stops before it computes anything
         log = ShotLog(args.log)
     except (LogError, OSError) as e:
-        raise UsageError(f"--log {args.log}: {e}")
+        raise UsageError(f"--log {args.log}: {e}") from None
     if log.note:
         print(f"note: {log.note}", file=sys.stderr)
     try:
-        return _run(args, settings, log)
+        return _run(args, settings, log, pv_map)
     finally:
         log.close()
 
 
-def _run(args, settings, log) -> int:
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the run is, so that it stops as on Ctrl-C (the loop logs a ``stop``)."""
+
+    reason = "terminated (SIGTERM)"
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _run(args, settings, log, pv_map) -> int:
+    import signal
+
     from .loop import run_control
     from .shotlog import LogError
 
@@ -191,16 +268,28 @@ def _run(args, settings, log) -> int:
         physics = SimPhysics()
     controller = make_controller(args.controller, args.shots, args.seed, model=None if physics is None else physics.model,
                                  table_path=args.optimum_table, log_path=args.log)
-    laser, laser_spec = _laser(args, controller.needs_frog, physics)
+    laser, laser_spec = _laser(args, controller.needs_frog, physics, pv_map)
     spec = {"controller": args.controller, "seed": args.seed, **laser_spec}
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         out = run_control(controller, laser, log, args.shots, spec=spec, settings=settings,
                           progress=not args.no_progress)
     except LogError as e:
-        raise UsageError(f"--log {args.log}: {e}")
+        raise UsageError(f"--log {args.log}: {e}") from None
+    except KeyboardInterrupt as e:
+        reason = getattr(e, "reason", "interrupted (SIGINT, Ctrl-C)")
+        print(f"stopped: {reason}; the log {args.log} holds every shot so far: run the same command again to "
+              "resume", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    except OSError as e:  # a full or read-only disk under the log
+        raise UsageError(f"--log {args.log}: {e.strerror or e} writing it; free space (or make it writable) and "
+                         "run the same command again to resume") from None
     finally:
+        signal.signal(signal.SIGTERM, previous)
         laser.close()
-    best = max(out.xs) if out.xs else float("nan")
-    print(f"{out.fired} of {args.shots} shots fired; best x {best:.4f}; "
-          + (f"stopped: {out.stopped}" if out.stopped else "done") + f"; log {args.log}")
+    print(out.line(args.shots, dry_run=args.dry_run) + f"; log {args.log}")
+    if not out.xs:
+        print("error: no valid reading in the whole run (every shot invalid, unfired or its wish not finite): "
+              "see the log", file=sys.stderr)
+        return 3
     return 0 if out.stopped is None else 1

@@ -20,6 +20,7 @@ deadline ``LateReading``.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -52,6 +53,9 @@ class EpicsLaser:
                  timeout_s: float = 2.0, poll_s: float = 0.01):
         from caproto.threading.client import Context
 
+        if pi_tl is not None and (isinstance(pi_tl, bool) or not isinstance(pi_tl, (int, float))
+                                  or not math.isfinite(pi_tl) or pi_tl <= 0):
+            raise ValueError(f"pi_tl (the transform-limited peak, W/m^2) must be a finite number > 0, got {pi_tl!r}")
         if pv_map is None:
             names = {role: prefix + n for role, n in PV_NAMES.items() if frog or role != "frog"}
         else:

@@ -131,16 +131,19 @@ class Guard:
     def usable(self, status: str) -> bool:
         return status == "ok" or (status == "late" and self.settings.accept_late)
 
-    def observe(self, status: str, x: float | None) -> str | None:
-        """Count one shot; the stop reason, or None to go on."""
+    def observe(self, status: str, x: float | None, invalid_ask: bool = False) -> str | None:
+        """Count one shot; the stop reason, or None to go on. A shot whose wish
+        was not finite (``invalid_ask``: the knobs held) counts as invalid
+        whatever its reading: a controller that only asks NaN is stopped."""
         s = self.settings
         if status == "not_fired":
             return None
-        if not self.usable(status):
+        if not self.usable(status) or invalid_ask:
             self.invalid_run += 1
             self.collapse_run = 0
             if self.invalid_run >= s.max_invalid:
-                return f"{self.invalid_run} invalid shots in a row (last: {status})"
+                last = "a wish that is not finite" if invalid_ask and self.usable(status) else status
+                return f"{self.invalid_run} invalid shots in a row (last: {last})"
             return None
         self.invalid_run = 0
         if x > self.best_x:

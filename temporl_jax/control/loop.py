@@ -19,6 +19,14 @@ counter means it never fired (``not_fired``); anything else (a restarted
 device) is ``unknown`` and counts as fired. A setting whose shot gave no
 usable reading is held for the next shot, bounded again by the guard
 against the stretcher's readback then.
+
+Fired means the device's counter says so: after each shot the loop reads
+the counter again; one past the intent's (or more) is fired (``fired``
+true), unchanged is not (false: its reading, if any, is of another shot
+and is ``stale``), anything else or an unreadable counter is unknown
+(null). The run stops after ``shots`` shots fired or unknown (never more
+device shots than asked); ``RunSummary`` counts confirmed, unknown and
+invalid shots (a reading not usable, or a wish that was not finite) apart.
 """
 
 from __future__ import annotations
@@ -39,10 +47,23 @@ LOG_VERSION = 1
 
 
 class RunSummary(NamedTuple):
-    fired: int  # shots fired, this call and the ones resumed
+    fired: int  # shots fired or perhaps fired (unknown), this call and the ones resumed: the budget spent
     stopped: str | None  # the stop reason, None when every shot was fired
     xs: list  # x of every usable reading, in order
     records: list  # the whole log
+    confirmed: int = 0  # shots the device's counter says fired
+    unknown: int = 0  # shots that may or may not have fired (counter unreadable or reset)
+    invalid: int = 0  # results not usable, or whose wish was not finite (the knobs held)
+
+    def line(self, shots: int, dry_run: bool = False) -> str:
+        """What happened, in one line (the command's last)."""
+        verb = "observed (dry run: nothing set)" if dry_run else "fired"
+        best = f"best x {max(self.xs):.4f}" if self.xs else "no valid reading"
+        parts = [f"{self.confirmed} of {shots} shots {verb}"]
+        if self.unknown:
+            parts[0] += f" ({self.unknown} more may have: the counter could not tell)"
+        parts += [f"{self.invalid} invalid", f"{len(self.xs)} valid", best]
+        return "; ".join(parts + [f"stopped: {self.stopped}" if self.stopped else "done"])
 
 
 def _same(a, b) -> bool:
@@ -62,7 +83,10 @@ class _State:
     """What the log says so far: shots fired, the pending setting, the next shot number."""
 
     def __init__(self):
-        self.fired = 0
+        self.fired = 0  # fired or unknown: the budget spent
+        self.confirmed = 0
+        self.unknown = 0
+        self.invalid = 0
         self.shot = 0  # the next shot's number
         self.asks = 0
         self.pending = None  # (asked ps, ask index) of a setting without a usable reading
@@ -111,6 +135,10 @@ def _account(st: _State, rec: dict, controller: Controller, guard: Guard, replay
     """Apply one result to the controller (if usable), the counts and the stop rule; the stop reason."""
     if rec["fired"] is not False:
         st.fired += 1
+    st.confirmed += rec["fired"] is True
+    st.unknown += rec["fired"] is None
+    invalid_ask = bool(rec.get("invalid_ask", False))
+    st.invalid += (not rec["used"]) or invalid_ask
     x = None
     if rec["used"]:
         reading = Reading.from_json(rec["reading"])
@@ -121,7 +149,7 @@ def _account(st: _State, rec: dict, controller: Controller, guard: Guard, replay
         st.pending = None
         x = reading.x
         st.xs.append(x)
-    return guard.observe(rec["status"], x)
+    return guard.observe(rec["status"], x, invalid_ask=invalid_ask)
 
 
 def _recover(log: ShotLog, st: _State, laser: Laser, controller: Controller, guard: Guard):
@@ -137,7 +165,8 @@ def _recover(log: ShotLog, st: _State, laser: Laser, controller: Controller, gua
         status, fired, r = "unknown", None, None
     used = guard.usable(status)
     rec = {"type": "result", "shot": intent["shot"], "status": status, "fired": fired, "used": used,
-           "reading": None if r is None else r.to_json(), "retries": 0, "recovered": True}
+           "reading": None if r is None else r.to_json(), "retries": 0, "recovered": True,
+           "invalid_ask": bool(intent.get("invalid_ask", False))}
     st.open_intent = None
     stop = _account(st, {**rec, "digest": None}, controller, guard, replay=False)
     log.append({**rec, "digest": controller.digest()})
@@ -200,7 +229,7 @@ def run_control(controller: Controller, laser: Laser, log_path, shots: int, *, s
             if st.fired >= shots:
                 if not any(r.get("event") == "done" for r in log.records):
                     log.append({"type": "event", "event": "done", "fired": st.fired})
-                return RunSummary(st.fired, None, st.xs, log.records)
+                return _summary(st, None, log)
             log.append({"type": "event", "event": "resume", "shot": st.shot, "fired": st.fired,
                         "after_stop": stop})
             guard.reset_stop_rule()
@@ -211,10 +240,26 @@ def run_control(controller: Controller, laser: Laser, log_path, shots: int, *, s
         bar = _progress(shots, st.fired, progress)
         try:
             stopped = _shots(log, st, controller, laser, guard, shots, bar)
+        except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM raised as one (control.cli): say so in the log
+            _stop(log, getattr(e, "reason", "interrupted (SIGINT, Ctrl-C)"), st.shot)
+            raise
         finally:
             if bar is not None:
                 bar.close()
-        return RunSummary(st.fired, stopped, st.xs, log.records)
+        return _summary(st, stopped, log)
+
+
+def _summary(st: _State, stopped, log) -> RunSummary:
+    return RunSummary(st.fired, stopped, st.xs, log.records, st.confirmed, st.unknown, st.invalid)
+
+
+def _fired(laser: Laser, before: int):
+    """Whether the shot fired, by the device's counter: True, False, or None (unknown)."""
+    try:
+        now = int(laser.shot_count())
+    except (DeviceError, TypeError, ValueError):
+        return None
+    return True if now > before else False if now == before else None
 
 
 def _stop(log: ShotLog, reason: str, shot: int) -> str:
@@ -247,14 +292,18 @@ def _shots(log: ShotLog, st: _State, controller, laser, guard: Guard, shots: int
             if not dry:
                 laser.set_knobs(decision.set_ps)
             r, status, retries = _read_shot(laser, guard, device_shot, decision.set_ps, controller.needs_frog, dry)
-            fired = r is not None or None  # no reading: it may or may not have fired
         except DeviceError as e:
-            log.append({"type": "result", "shot": st.shot, "status": "device_error", "fired": None, "used": False,
-                        "reading": None, "retries": 0, "error": str(e), "digest": controller.digest()})
-            st.fired += 1
+            rec = {"type": "result", "shot": st.shot, "status": "device_error", "fired": None, "used": False,
+                   "reading": None, "retries": 0, "error": str(e), "invalid_ask": decision.invalid_ask}
+            _account(st, rec, controller, guard, replay=False)
+            log.append({**rec, "digest": controller.digest()})
             return _stop(log, f"device unreachable at shot {st.shot}: {e}", st.shot)
+        fired = _fired(laser, device_shot)
+        if fired is False and guard.usable(status):
+            status = "stale"  # the counter did not move: that reading is of another shot
         rec = {"type": "result", "shot": st.shot, "status": status, "fired": fired, "used": guard.usable(status),
-               "reading": None if r is None else r.to_json(), "retries": retries}
+               "reading": None if r is None else r.to_json(), "retries": retries,
+               "invalid_ask": decision.invalid_ask}
         st.shot += 1
         stop = _account(st, rec, controller, guard, replay=False)
         log.append({**rec, "digest": controller.digest()})
