@@ -37,6 +37,8 @@ def _parse(argv):
         description="Measure the MDP-2 starts that terminate on the first step, which single "
         "actions save them, and (with --checkpoint) how often a trained policy does.",
     )
+    p.add_argument("--env", choices=("TempoRL-MDP2", "TempoRL-MDP1"), default="TempoRL-MDP2",
+                   help="the MDP: MDP-2 terminates at FWHM >= 20 ps, MDP-1 at L1 >= 500 (default TempoRL-MDP2)")
     p.add_argument("--draws", type=int, default=4000, help="starts drawn from rho_0 (default 4000)")
     p.add_argument("--max-bad", type=int, default=300,
                    help="bad starts examined with the action grid (default 300)")
@@ -61,14 +63,16 @@ def main(argv=None) -> dict:
 
     from temporl_jax.envs.laser import LaserEnvState
 
-    env, params = temporl_jax.make("TempoRL-MDP2", full_info=False)
-    fwhm = jax.jit(jax.vmap(lambda s: env.metrics(s, params).fwhm_ps))
+    env, params = temporl_jax.make(args.env, full_info=False)
+    # what ends an episode early: MDP-2 a pulse of FWHM >= 20 ps, MDP-1 an L1 >= l1_max
+    name, limit, unit = (("fwhm_ps", float(params.fwhm_max_ps), " ps") if args.env == "TempoRL-MDP2"
+                         else ("l1", float(params.l1_max), ""))
+    fwhm = jax.jit(jax.vmap(lambda s: getattr(env.metrics(s, params), name)))
     step_key = jax.random.PRNGKey(0)  # the laser step is deterministic
 
-    def fwhm_after(s, a):  # FWHM after one environment step from state s
+    def fwhm_after(s, a):  # the terminating metric after one environment step from state s
         start = LaserEnvState(state=s, time=jnp.zeros((), jnp.int32))
-        return env.step_env(step_key, start, a, params)[4]["fwhm_ps"]
-    limit = float(params.fwhm_max_ps)
+        return env.step_env(step_key, start, a, params)[4][name]
 
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.draws)
     _, st = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
@@ -90,6 +94,7 @@ def main(argv=None) -> dict:
     clear = rescuable & (np.abs(mean_tod) > 0.2) & (np.abs(tod_dev) > 0.02)
     away = float(np.mean(np.sign(mean_tod[clear]) == np.sign(tod_dev[clear]))) if clear.any() else float("nan")
     out = {
+        "env": args.env,
         "draws": args.draws,
         "bad_fraction": float(len(bad_idx) / args.draws),
         "examined": int(len(s_bad)),
@@ -119,7 +124,7 @@ def main(argv=None) -> dict:
             "saved_of_rescuable_fraction": float(survived[rescuable].mean()) if rescuable.any() else float("nan"),
         }
 
-    print(f"bad starts (FWHM >= {limit:g} ps at s0): {out['bad_fraction']:.1%} of {args.draws} draws")
+    print(f"bad starts ({name} >= {limit:g}{unit} at s0): {out['bad_fraction']:.1%} of {args.draws} draws")
     print(f"  saveable by one step: {out['rescuable_fraction']:.1%} of {out['examined']} examined; "
           f"median fraction of the action grid that saves: {out['rescue_volume_quantiles']['q50']:.2f}")
     print(f"  the saving TOD move points away from TOD = 0.5 in {away:.0%} of {out['tod_move_examined']} cases")
