@@ -129,13 +129,13 @@ def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path:
 
 
 def _sim_settings(args, frog: bool):
-    from .simlaser import SimSettings
+    from .simlaser import SimSettings, option_error
 
     try:
         return SimSettings(seed=args.sim_seed, noise_rel=args.sim_noise, drift=args.sim_drift,
                            drift_scale=tuple(args.sim_drift_scale), frog=frog)
     except ValueError as e:
-        raise UsageError(f"--sim-*: {e}") from None
+        raise UsageError(option_error(e, "--sim-")) from None
 
 
 def _pv_map(path):

@@ -27,7 +27,14 @@ value given is refused). ``--rate HZ`` makes it free-running (a shot every
 1/HZ s, as a facility laser; FIRE still works); ``--lifetime S`` ends it
 after S seconds (tests bound every server that way). It prints
 ``READY <prefix> port=<port>`` on stdout once it serves, after the physics
-compiled.
+compiled and once its TCP and UDP sockets are bound on the port asked
+(``--port 0``: a free one). The laser's values follow the environments'
+rules (``SimSettings``: B >= 0 and the model's bounds, noise finite and
+>= 0); a port outside 1024..65535, a repeater port equal to the port, or
+a port in use (TCP or UDP: caproto would serve TCP on another port and
+share the UDP one with the other server) is refused before anything is
+bound. Exit status: 0 after ``--lifetime``, 2 bad input (one line), 130 /
+143 on SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ import sys
 import time
 
 import numpy as np
+
+from ..cli import UsageError
 
 __all__ = ["loopback_environment", "make_ioc", "main"]
 
@@ -69,7 +78,7 @@ def _check_loopback_server():
     beacons = ca.get_beacon_address_list()
     bad = [a for a in intf if a != "127.0.0.1"] + [h for h, _ in beacons if not h.startswith("127.")]
     if bad:
-        raise SystemExit(f"error: the simulated laser serves on 127.0.0.1 only; the environment names {bad}")
+        raise UsageError(f"the simulated laser serves on 127.0.0.1 only; the environment names {bad}")
 
 
 async def _set_knob(ioc, i, value):
@@ -197,41 +206,129 @@ def _parser():
     return ap
 
 
-def main(argv=None):
+def _port_free(port: int) -> str | None:
+    """None if ``port`` on 127.0.0.1 is free for TCP and UDP alike, else what holds it. The UDP
+    check binds without SO_REUSEADDR: caproto's UDP sockets share a port (SO_REUSEPORT), so a second
+    simulator would answer half of the name searches as another laser."""
+    for kind, name in ((socket.SOCK_STREAM, "TCP"), (socket.SOCK_DGRAM, "UDP")):
+        with socket.socket(socket.AF_INET, kind) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError as e:
+                return f"{name} port {port} on 127.0.0.1 is in use ({e.strerror})"
+    return None
+
+
+def _free_port(avoid=()) -> int:
+    for _ in range(100):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        if port not in avoid and port >= 1024 and _port_free(port) is None:
+            return port
+    raise UsageError("no free port on 127.0.0.1 found in 100 tries")
+
+
+def _check_args(args):
+    """Ports, rate and lifetime (the laser's own values are SimSettings'); UsageError naming the option."""
+    import math
+
+    for opt, port in (("--port", args.port), ("--repeater-port", args.repeater_port)):
+        if port is not None and port != 0 and not 1024 <= port <= 65535:
+            raise UsageError(f"{opt} must be a port in 1024..65535 (or 0: a free one), got {port}")
+    if args.port == 0:
+        args.port = _free_port()
+    if args.repeater_port == 0 or (args.repeater_port is None and args.port == 65535):
+        args.repeater_port = _free_port(avoid=(args.port,))
+    rep = args.port + 1 if args.repeater_port is None else args.repeater_port
+    if rep == args.port:
+        raise UsageError(f"--repeater-port must differ from --port (both {args.port})")
+    if not (math.isfinite(args.rate) and args.rate >= 0):
+        raise UsageError(f"--rate must be 0 (fire on FIRE) or a finite number of shots per second > 0, got {args.rate}")
+    if args.lifetime is not None and not (math.isfinite(args.lifetime) and args.lifetime > 0):
+        raise UsageError(f"--lifetime must be a finite number of seconds > 0, got {args.lifetime}")
+    held = _port_free(args.port)
+    if held:
+        raise UsageError(f"--port {args.port}: {held}; another server (perhaps another simulator) serves there: "
+                         "stop it or give another --port")
+
+
+def main(argv=None) -> int:
+    """Exit status: 0 after --lifetime, 2 bad input (one line), 130 / 143 on SIGINT / SIGTERM."""
+    try:
+        return _main(argv)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr, flush=True)
+        return 2
+
+
+def _main(argv) -> int:
     args = _parser().parse_args(argv)
-    os.environ.update(loopback_environment(args.port, args.repeater_port))
+    _check_args(args)
     import temporl_jax
 
     temporl_jax.configure_cpu()
-    _check_loopback_server()
-    from .simlaser import SimLaser, SimSettings
+    from .simlaser import SimLaser, SimSettings, option_error
 
-    try:
+    try:  # every value checked before anything is bound or set
         settings = SimSettings(seed=args.seed, b_integral=args.b_integral, drift=args.drift,
                                drift_scale=tuple(args.drift_scale), noise_rel=args.noise, frog=args.frog,
                                peak_counts=args.peak_counts, start_ps=None if args.start is None else tuple(args.start),
                                max_shots=args.max_shots)
+        env = loopback_environment(args.port, args.repeater_port)
     except ValueError as e:
-        raise SystemExit(f"error: {e}")
+        raise UsageError(option_error(e)) from None
+    os.environ.update(env)
+    _check_loopback_server()
     sim = SimLaser(settings)
     sim.warm_up()
     ioc = make_ioc(args.prefix, sim, rate_hz=args.rate)
+    t0 = time.time()
+    code = _serve(ioc, args)
+    print(f"served {sim.shot_count()} shots in {time.time() - t0:.1f} s", file=sys.stderr, flush=True)
+    return code
+
+
+class _Stop(Exception):
+    def __init__(self, code: int, message: str = ""):
+        super().__init__(message)
+        self.code = code
+
+
+def _serve(ioc, args) -> int:
+    """Serve until --lifetime, a signal or a port taken meanwhile (a race with another server)."""
+    import signal
+
+    from caproto.asyncio.server import Context
 
     async def serve():
-        from caproto.asyncio.server import start_server
+        loop = asyncio.get_running_loop()
+        stopped = loop.create_future()
+        for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+            loop.add_signal_handler(sig, lambda c=code: stopped.done() or stopped.set_result(c))
+        ctx = Context(ioc.pvdb, ["127.0.0.1"])
 
         async def ready(async_lib):
-            await asyncio.sleep(0.2)  # the sockets are bound before the startup hooks run
+            await asyncio.sleep(0.2)  # the startup hooks run once the sockets are bound
+            if ctx.port != args.port or "127.0.0.1" not in ctx.udp_socks:
+                stopped.done() or stopped.set_exception(_Stop(2, f"--port {args.port}: taken while starting (the "
+                                                             f"server got TCP port {ctx.port}): give another --port"))
+                return
             print(f"READY {args.prefix} port={args.port}", flush=True)
 
-        server = asyncio.ensure_future(start_server(ioc.pvdb, interfaces=["127.0.0.1"], startup_hook=ready))
-        try:
-            if args.lifetime is None:
-                await server
-            else:
-                await asyncio.wait_for(server, args.lifetime)
-        except asyncio.TimeoutError:
-            print(f"lifetime of {args.lifetime:g} s over: exiting", file=sys.stderr, flush=True)
+        server = asyncio.ensure_future(ctx.run(startup_hook=ready))
+        waits = [server, stopped] + ([asyncio.ensure_future(asyncio.sleep(args.lifetime))] if args.lifetime else [])
+        done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        server.cancel()
+        for w in waits:
+            if w is not server and not w.done():
+                w.cancel()
+        if stopped in done:
+            return stopped.result()
+        if server in done and server.exception() is not None:
+            raise _Stop(2, f"the server stopped: {type(server.exception()).__name__}: {server.exception()}")
+        print(f"lifetime of {args.lifetime:g} s over: exiting", file=sys.stderr, flush=True)
+        return 0
 
     # Beacons go to 127.0.0.1:<repeater port>; caproto's beacon socket is connected, so with no one
     # listening every beacon comes back refused and is logged as an error: listen (and drop them) here.
@@ -240,13 +337,14 @@ def main(argv=None):
         sink.bind(("127.0.0.1", int(os.environ["EPICS_CAS_BEACON_PORT"])))
     except OSError:  # a repeater already listens there
         sink.close()
-    t0 = time.time()
     try:
-        asyncio.run(serve())
-    except KeyboardInterrupt:
-        pass
-    print(f"served {sim.shot_count()} shots in {time.time() - t0:.1f} s", file=sys.stderr, flush=True)
-    return 0
+        return asyncio.run(serve())
+    except _Stop as e:
+        if str(e):
+            print(f"error: {e}", file=sys.stderr, flush=True)
+        return e.code
+    finally:
+        sink.close()
 
 
 if __name__ == "__main__":

@@ -29,6 +29,33 @@ from .protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_kno
 __all__ = ["SimSettings", "SimPhysics", "SimLaser"]
 
 
+MAX_SHOTS = 10**8  # the drift schedule is precomputed: 1.6 GB at most
+# the field a SimSettings error names first -> the simulator's option (control's: "--sim-" + the name)
+OPTIONS = {"seed": "seed", "b_integral": "b-integral", "compressor": "compressor", "drift_scale": "drift-scale",
+           "a drifting laser": "drift", "drift": "drift", "noise_rel": "noise", "peak_counts": "peak-counts",
+           "max_shots": "max-shots", "start_ps": "start"}
+
+
+def option_error(e: ValueError, prefix: str = "--") -> str:
+    """A SimSettings error prefixed with the command-line option it is about."""
+    msg = str(e)
+    name = next((opt for field, opt in OPTIONS.items() if msg.startswith(field)), None)
+    return msg if name is None else f"{prefix}{name}: {msg}"
+
+
+def _finite(values, n, what, high=None):
+    """``values``: ``n`` finite numbers >= 0 (and <= ``high``), else a ValueError naming ``what``."""
+    try:
+        v = np.asarray(values, np.float64)
+        ok = v.shape == (n,) and all(not isinstance(x, bool) for x in values)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not np.all(np.isfinite(v) & (v >= 0)) or (high is not None and np.any(v > high)):
+        span = ">= 0" + ("" if high is None else f" and <= {high:g}")
+        said = f"{n} finite numbers" if n > 1 else "a finite number"
+        raise ValueError(f"{what} must be {said} {span}, got {list(values) if n > 1 else values[0]!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class SimSettings:
     seed: int = 0
@@ -44,16 +71,28 @@ class SimSettings:
     max_shots: int = 10_000  # length of the drift schedule (later shots stay at its last laser)
 
     def __post_init__(self):
-        from ..drift import DRIFT_KINDS
+        """The environments' rules (``envs.make_params``) for the laser, and finite, non-negative noise."""
+        from ..drift import DRIFT_KINDS, XI_HIGH, XI_LOW
+        from ..envs import LaserEnvParams, make_params
 
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not -2**63 <= self.seed < 2**63:
+            raise ValueError(f"seed must be a 64-bit integer, got {self.seed!r}")
         if self.drift not in DRIFT_KINDS:
             raise ValueError(f"drift must be one of {DRIFT_KINDS}, got {self.drift!r}")
-        if len(self.drift_scale) != 4:
-            raise ValueError(f"drift_scale must hold 4 numbers (B, GDD, TOD, FOD), got {self.drift_scale!r}")
-        if not (self.noise_rel >= 0 and self.peak_counts >= 0):
-            raise ValueError(f"noise_rel and peak_counts must be >= 0, got {self.noise_rel!r}, {self.peak_counts!r}")
-        if isinstance(self.max_shots, bool) or not isinstance(self.max_shots, int) or self.max_shots < 1:
-            raise ValueError(f"max_shots must be an integer >= 1, got {self.max_shots!r}")
+        if len(self.compressor_ps) != 3:
+            raise ValueError(f"compressor_ps must hold 3 numbers (GDD ps^2, TOD ps^3, FOD ps^4), got {self.compressor_ps!r}")
+        make_params(LaserEnvParams(), b_integral=self.b_integral,  # B >= 0 and the float32 model's bounds
+                    **dict(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), self.compressor_ps)))
+        _finite(self.drift_scale, 4, "drift_scale (B rad, GDD ps^2, TOD ps^3, FOD ps^4)")
+        xi0 = np.asarray([self.b_integral, *self.compressor_ps], np.float64)
+        if self.drift != "none" and not np.all((xi0 >= np.asarray(XI_LOW)) & (xi0 <= np.asarray(XI_HIGH))):
+            raise ValueError(f"a drifting laser is kept in B, GDD, TOD, FOD {list(XI_LOW)} .. {list(XI_HIGH)} "
+                             f"(drift.XI_LOW / XI_HIGH): its start {xi0.tolist()} would be clipped at the first shot")
+        _finite([self.noise_rel], 1, "noise_rel (the readings' relative std)", high=1.0)
+        _finite([self.peak_counts, self.background_counts], 2, "peak_counts and background_counts", high=1e30)
+        if isinstance(self.max_shots, bool) or not isinstance(self.max_shots, int) or not 1 <= self.max_shots <= MAX_SHOTS:
+            raise ValueError(f"max_shots must be an integer in [1, {MAX_SHOTS}] (16 B of schedule per shot), "
+                             f"got {self.max_shots!r}")
         if self.start_ps is not None:
             s = as_knobs(self.start_ps, "start_ps")
             if not np.all((s >= LOW_PS) & (s <= HIGH_PS)):
@@ -132,6 +171,10 @@ class SimLaser:
 
     # ------------------------------------------------------------------ faults
     def inject(self, *, nan_shots: int | None = None, delay_s: float | None = None):
+        if nan_shots is not None and not 0 <= int(nan_shots) < 2**31:
+            raise ValueError(f"nan_shots must be an integer >= 0, got {nan_shots!r}")
+        if delay_s is not None and not (np.isfinite(delay_s) and 0 <= delay_s <= 3600):
+            raise ValueError(f"delay_s must be a finite number of seconds in [0, 3600], got {delay_s!r}")
         with self._lock:
             if nan_shots is not None:
                 self._nan_shots = int(nan_shots)
