@@ -17,18 +17,8 @@ over keys (one schedule per run):
   change: e.g. 0.5 rad of B and 10 ps^2 of compressor GDD over 50 shots);
   ``linear_ramp`` gives a chosen change without a key.
 
-Measurement noise:
-
-- ``scalar_noise``: shot-to-shot multiplicative Gaussian noise on scalar
-  readings (FWHM, x): y (1 + sigma eps), sigma 1-3 % on a real laser;
-- ``frog_noise``: a camera behind the FROG counts N I + b photo-electrons
-  per pixel (N = ``peak_counts`` at the trace's maximum, b =
-  ``background_counts``, the dark/stray level); the counts are Poisson,
-  here in their Gaussian approximation (mean c, variance c, good for c >~ 10:
-  the readout of a camera is not exact integer counting either); the known
-  mean background is subtracted and the result divided by N, so a reading
-  has the noiseless trace's scale (max ~1) and variance (N I + b) / N^2
-  (``frog_variance``).
+Measurement noise (``scalar_noise``, ``frog_noise``, ``frog_variance``) is
+``temporl_jax.sensors``'s, named here too.
 
 x*(xi_t) per shot: ``exact_x_star`` runs ``find_optimum`` on every xi of a
 schedule (vmapped inside: ~1 s a setting on 2 CPU cores with the default
@@ -62,6 +52,7 @@ from flax import struct
 from . import constants as K
 from .optimum import LASER_FIELDS, find_optimum, x_star_lookup
 from .physics import LaserParams, PulseModel
+from .sensors import frog_noise, frog_variance, scalar_noise
 from .ranges import DRIFT_XI_HIGH, DRIFT_XI_LOW
 
 __all__ = ["Drift", "DRIFT_KINDS", "drift_schedule", "linear_ramp", "laser_vector", "vector_laser",
@@ -138,30 +129,6 @@ def drift_schedule(key, drift: Drift, laser0: LaserParams, n_shots: int) -> Lase
     eps = jax.random.normal(key, (n_shots - 1, 4), _float())
     _, path = jax.lax.scan(step, xi0, eps)
     return vector_laser(jnp.concatenate([xi0[None], path]))
-
-
-# ------------------------------------------------------------------ noise
-
-
-def scalar_noise(key, readings, rel_std):
-    """Readings y (..., k) times (1 + rel_std * eps), eps standard normal, independent per reading."""
-    readings = jnp.asarray(readings)
-    eps = jax.random.normal(key, readings.shape, readings.dtype)
-    return readings * (1 + jnp.asarray(rel_std, readings.dtype) * eps)
-
-
-def frog_noise(key, trace, peak_counts=1e4, background_counts=10.0):
-    """A noisy reading of a normalised FROG trace (module docstring): counts
-    N I + b with Gaussian-approximated Poisson noise, background subtracted, / N."""
-    trace = jnp.asarray(trace)
-    counts = peak_counts * trace + background_counts
-    noisy = counts + jnp.sqrt(jnp.maximum(counts, 0.0)) * jax.random.normal(key, trace.shape, trace.dtype)
-    return (noisy - background_counts) / peak_counts
-
-
-def frog_variance(trace, peak_counts=1e4, background_counts=10.0):
-    """Per-pixel variance of ``frog_noise``'s reading of ``trace``."""
-    return (peak_counts * jnp.maximum(jnp.asarray(trace), 0.0) + background_counts) / peak_counts**2
 
 
 # ------------------------------------------------------------------ x*(xi_t)

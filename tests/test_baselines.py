@@ -47,7 +47,7 @@ def traces():
     return out
 
 
-@pytest.mark.parametrize("method", BL.METHODS)
+@pytest.mark.parametrize("method", BL.DEFAULT_METHODS)  # facility_nm holds FOD: tests/test_controllers.py
 def test_each_method_finds_the_maximum_inside_and_on_a_face(method, traces):
     _, frac = SETTINGS[method]
     for safe in (False, True):
@@ -66,7 +66,7 @@ def test_each_method_finds_the_maximum_inside_and_on_a_face(method, traces):
     np.testing.assert_array_equal(traces[method, False, "inside"].points[:, 0], STARTS)  # shot 1: the start
 
 
-@pytest.mark.parametrize("method", BL.METHODS)
+@pytest.mark.parametrize("method", BL.DEFAULT_METHODS)  # facility_nm holds FOD: tests/test_controllers.py
 def test_safe_variants_never_step_more_than_ten_percent(method, traces):
     for name in CENTRES:
         tr = traces[method, True, name]

@@ -95,7 +95,7 @@ def test_the_study_end_to_end_resumes_and_refuses_bad_input(tmp_path, monkeypatc
     assert json.loads((out / "summary.json").read_text()) == rows
     assert "## Noise 0.02" in (out / "report.md").read_text()
     for bad, match in ((["--b-grid", "nan"], "outside what the study supports"), (["--noise", "-1"], "outside"),
-                       (["--b-grid", "2", "2"], "duplicates"), (["--controllers", "baseline:sgd"], "unknown controllers"),
+                       (["--b-grid", "2", "2"], "duplicates"), (["--controllers", "baseline:sgd"], "unknown controller 'baseline:sgd'"),
                        (["--shots", "1"], "shots must be in")):
         with pytest.raises(SystemExit) as e:
             drift.main(bad + ["--out", str(tmp_path / "bad")])

@@ -276,7 +276,8 @@ def curves_figure(results, policy_results, x_star, start_set, budget):
     plt = figures.pyplot()
     from temporl_jax.baselines import LABELS, METHODS
 
-    colors = dict(zip(METHODS, ("tab:red", "tab:blue", "tab:orange", "tab:gray", "tab:green", "tab:purple")))
+    colors = dict(zip(METHODS, ("tab:red", "tab:blue", "tab:orange", "tab:gray", "tab:green", "tab:purple",
+                                   "tab:brown")))
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, sharey="row")
     for col, variant in enumerate(VARIANTS):
         for row, kind in enumerate(("best", "current")):

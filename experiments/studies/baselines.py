@@ -75,13 +75,14 @@ def _budget(text):
 
 
 def parse_args(argv=None):
-    from temporl_jax.baselines import METHODS
+    from temporl_jax.baselines import DEFAULT_METHODS, METHODS
 
     p = argparse.ArgumentParser(prog="python -m experiments.baselines", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="quick")
     p.add_argument("--out", help="output folder (default: per preset)")
-    p.add_argument("--methods", nargs="+", choices=METHODS, help="subset of methods (default: all)")
+    p.add_argument("--methods", nargs="+", choices=METHODS,
+                   help=f"methods (default: {' '.join(DEFAULT_METHODS)}; facility_nm is the facility's incumbent)")
     p.add_argument("--variants", nargs="+", choices=VARIANTS, help="default: both")
     p.add_argument("--budgets", nargs="+", type=_budget, help="shot budgets (default: per preset)")
     p.add_argument("--starts", type=positive_int, help="starts per start set (default: per preset)")
@@ -101,7 +102,7 @@ def parse_args(argv=None):
     if bool(args.spectrum) != bool(args.gain):
         p.error("give both --spectrum and --gain")
     preset = PRESETS[args.preset]
-    args.methods = list(args.methods or METHODS)
+    args.methods = list(args.methods or DEFAULT_METHODS)
     args.variants = list(args.variants or VARIANTS)
     args.budgets = sorted(set(args.budgets or preset["budgets"]))
     args.starts = args.starts or preset["starts"]

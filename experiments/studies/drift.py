@@ -4,9 +4,11 @@
     python -m experiments.drift --policies results/robust/... runs/robust-randomised-measured --out results/drift
     python -m experiments.drift --b-grid 2 --gdd-grid -267.422 --drift none --noise 0 --shots 20 --out runs/drift-tiny
 
-Controllers (``--controllers``; RL policies with ``--policies``, sweep or checkpoint folders):
+Controllers (``--controllers``, the names of ``temporl_jax.controllers``; RL policies with ``--policies``,
+sweep or checkpoint folders):
 
-- ``baseline:<method>``: each method of ``temporl_jax.baselines`` in its safe variant;
+- ``baseline:<method>``: each method of ``temporl_jax.baselines`` in its safe variant (the default
+  set and any other, e.g. ``baseline:facility_nm``, the facility's incumbent);
 - ``model:scalar``, ``model:frog``: the controller that calibrates the digital twin online
   (``temporl_jax.baselines.model_based``) on (x, FWHM) readings or on SHG-FROG traces;
 - ``oracle:now``, ``oracle:lag1``: references, not controllers: they know xi of this shot (the
@@ -21,7 +23,8 @@ and FOD offsets from nominal (``--tod`` ps^3, ``--fod`` ps^4), and B outside the
 drifting (``--drift``): ``random_walk`` (per shot B by 0.05 rad and GDD by 1 ps^2 standard
 deviation, about 0.35 rad and 7 ps^2 over 50 shots) or ``ramp`` (a straight line to up to
 +-0.5 rad and +-10 ps^2 after the last shot), each seed its own path. Every reading (x, FWHM) carries
-``--noise`` relative noise, a FROG trace counting noise (1e4 counts at its peak) where noise > 0.
+``--noise`` relative noise, a FROG trace counting noise (``sensors.FROG_PEAK_COUNTS``, 1e4 counts at its
+peak) where noise > 0.
 Nothing terminates (on a laser a long pulse is a weak pulse); for RL policies the paper's
 termination (FWHM >= 20 ps) is kept as a second column: its runs count as lost from then on.
 
@@ -37,7 +40,6 @@ tables per k, x / x* against shots, heat maps and each goal's verdict (``experim
 from __future__ import annotations
 
 import argparse
-import functools
 import os
 import sys
 import time
@@ -61,7 +63,6 @@ DRIFTS = ("none", "random_walk", "ramp")
 # xi = (B rad, compressor GDD ps^2, TOD ps^3, FOD ps^4): per shot for the walk, over the run for the ramp
 DRIFT_SCALE = {"random_walk": (0.05, 1.0, 0.0, 0.0), "ramp": (0.5, 10.0, 0.0, 0.0)}
 X_STAR_B_GRID = DRIFT_X_STAR_B_GRID_RAD
-FROG_COUNTS = 1e4
 CONTROLLERS = tuple(f"baseline:{m}" for m in ("nelder_mead", "bo", "cmaes", "random", "fd_gradient", "gradient")) \
     + ("model:scalar", "oracle:now", "oracle:lag1")
 
@@ -141,128 +142,7 @@ def _key(seed: int, name: str):
 
 
 # ----------------------------------------------------------------------------- controllers
-
-
-@functools.lru_cache(maxsize=None)
-def _true_x_program():
-    import jax
-
-    from temporl_jax.baselines import laser_x
-
-    def one_run(problem, lasers, points):  # points (starts, shots, 3); lasers leaves (shots,)
-        per_shot = jax.vmap(lambda laser, s: laser_x(problem._replace(laser=laser), s), in_axes=(0, 0))
-        return jax.vmap(per_shot, in_axes=(None, 0))(lasers, points)
-
-    return jax.jit(one_run)
-
-
-def run_baseline(method: str, setup, lasers, starts, key, noise: float) -> dict:
-    """A safe baseline on each seed's laser path: knobs (seeds, starts, shots, 3) and true x."""
-    import jax
-    import jax.numpy as jnp
-
-    from temporl_jax import baselines as BL
-
-    n_seeds, shots = np.shape(lasers.b_integral)
-    points, xs = [], []
-    for s in range(n_seeds):
-        path = jax.tree.map(lambda a: a[s], lasers)
-        problem = BL.DriftingProblem(setup["problem"], path, jnp.asarray(noise, jnp.float32))
-        tr = BL.run_method(method, BL.laser_x, problem, starts, jax.random.fold_in(key, s), shots, safe=True)
-        points.append(np.asarray(tr.points))
-        xs.append(np.asarray(_true_x_program()(setup["problem"], path, tr.points)))
-    return {"points": np.stack(points), "x": np.stack(xs)}
-
-
-def run_model(readings: str, setup, lasers, starts, key, noise: float) -> dict:
-    """The model-based controller on each seed's path (``readings``: "scalar" or "frog")."""
-    import jax
-
-    from temporl_jax.baselines import model_based as MB
-
-    settings = MB.Settings(readings=readings, rel_noise=max(noise, 0.005))
-    sensor = MB.Sensor(rel_std=noise, peak_counts=FROG_COUNTS if noise > 0 else 0.0)
-    points, xs = [], []
-    for s in range(np.shape(lasers.b_integral)[0]):
-        path = jax.tree.map(lambda a: a[s], lasers)
-        tr = MB.run(settings, setup["model"], setup["table"], path, starts, jax.random.fold_in(key, s), sensor=sensor)
-        points.append(np.asarray(tr.points))
-        xs.append(np.asarray(tr.values))
-    return {"points": np.stack(points), "x": np.stack(xs)}
-
-
-@functools.lru_cache(maxsize=4)
-def _oracle_program(lag: int):
-    import jax
-    import jax.numpy as jnp
-
-    from temporl_jax.baselines.core import SAFE_STEP
-    from temporl_jax.drift import table_state
-
-    def one_path(table, path, starts):  # path leaves (shots,), starts (n, 3) -> points (n, shots, 3)
-        aims = table_state(table, path)[jnp.maximum(jnp.arange(path.b_integral.shape[0]) - lag, 0)]
-
-        def shot(p, aim):  # the safe move: each knob by at most SAFE_STEP toward its aim
-            q = p + jnp.clip(aim - p, -SAFE_STEP, SAFE_STEP)
-            return q, q
-
-        def per_start(s0):
-            return jnp.concatenate([s0[None], jax.lax.scan(shot, s0, aims[1:])[1]], axis=0)
-
-        return jax.vmap(per_start)(starts)
-
-    return jax.jit(one_path)
-
-
-def run_oracle(lag: int, setup, lasers, starts) -> dict:
-    """A reference, not a controller a laser has: it knows xi of shot t - ``lag`` exactly and moves
-    safely toward that laser's optimum (``drift.table_state``). ``lag`` 0 is the ceiling of every safe
-    controller (x*(xi_t) reached as fast as 10 % steps allow); ``lag`` 1 knows all the past and nothing
-    of the next step: on a random walk that step is unknown until its shot is read, so no causal
-    controller is expected to beat it by more than what a setting robust to the step gains."""
-    import jax
-
-    points, xs = [], []
-    for s in range(np.shape(lasers.b_integral)[0]):
-        path = jax.tree.map(lambda a: a[s], lasers)
-        pts = _oracle_program(lag)(setup["table"], path, starts)
-        points.append(np.asarray(pts))
-        xs.append(np.asarray(_true_x_program()(setup["problem"], path, pts)))
-    return {"points": np.stack(points), "x": np.stack(xs)}
-
-
-ORACLES = {"oracle:now": 0, "oracle:lag1": 1}
-
-
-@functools.lru_cache(maxsize=8)
-def _policy_program(env, act, noise: float):
-    import jax
-
-    from temporl_jax.baselines.policy import drift_rollout
-
-    one = functools.partial(drift_rollout, env, act=act, noise_rel=noise,
-                            peak_counts=FROG_COUNTS if noise > 0 else 0.0)
-
-    def runs(params, states, lasers, starts, keys):  # seeds x starts
-        per_start = jax.vmap(lambda st, la, s0, k: one(params, agent_state=st, lasers=la, start=s0, key=k),
-                             in_axes=(None, None, 0, 0))
-        return jax.vmap(per_start, in_axes=(0, 0, None, 0))(states, lasers, starts, keys)
-
-    return jax.jit(runs)
-
-
-def run_policy(loaded, rows, setup, lasers, starts, key, noise: float) -> dict:
-    """An RL policy: its training seed i (``rows``) on seed i's laser path."""
-    import jax
-
-    states = jax.tree.map(lambda x: x[np.asarray(rows)], loaded.states)
-    n = len(rows)
-    lasers = jax.tree.map(lambda a: a[np.arange(n) % a.shape[0]], lasers)
-    keys = jax.vmap(lambda k: jax.random.split(k, starts.shape[0]))(jax.random.split(key, n))
-    prog = _policy_program(loaded.env, loaded.trainer.act, float(noise))
-    knobs, x, fwhm, term = jax.device_get(prog(loaded.env_params, states, lasers, starts, keys))
-    return {"points": np.concatenate([np.broadcast_to(np.asarray(starts)[None, :, None], knobs.shape[:2] + (1, 3)),
-                                      knobs], axis=2), "x": x, "terminated": term, "starts_in_points": True}
+# every controller's batched driver is the registry's (temporl_jax.controllers.batch.run_batch)
 
 
 # ----------------------------------------------------------------------------- one unit
@@ -343,22 +223,18 @@ def units_of(args) -> list[tuple[dict, str, float]]:
 def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=None) -> dict:
     import jax
 
+    from temporl_jax.controllers.batch import run_batch
     from temporl_jax.drift import table_x_star
 
     lasers = schedules(cell, drift, args.seeds, args.shots, args.seed)
     key = _key(args.seed, f"{controller}/{cell_name(cell)}/{drift}/{noise:g}")
-    kind, _, name = controller.partition(":")
     t0 = time.perf_counter()
-    if kind == "baseline":
-        res = run_baseline(name, setup, lasers, starts, key, noise)
-    elif kind == "model":
-        res = run_model(name, setup, lasers, starts, key, noise)
-    elif kind == "oracle":
-        res = run_oracle(ORACLES[controller], setup, lasers, starts)
-    else:
-        policy, loaded_run = loaded
-        rows = policy.rows if policy.rows is not None else list(range(int(loaded_run.meta["num_seeds"])))
-        res = run_policy(loaded_run, rows, setup, lasers, starts, key, noise)
+    run, rows = None, None
+    if loaded is not None:
+        policy, run = loaded
+        rows = policy.rows if policy.rows is not None else list(range(int(run.meta["num_seeds"])))
+    res = run_batch(controller, setup, lasers, starts, key, noise, loaded=run, rows=rows)
+    if rows is not None:
         lasers = jax.tree.map(lambda a: a[np.arange(len(rows)) % a.shape[0]], lasers)
     x_star = np.asarray(table_x_star(setup["table"], lasers))
     return dict(summarise(res, x_star), wall_s=time.perf_counter() - t0)
@@ -491,14 +367,14 @@ def parse_args(argv) -> argparse.Namespace:
         values = getattr(args, name)
         if len(set(values)) != len(values):
             parser.error(f"--{name.replace('_', '-')} has duplicates: {values}")
-    unknown = [c for c in args.controllers
-               if not (c.startswith("baseline:") or c in ("model:scalar", "model:frog", *ORACLES))]
-    from temporl_jax.baselines import METHODS
+    from temporl_jax.controllers import resolve
 
-    unknown += [c for c in args.controllers if c.startswith("baseline:") and c.split(":", 1)[1] not in METHODS]
-    if unknown:
-        parser.error(f"unknown controllers {unknown}; expected baseline:<{'|'.join(METHODS)}>, model:scalar, "
-                     f"model:frog, {', '.join(ORACLES)}")
+    for c in args.controllers:  # an unknown name is an error, never taken for an RL policy
+        try:
+            if resolve(c).kind == "rl":
+                raise ValueError(f"{c}: RL policies come with --policies DIR (their label is the folder's name)")
+        except ValueError as e:
+            parser.error(f"--controllers: {e}")
     for cell, drift, _ in units_of(args):  # never a unit that runs another laser than its name's
         why = unhonoured(cell, drift)
         if why:

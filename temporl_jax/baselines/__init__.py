@@ -10,6 +10,8 @@ physics, each evaluation of the model one shot:
 ``random``                random search
 ``fd_gradient``           finite-difference gradient ascent, 2 x 3 shots a gradient
 ``gradient``              exact-gradient ascent through the model (an upper bound)
+``facility_nm``           the facility's incumbent: Nelder-Mead over GDD and TOD, each evaluation
+                          the mean of N readings (``facility``; not in the default set)
 ========================  ==================================================
 
 each unconstrained and ``safe`` (no knob moves more than 10% of its range
@@ -34,31 +36,30 @@ import functools
 
 from .core import SAFE_LIMIT, SAFE_STEP, DriftingProblem, LaserProblem, Method, Trace, laser_problem, laser_x, run
 
-__all__ = ["METHODS", "LABELS", "SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem",
+__all__ = ["METHODS", "DEFAULT_METHODS", "LABELS", "SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem",
            "laser_problem", "laser_x", "run", "make_method", "run_method"]
 
-METHODS = ("bo", "cmaes", "nelder_mead", "random", "fd_gradient", "gradient")
-LABELS = {
-    "bo": "BO (GP, EI)",
-    "cmaes": "CMA-ES",
-    "nelder_mead": "Nelder-Mead",
-    "random": "random search",
-    "fd_gradient": "FD gradient",
-    "gradient": "exact gradient",
+# The one table of methods: name -> (label, module, its factory, in the studies' default set). A new method is
+# one module here and one line in this table (``temporl_jax.controllers`` names it ``baseline:<name>``).
+_TABLE = {
+    "bo": ("BO (GP, EI)", "bo", "make", True),
+    "cmaes": ("CMA-ES", "cmaes", "make", True),
+    "nelder_mead": ("Nelder-Mead", "nelder_mead", "make", True),
+    "random": ("random search", "random_search", "make", True),
+    "fd_gradient": ("FD gradient", "gradient", "make_fd", True),
+    "gradient": ("exact gradient", "gradient", "make_exact", True),
+    "facility_nm": ("facility Nelder-Mead (GDD, TOD; mean of N)", "facility", "make", False),
 }
+METHODS = tuple(_TABLE)
+DEFAULT_METHODS = tuple(m for m, row in _TABLE.items() if row[3])  # what a study runs unless told
+LABELS = {m: row[0] for m, row in _TABLE.items()}
 
 
 def _factory(name: str):
-    from . import bo, cmaes, gradient, nelder_mead, random_search
+    import importlib
 
-    return {
-        "bo": bo.make,
-        "cmaes": cmaes.make,
-        "nelder_mead": nelder_mead.make,
-        "random": random_search.make,
-        "fd_gradient": gradient.make_fd,
-        "gradient": gradient.make_exact,
-    }[name]
+    _, module, factory, _ = _TABLE[name]
+    return getattr(importlib.import_module(f".{module}", __name__), factory)
 
 
 @functools.lru_cache(maxsize=None)

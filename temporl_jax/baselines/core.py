@@ -33,6 +33,7 @@ import numpy as np
 
 from .. import constants as K
 from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
+from ..sensors import scalar_noise
 
 __all__ = ["SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem", "laser_x",
            "laser_problem", "run", "tree_select", "safe_step"]
@@ -138,8 +139,7 @@ def _run_one(method: Method, objective, budget: int, safe: bool, problem, x0, ke
         else:
             v, g = objective(p, s), jnp.zeros_like(s)
         if drifting:
-            eps = jax.random.normal(jax.random.fold_in(k_noise, t), (), v.dtype)
-            v = v * (1 + problem.noise_rel * eps)
+            v = scalar_noise(jax.random.fold_in(k_noise, t), v, problem.noise_rel)
         return v, g
 
     x0 = jnp.clip(x0, 0.0, 1.0)

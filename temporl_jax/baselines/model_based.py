@@ -68,7 +68,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import frog as F
-from ..drift import OptimumTable, frog_noise, frog_variance, laser_vector, scalar_noise, table_state, vector_laser
+from ..drift import OptimumTable, laser_vector, table_state, vector_laser
+from ..sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, frog_noise, frog_variance, scalar_noise
 from ..optimum import LASER_FIELDS
 from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
 from .core import SAFE_LIMIT
@@ -90,8 +91,8 @@ class Settings(NamedTuple):
     iterations: int = 3
     rel_noise: float = 0.02  # assumed relative noise of the scalar readings
     use_fwhm: bool = False  # fit the FWHM reading too (module docstring: why not by default)
-    peak_counts: float = 1e4  # assumed FROG camera counts at the trace's maximum
-    background_counts: float = 10.0
+    peak_counts: float = FROG_PEAK_COUNTS  # assumed FROG camera counts at the trace's maximum
+    background_counts: float = FROG_BACKGROUND_COUNTS
     prior_std: tuple = (1.0, 15.0, 5.0, 0.02)  # around the belief, per xi component
     velocity_std: tuple = (0.02, 0.4, 0.2, 0.001)  # prior on the drift per shot
     process_std: tuple = (0.002, 0.02, 0.01, 0.0001)  # random walk per shot
@@ -353,7 +354,7 @@ class Sensor(NamedTuple):
 
     rel_std: float = 0.0  # scalar readings
     peak_counts: float = 0.0  # FROG: counts at the maximum (<= 0: noiseless)
-    background_counts: float = 10.0
+    background_counts: float = FROG_BACKGROUND_COUNTS
 
 
 class _Twin(NamedTuple):

@@ -16,6 +16,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ..sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS
 from .core import Trace, laser_x
 
 __all__ = ["rollout", "drift_rollout"]
@@ -58,12 +59,12 @@ def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
     """The state with its newest measurement read through the sensor's noise:
     (log FWHM ratio, x) times (1 + noise_rel eps) each, or the FROG trace with
     counting noise (``drift.frog_noise``); the knobs observation reads nothing."""
-    from ..drift import frog_noise
+    from ..sensors import frog_noise, relative_errors
     from ..envs.laser import MEASURED_LOG_FWHM, MEASURED_X
 
     if env.observation == "measured":
         u, x = state.history[-1, 0], state.history[-1, 1]
-        e = noise_rel * jax.random.normal(key, (2,), jnp.float32)
+        e = relative_errors(key, (2,), noise_rel)
         u = jnp.clip(u + jnp.log1p(jnp.maximum(e[0], -0.99)), *MEASURED_LOG_FWHM)  # FWHM (1 + e)
         x = jnp.clip(x * (1 + e[1]), *MEASURED_X)
         return state.replace(history=state.history.at[-1].set(jnp.stack([u, x]).astype(jnp.float32)))
@@ -73,8 +74,8 @@ def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
     return state
 
 
-def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_rel=0.0, peak_counts=1e4,
-                  background_counts=10.0):
+def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_rel=0.0,
+                  peak_counts=FROG_PEAK_COUNTS, background_counts=FROG_BACKGROUND_COUNTS):
     """One run of a policy on a laser that moves from shot to shot.
 
     ``env``, ``params``: the policy's (evaluation) env and params, any

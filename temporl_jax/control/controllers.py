@@ -33,7 +33,8 @@ from .protocol import HIGH_PS, LOW_PS, RANGE_PS, Reading, as_knobs, from_unit, t
 
 __all__ = ["MethodController", "PolicyController", "SAFE_METHODS"]
 
-SAFE_METHODS = ("bo", "nelder_mead", "cmaes", "random", "fd_gradient")  # need no model gradient
+# the default baselines that need no model gradient (any such method of baselines.METHODS runs on a laser)
+SAFE_METHODS = ("bo", "nelder_mead", "cmaes", "random", "fd_gradient")
 
 
 @functools.lru_cache(maxsize=None)
@@ -62,8 +63,9 @@ class MethodController:
 
         from .. import baselines as BL
 
-        if method not in SAFE_METHODS:
-            raise ValueError(f"method must be one of {SAFE_METHODS} (a shot-by-shot baseline), got {method!r}")
+        if method not in BL.METHODS or BL.make_method(method, budget, True, **options).needs_grad:
+            safe = [m for m in BL.METHODS if not BL.make_method(m, 2, True).needs_grad]
+            raise ValueError(f"method must be one of {tuple(safe)} (a shot-by-shot baseline), got {method!r}")
         self.name = method
         self.method = BL.make_method(method, budget, True, **options)
         self._init, self._ask, self._tell = _jitted(self.method)

@@ -1,0 +1,165 @@
+"""The batched driver: a registered controller from many starts on a laser path per seed, in one program.
+
+``run_batch(name, setup, lasers, starts, key, noise, loaded)`` runs the controller ``name``
+(``temporl_jax.controllers``) on every seed's laser path (``lasers``: LaserParams with leaves (seeds,
+shots)) from every start (S, 3), each reading with relative ``noise`` (a FROG trace with
+``sensors.FROG_PEAK_COUNTS`` counts at its peak where noise > 0), and returns the knobs of every shot
+(seeds, starts, shots, 3) and the true x there. Each kind's program is one ``jit(vmap(lax.scan))`` over
+the same pure init / ask / tell the laser loop runs one shot at a time: the baselines' ``core.run``, the
+twin's ``model_based.run``, a policy's ``policy.drift_rollout``; an oracle steps safely toward the optimum
+at the xi it is given. ``setup``: ``{"model", "table", "problem"}`` (the twin's PulseModel and
+``drift.OptimumTable``, the laser as a ``baselines.LaserProblem``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from ..sensors import FROG_PEAK_COUNTS
+
+__all__ = ["run_batch", "true_x"]
+
+
+@functools.lru_cache(maxsize=None)
+def _true_x_program():
+    import jax
+
+    from ..baselines import laser_x
+
+    def one_run(problem, lasers, points):  # points (starts, shots, 3); lasers leaves (shots,)
+        per_shot = jax.vmap(lambda laser, s: laser_x(problem._replace(laser=laser), s), in_axes=(0, 0))
+        return jax.vmap(per_shot, in_axes=(None, 0))(lasers, points)
+
+    return jax.jit(one_run)
+
+
+def true_x(problem, path, points):
+    """x of every shot (starts, shots) at its knobs ``points`` (starts, shots, 3) on the laser path (leaves (shots,))."""
+    return _true_x_program()(problem, path, points)
+
+
+def _per_seed(lasers):
+    import jax
+
+    for s in range(np.shape(lasers.b_integral)[0]):
+        yield s, jax.tree.map(lambda a: a[s], lasers)
+
+
+def run_baseline(method: str, setup, lasers, starts, key, noise: float) -> dict:
+    """A safe baseline on each seed's laser path: knobs (seeds, starts, shots, 3) and true x."""
+    import jax
+    import jax.numpy as jnp
+
+    from .. import baselines as BL
+
+    shots = np.shape(lasers.b_integral)[1]
+    points, xs = [], []
+    for s, path in _per_seed(lasers):
+        problem = BL.DriftingProblem(setup["problem"], path, jnp.asarray(noise, jnp.float32))
+        tr = BL.run_method(method, BL.laser_x, problem, starts, jax.random.fold_in(key, s), shots, safe=True)
+        points.append(np.asarray(tr.points))
+        xs.append(np.asarray(true_x(setup["problem"], path, tr.points)))
+    return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+def run_model(readings: str, setup, lasers, starts, key, noise: float) -> dict:
+    """The model-based controller on each seed's path (``readings``: "scalar" or "frog")."""
+    import jax
+
+    from ..baselines import model_based as MB
+
+    settings = MB.Settings(readings=readings, rel_noise=max(noise, 0.005))
+    sensor = MB.Sensor(rel_std=noise, peak_counts=FROG_PEAK_COUNTS if noise > 0 else 0.0)
+    points, xs = [], []
+    for s, path in _per_seed(lasers):
+        tr = MB.run(settings, setup["model"], setup["table"], path, starts, jax.random.fold_in(key, s), sensor=sensor)
+        points.append(np.asarray(tr.points))
+        xs.append(np.asarray(tr.values))
+    return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+@functools.lru_cache(maxsize=4)
+def _oracle_program(lag: int):
+    import jax
+    import jax.numpy as jnp
+
+    from ..baselines.core import SAFE_STEP
+    from ..drift import table_state
+
+    def one_path(table, path, starts):  # path leaves (shots,), starts (n, 3) -> points (n, shots, 3)
+        aims = table_state(table, path)[jnp.maximum(jnp.arange(path.b_integral.shape[0]) - lag, 0)]
+
+        def shot(p, aim):  # each knob by at most SAFE_STEP toward its aim (within safe_step's bound, 1e-5 looser)
+            q = p + jnp.clip(aim - p, -SAFE_STEP, SAFE_STEP)
+            return q, q
+
+        def per_start(s0):
+            return jnp.concatenate([s0[None], jax.lax.scan(shot, s0, aims[1:])[1]], axis=0)
+
+        return jax.vmap(per_start)(starts)
+
+    return jax.jit(one_path)
+
+
+def run_oracle(lag: int, setup, lasers, starts) -> dict:
+    """A reference, not a controller a laser has: it knows xi of shot t - ``lag`` exactly and moves
+    safely toward that laser's optimum (``drift.table_state``). ``lag`` 0 is the ceiling of every safe
+    controller (x*(xi_t) reached as fast as 10 % steps allow); ``lag`` 1 knows all the past and nothing
+    of the next step: on a random walk that step is unknown until its shot is read, so no causal
+    controller is expected to beat it by more than what a setting robust to the step gains."""
+    points, xs = [], []
+    for _, path in _per_seed(lasers):
+        pts = _oracle_program(lag)(setup["table"], path, starts)
+        points.append(np.asarray(pts))
+        xs.append(np.asarray(true_x(setup["problem"], path, pts)))
+    return {"points": np.stack(points), "x": np.stack(xs)}
+
+
+@functools.lru_cache(maxsize=8)
+def _policy_program(env, act, noise: float):
+    import jax
+
+    from ..baselines.policy import drift_rollout
+
+    one = functools.partial(drift_rollout, env, act=act, noise_rel=noise,
+                            peak_counts=FROG_PEAK_COUNTS if noise > 0 else 0.0)
+
+    def runs(params, states, lasers, starts, keys):  # seeds x starts
+        per_start = jax.vmap(lambda st, la, s0, k: one(params, agent_state=st, lasers=la, start=s0, key=k),
+                             in_axes=(None, None, 0, 0))
+        return jax.vmap(per_start, in_axes=(0, 0, None, 0))(states, lasers, starts, keys)
+
+    return jax.jit(runs)
+
+
+def run_policy(loaded, rows, lasers, starts, key, noise: float) -> dict:
+    """An RL policy (a ``runner.LoadedRun``): its training seed i (``rows``) on seed i's laser path."""
+    import jax
+
+    states = jax.tree.map(lambda x: x[np.asarray(rows)], loaded.states)
+    n = len(rows)
+    lasers = jax.tree.map(lambda a: a[np.arange(n) % a.shape[0]], lasers)
+    keys = jax.vmap(lambda k: jax.random.split(k, starts.shape[0]))(jax.random.split(key, n))
+    prog = _policy_program(loaded.env, loaded.trainer.act, float(noise))
+    knobs, x, fwhm, term = jax.device_get(prog(loaded.env_params, states, lasers, starts, keys))
+    return {"points": np.concatenate([np.broadcast_to(np.asarray(starts)[None, :, None], knobs.shape[:2] + (1, 3)),
+                                      knobs], axis=2), "x": x, "terminated": term, "starts_in_points": True}
+
+
+def run_batch(name: str, setup, lasers, starts, key, noise: float, loaded=None, rows=None) -> dict:
+    """The registered controller ``name`` (module docstring); an ``rl:`` one needs ``loaded`` (its LoadedRun)
+    and ``rows`` (its training seeds, one per laser path). ValueError for an unknown name."""
+    from . import ORACLES, resolve
+
+    entry = resolve(name)
+    if entry.kind == "baseline":
+        return run_baseline(entry.id, setup, lasers, starts, key, noise)
+    if entry.kind == "model":
+        return run_model(entry.id, setup, lasers, starts, key, noise)
+    if entry.kind == "oracle":
+        return run_oracle(ORACLES[entry.name], setup, lasers, starts)
+    if loaded is None or rows is None:
+        raise ValueError(f"{name}: an RL policy runs from its loaded run and training seeds (loaded=, rows=)")
+    return run_policy(loaded, rows, lasers, starts, key, noise)
