@@ -14,8 +14,9 @@ its files is checked to be a plain name on the way (``files.inside``)::
     groups/<name>/done.json      final metrics of every run; marks the group finished
 
 ``FORMAT_VERSION`` is written into config.json and done.json and checked by
-every reader (``read_config``, ``read_done``): a folder of another version
-is refused with the version it has and the one expected. Also here: the run
+every reader (``read_config``, ``read_done``): the versions of ``READ_VERSIONS``
+are read (a version-2 config.json as version 3, ``read_config``), another is
+refused with the version it has and the ones expected. Also here: the run
 CSV format, the folder lock, discovery of trained policies in folders, and
 the best agent of a finished grid.
 """
@@ -30,7 +31,11 @@ import numpy as np
 
 from temporl_jax.files import fmt_number, inside, read_json, write_json
 
-FORMAT_VERSION = 2  # 1: before the version was read; 2: the compatibility branches gone (folders migrated)
+# 1: before the version was read; 2: the compatibility branches gone (folders migrated); 3: a group's stored
+# config says the gamma it trained with (``trained_gamma``; 2 kept its Config's default there, 0.99, and the
+# real one in the rows only)
+FORMAT_VERSION = 3
+READ_VERSIONS = (2, 3)
 
 CONFIG, SUMMARY, REPORT, LOCK, X_STAR = "config.json", "summary.json", "report.md", "sweep.lock", "x_star.json"
 GROUPS, LAYOUT, RUNS, CKPT, DONE, FIGURES = "groups", "group.json", "runs", "ckpt", "done.json", "figures"
@@ -43,7 +48,7 @@ class FormatError(ValueError):
 
 
 def read_versioned(path: str, what: str) -> dict:
-    """A JSON object of this format version; FormatError naming ``path`` otherwise."""
+    """A JSON object of a format version this code reads (``READ_VERSIONS``); FormatError naming ``path`` otherwise."""
     try:
         data = read_json(path)
     except FileNotFoundError:
@@ -53,10 +58,26 @@ def read_versioned(path: str, what: str) -> dict:
     if not isinstance(data, dict):
         raise FormatError(f"{path}: a {what} is a JSON object, got {type(data).__name__}")
     version = data.get("format_version")
-    if version != FORMAT_VERSION:
-        raise FormatError(f"{path}: format_version {version!r}, this code reads {FORMAT_VERSION} "
+    if isinstance(version, bool) or version not in READ_VERSIONS:
+        raise FormatError(f"{path}: format_version {version!r}, this code reads "
+                          f"{' or '.join(map(str, READ_VERSIONS))} "
                           "(python -m experiments.tools.migrate FOLDER brings an older folder up to date)")
     return data
+
+
+def trained_gamma(rows):
+    """The gamma a group's stored config names, from its rows [(gamma, seed), ...]: their one gamma, or the
+    list of them in row order where one batch trained several (each row its own; the Config's default unused)."""
+    gammas = list(dict.fromkeys(float(g) for g, _ in rows))
+    return gammas[0] if len(gammas) == 1 else gammas
+
+
+def with_trained_gamma(entry: dict) -> dict:
+    """A config.json group entry whose config says the gamma(s) its rows trained with (version 3)."""
+    config = entry.get("config")
+    if not isinstance(config, dict) or "gamma" not in config or not isinstance(entry.get("rows"), list):
+        return entry
+    return dict(entry, config=dict(config, gamma=trained_gamma(entry["rows"])))
 
 
 def group_dir(out: str, name: str) -> str:
@@ -89,6 +110,11 @@ def read_config(out: str) -> dict:
         raise FormatError(f"{path}: 'groups' must be a list of group entries")
     for g in groups:
         inside(out, GROUPS, g.get("name"), what=f"{path}: group name")
+    if cfg["format_version"] == 2:  # read as version 3: each group's config.gamma was its Config's default
+        try:
+            cfg = dict(cfg, groups=[with_trained_gamma(g) for g in groups])
+        except (TypeError, ValueError):
+            raise FormatError(f"{path}: a group's 'rows' are not [gamma, seed] pairs") from None
     return cfg
 
 

@@ -41,6 +41,14 @@ class Group:
         rows (nothing for presets without variants, whose files stay as they were)."""
         return {} if self.variant is None else {"variant": self.variant, "obs": self.obs}
 
+    def stored_config(self) -> dict:
+        """The agent config as config.json stores it: the Config's fields, its gamma the one (or the list)
+        the batch's rows train with (``folder.trained_gamma``; the Config's own is only their default)."""
+        from experiments.engine.folder import trained_gamma
+        from temporl_jax.agents import runner
+
+        return dict(runner.config_to_dict(self.config), gamma=trained_gamma(self.rows))
+
     @property
     def budget(self) -> int:
         """Env steps per seed this config trains (whole chunks)."""

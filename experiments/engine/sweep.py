@@ -153,7 +153,7 @@ def train_group(group: Group, gdir: str, *, devices=None, progress: bool = True,
         os.path.dirname(os.path.dirname(gdir)), gdir, group.name,
         [(j, *rows[lo + j]) for j in range(per_proc) if lo + j < len(rows)], live,
         config={"group": group.name, "algo": group.algo, "env_id": group.env_id, "env_kwargs": group.env_kwargs,
-                "config": runner.config_to_dict(group.config), "rows": rows})
+                "config": group.stored_config(), "rows": rows})
 
     def on_chunk(chunk, metrics, env_steps):
         chunk_log(chunk, metrics, env_steps)
@@ -210,10 +210,8 @@ def _machine_info() -> dict:
 
 def _resolved(spec: Spec, groups: list[Group]) -> dict:
     """What config.json must agree on for a rerun to continue the folder (as JSON)."""
-    from temporl_jax.agents import runner
-
     groups = [{"name": g.name, "algo": g.algo, "mdp": g.mdp, "c1": g.c1, "c2": g.c2, "env_id": g.env_id,
-               **g.describe_variant(), "env_kwargs": g.env_kwargs, "config": runner.config_to_dict(g.config),
+               **g.describe_variant(), "env_kwargs": g.env_kwargs, "config": g.stored_config(),
                "rows": [list(r) for r in g.rows], "notes": g.notes} for g in groups]
     return json.loads(json.dumps({"spec": spec.to_json(), "groups": groups}, default=json_default))
 

@@ -6,15 +6,19 @@
 Readers accept one format only (``experiments.engine.folder``); what older
 folders lacked is filled in here once, so no reader carries a branch for it:
 
-- sweep folders (config.json): ``format_version``; in each done.json,
+- sweep folders (config.json): ``format_version``; each group's
+  ``config.gamma``, which held its Config's default (0.99) where the rows
+  trained another, becomes the gamma of its rows (their list where a batch
+  trained several: ``folder.trained_gamma``, version 3); in each done.json,
   ``diverged_at`` (from the run CSVs, as the summary used to derive it) and
   ``machine`` (the folder's creating machine, where every group of a folder
   without it trained), which summary.json's rows then quote too;
 - robust-control folders (policies/*.json): ``format_version``;
 - baselines folders (runs/<start set>/*.json): ``format_version``.
 
-Every file is rewritten atomically; a folder already at the version is left
-untouched, so running it twice changes nothing.
+Nothing else in a file changes (its keys keep their order). Every file is
+rewritten atomically; a folder already at the version is left untouched, so
+running it twice changes nothing.
 """
 
 from __future__ import annotations
@@ -49,7 +53,9 @@ def _sweep_changes(out: str) -> dict:
     cfg = read_json(cfg_path)
     if cfg.get("format_version") == folder.FORMAT_VERSION:
         return {}
-    changes = {cfg_path: dict(cfg, format_version=folder.FORMAT_VERSION)}
+    groups = [folder.with_trained_gamma(g) if isinstance(g, dict) else g for g in cfg.get("groups", [])]
+    changes = {cfg_path: dict(cfg, **({"groups": groups} if "groups" in cfg else {}),
+                              format_version=folder.FORMAT_VERSION)}
     env = cfg.get("environment") or {}
     for g in cfg.get("groups", []):
         gdir = folder.group_dir(out, g["name"])
