@@ -47,7 +47,7 @@ import zlib
 from typing import NamedTuple
 
 from experiments.engine import folder
-from experiments.engine.folder import FORMAT_VERSION
+from experiments.engine.folder import FORMAT_VERSION, READ_VERSIONS
 from experiments.engine.overrides import positive_int
 from experiments.reports import baselines as report
 from experiments.reports.baselines import START_SET_LABELS, START_SETS, VARIANTS, policy_label
@@ -258,7 +258,7 @@ def _stored(path, spec):
         data = read_json(path)
     except (OSError, ValueError):  # a unit a kill cut short: computed again
         return None
-    return data if data.get("spec") == spec and data.get("format_version") == FORMAT_VERSION else None
+    return data if data.get("spec") == spec and data.get("format_version") in READ_VERSIONS else None
 
 
 def run_unit(method, variant, budget, start_set, starts, *, problem, x_star, low, high, seed):
