@@ -150,7 +150,8 @@ def check_make_args(env_id: str, *, spectrum=None, spectrum_path=None, gain_path
     _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_info, params, load_files=True)
 
 
-def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, parity: bool = True, full_info: bool = True, **params):
+def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, parity: bool = True, full_info: bool = True,
+         laser=None, **params):
     """Build an environment and its default parameters: ``(env, env_params)``.
 
     Laser environments take an optional ``spectrum`` (a ``Spectrum``) or
@@ -162,12 +163,19 @@ def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, pari
     observation: ``observation="knobs" | "measured" | "frog"``,
     ``history=4`` (measurements kept by "measured"), ``measure_at_reset``
     (see ``envs.laser``), ``fast_trig`` (``physics.build_pulse_model``:
-    faster phases, not bit for bit the default's); the ids ``TempoRL-MDP{1,2}-Measured`` and
+    faster phases, not bit for bit the default's); ``laser`` a laser file
+    (LASER.json, ``python -m temporl_jax calibrate``: its spectrum and xi,
+    ``laser_file.make_arguments``); the ids ``TempoRL-MDP{1,2}-Measured`` and
     ``-FROG`` fix the observation (``env_id(mdp, obs)`` names them). Bad
     arguments raise before anything is built (``check_make_args``).
     """
     from . import envs
 
+    if laser is not None:
+        from .laser_file import make_arguments
+
+        spectrum, params = make_arguments(laser, spectrum=spectrum, spectrum_path=spectrum_path, gain_path=gain_path,
+                                          parity=parity, params=params)
     cls_name, params, spectrum = _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_info,
                                                     params, load_files=True)
     cls = getattr(envs, cls_name)

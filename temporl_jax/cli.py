@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import re
 import sys
 
+# (re-exported: other commands and tests import them from here too)
+from .cli_common import (WINDOW_FRACTION, UsageError, _check_plot_path, _protect_negative_numbers, check_laser, run,
+                         window_warnings)
 from .scripts import prog, version_line
 
 PULSE_HELP = """\
@@ -38,94 +39,6 @@ Settings outside the feasible region are computed, with a warning.
 --plot FILE.png draws each profile in units of the transform-limited peak (the
 TL pulse peaks at 1, a profile at its x), FWHM and x in the legend.
 """
-
-class UsageError(SystemExit):
-    """A bad value on the command line: ``main`` prints "error: <message>" on
-    stderr and exits 2, as argparse does (``str(e)`` is the message)."""
-
-    def __init__(self, message: str):
-        super().__init__(2)
-        self.message = message
-
-    def __str__(self):
-        return self.message
-
-
-# A pulse is measured only while it fits well inside the model's time window
-# (35000 samples, +-1285 ps): its wings wrap around the FFT's period beyond
-# that, and the FWHM, x and L1 printed are capped by the window, not physical
-# (B = 1e6 rad gave "FWHM 2541.6 ps" of a 2570 ps window, exit 0).
-WINDOW_FRACTION = 0.25
-
-
-def window_warnings(time_ps, fwhm_ps, settings) -> list[str]:
-    """A warning line per pulse whose FWHM is NaN or above ``WINDOW_FRACTION``
-    of the time window ``time_ps`` spans; ``settings``: a text per pulse
-    naming the laser and knobs that gave it."""
-    import numpy as np
-
-    t = np.asarray(time_ps, np.float64)
-    window = float(t[-1] - t[0])
-    limit = WINDOW_FRACTION * window
-    lines = []
-    for f, what in zip(np.asarray(fwhm_ps, np.float64).reshape(-1), settings):
-        if not np.isfinite(f) or f > limit:
-            got = "a non-finite FWHM (the values overflow float32)" if not np.isfinite(f) else f"FWHM {f:.1f} ps"
-            lines.append(f"warning: {what}: {got}, beyond what the model resolves: it holds pulses up to "
-                         f"FWHM {limit:.0f} ps ({WINDOW_FRACTION:g} of its {window:.0f} ps time window); FWHM, x "
-                         "and L1 there are capped by the window, not physical. Keep B and the compressor near "
-                         "the defaults (B 2 rad, compressor GDD -267.422 ps^2).")
-    return lines
-
-
-def check_laser(b_integral=None, compressor=None, what="") -> None:
-    """The laser values as the environments take them (``envs.make_params``:
-    finite, B >= 0, and whatever range it supports); UsageError naming the
-    option otherwise."""
-    from .envs import LaserEnvParams, make_params
-
-    values = {} if b_integral is None else {"b_integral": b_integral}
-    if compressor is not None:
-        values.update(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), compressor))
-    try:
-        make_params(LaserEnvParams(), **values)
-    except ValueError as e:
-        raise UsageError(f"{what}{e}") from None
-
-
-def run(command, argv) -> int:
-    """``command(argv)``'s exit status, a UsageError printed as one line (exit 2)."""
-    try:
-        return command(argv)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-
-
-# A number that argparse would otherwise read as an option (-1e6, -.5e-3, -inf).
-_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
-
-
-def _protect_negative_numbers(argv):
-    """argparse takes '-1e6' for an option; a leading space makes it a value
-    (float() ignores the space)."""
-    return [" " + a if _NEGATIVE_NUMBER.match(a) else a for a in argv]
-
-
-def _check_plot_path(path):
-    """Before any computing: the folder exists and matplotlib knows the format."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise UsageError(f"--plot {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UsageError(f"--plot {path}: folder {folder} is not writable")
-    from matplotlib.figure import Figure
-
-    formats = Figure().canvas.get_supported_filetypes()
-    ext = os.path.splitext(path)[1].lstrip(".").lower()
-    if ext not in formats:
-        raise UsageError(f"--plot {path}: unknown image format {ext!r}; use one of {', '.join(sorted(formats))}")
-
 
 def _outside_feasible(controls, low, high):
     """A warning line per control outside the stretcher's feasible region."""
@@ -343,7 +256,9 @@ def main(argv=None):
         print(f"usage: {me} {{pulse,optimum,control}} [options]   (see: {me} pulse --help; {me} --version)")
         print("\ncommands:\n  pulse     pulse metrics (FWHM ps, x, L1) for stretcher settings; --plot draws them"
               "\n  optimum   the best pulse over the control cube (x*, its knobs, FWHM, L1, L1*) per laser setting"
-              "\n  control   a controller on a laser (simulated, or EPICS process variables) behind the safety guard")
+              "\n  control   a controller on a laser (simulated, or EPICS process variables) behind the safety guard"
+              "\n  calibrate fit the twin to a measured FROG dataset; writes a laser file (LASER.json)"
+              "\n  predict   the calibrated twin's pulse at a stretcher setting (--measured compares)")
         return 0
     if argv[0] == "pulse":
         return run(_pulse_command, argv[1:])
@@ -351,6 +266,10 @@ def main(argv=None):
         from .optimum_cli import main as optimum_main
 
         return run(optimum_main, argv[1:])
+    if argv[0] in ("calibrate", "predict"):  # the twin of a measured laser (laser_cli)
+        from . import laser_cli
+
+        return run(laser_cli.run_calibrate if argv[0] == "calibrate" else laser_cli.run_predict, argv[1:])
     if argv[0] == "control":
         from .control.cli import main as control_main
 

@@ -32,7 +32,7 @@ from . import physics as P
 
 __all__ = ["TwinParams", "SHAPE_CENTRES_THZ", "SHAPE_SIGMA_THZ", "REF_STRETCHER_PS", "twin_model",
            "twin_amplitude", "effective_stretcher", "twin_spectrum", "twin_profile", "twin_output_spectrum",
-           "twin_metrics", "tl_profile_of"]
+           "twin_metrics", "tl_profile_of", "blur", "measured_profile", "frog_spectrum"]
 
 # Spectral shape bumps: centres offset from f0 (THz), one width (THz).
 SHAPE_CENTRES_THZ = tuple(float(v) for v in np.linspace(-0.45, 0.45, 7))
@@ -57,6 +57,10 @@ class TwinParams:
     stretcher_scale: jnp.ndarray = (1.0, 1.0, 1.0, 1.0)  # per order 2..5
     stretcher_shift_thz: jnp.ndarray = 0.0
     shape: jnp.ndarray = (0.0,) * len(SHAPE_CENTRES_THZ)  # log-amplitude bump weights
+    # the FROG's own response: its retrieved intensity is the pulse's, blurred by
+    # a Gaussian this wide (rms, ps); used only where the twin is compared with
+    # a measurement (``measured_profile``), never in the laser's own pulse
+    frog_blur_ps: jnp.ndarray = 0.0
     fifth_order: bool = struct.field(pytree_node=False, default=False)  # apply beta5 at all
 
     @property
@@ -119,6 +123,25 @@ def twin_profile(model: P.PulseModel, twin: TwinParams, beta_ps):
     """Normalised temporal intensity (max 1) on ``model.time_ps``."""
     lay = P._raw_layout(model, twin_spectrum(model, twin, beta_ps))
     return P._layout_to_natural(lay / jnp.max(lay))
+
+
+def blur(model: P.PulseModel, profile, sigma_ps):
+    """A natural-order profile convolved with a unit-area Gaussian of rms
+    ``sigma_ps`` (up to 2 ps; 0: unchanged up to rounding), same grid."""
+    t = np.asarray(model.time_ps)  # concrete (the model is the host's), also under jit
+    dt = float(t[1] - t[0])
+    half = int(np.ceil(8.0 / dt))  # +-8 ps of taps, 4 sigma at the largest width
+    k = jnp.arange(-half, half + 1) * dt
+    s = jnp.maximum(jnp.asarray(sigma_ps, profile.dtype), 1e-3)
+    w = jnp.exp(-0.5 * (k / s) ** 2)
+    return jnp.convolve(profile, w / jnp.sum(w), mode="same")
+
+
+def measured_profile(model: P.PulseModel, twin: TwinParams, beta_ps):
+    """What the FROG would retrieve: the twin's profile through the FROG's
+    response (``frog_blur_ps``), max 1."""
+    p = blur(model, twin_profile(model, twin, beta_ps), twin.frog_blur_ps)
+    return p / jnp.max(p)
 
 
 def tl_profile_of(model: P.PulseModel, spectral_amplitude):

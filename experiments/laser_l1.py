@@ -1,0 +1,275 @@
+"""Meet the laser (issue 36): the twin calibrated on the L1 pump's measured SHG-FROG pulses.
+
+    python -m experiments.laser_l1 --data ../shared/data/L1PumpData --out results/laser-l1
+    python -m experiments.laser_l1 --data DIR --out runs/laser-quick --quick        # a smoke run
+
+Writes ``laser.json`` (the calibrated laser file), ``summary.json`` (scalars only: fitted numbers and
+metrics; no measured array), ``report.md`` and its figures: per configuration measured vs nominal
+model vs calibrated twin (temporal profiles, spectral phases, x, FWHM), the leave-one-out table
+against the goals, the posterior (Laplace against Metropolis, the paper's B = 2 placed against it)
+and the recommended stretcher setting with its predicted x and 90 % interval. The measured data are
+read from ``--data`` and never written out (figures only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+GOAL_TEXT = "FWHM within 10 %, x within 0.05 (absolute), L1 <= 0.2"
+
+
+def _args(argv):
+    p = argparse.ArgumentParser(prog="python -m experiments.laser_l1", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="dataset folder (configs.json + FROG exports)")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--variants", help="comma-separated candidate variants (default: all)")
+    p.add_argument("--quick", action="store_true", help="few starts and iterations (a smoke run, not the report)")
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def _fig_profiles(path, res, ds):
+    import matplotlib.pyplot as plt
+
+    from temporl_jax.twin import TwinParams
+
+    pred, twin = res["predictor"], res["twin"]
+    n = len(ds.configs)
+    fig, axes = plt.subplots(1, n, figsize=(4 * n, 3.4), squeeze=False)
+    for ax, cfg, nom, cal in zip(axes[0], ds.configs, res["nominal"], res["train"]):
+        tm = cfg.temporal
+        ax.plot(tm.time_ps, tm.intensity, "k.-", ms=3, lw=1, label=f"measured: {cal['fwhm_measured_ps']:.2f} ps, "
+                                                                    f"x {cal['x_measured']:.3f}")
+        for tw, row, style, lab in ((TwinParams(), nom, "C0--", "nominal"), (twin, cal, "C3-", "calibrated")):
+            p = pred.pulse(tw, cfg.beta_ps)
+            t = p["time_ps"]
+            prof = p["intensity_frog"]
+            if row["branch"] == "reversed":
+                t, prof = -t[::-1], prof[::-1]
+                shift = -row["shift_ps"]
+            else:
+                shift = row["shift_ps"]
+            ax.plot(t - shift, prof, style, lw=1.2,
+                    label=f"{lab}: {row['fwhm_ps']:.2f} ps, x {row['x']:.3f}, L1 {row['l1']:.2f}")
+        ax.set_xlim(-12, 12)
+        ax.set_title(f"config {cfg.name}: beta = " + ", ".join(f"{b:.3g}" for b in cfg.beta_ps), fontsize=8)
+        ax.set_xlabel("time (ps)")
+        ax.legend(fontsize=6, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_phases(path, res, ds):
+    """Retrieved spectral phase (constant and linear parts removed; sign of the matched
+    time direction) against the twin's output phase, over the measured band."""
+    import matplotlib.pyplot as plt
+
+    from temporl_jax import twin as T
+    from temporl_jax.frog_compare import aligned_phase
+
+    pred, twin = res["predictor"], res["twin"]
+    model = pred.model
+    f_model = np.asarray(model.omega_ps) / (2 * np.pi) + float(model.f0_thz)
+    n = len(ds.configs)
+    fig, axes = plt.subplots(1, n, figsize=(4 * n, 3.2), squeeze=False)
+    for ax, cfg, nom, cal in zip(axes[0], ds.configs, res["nominal"], res["train"]):
+        s = cfg.spectral
+        f = s.frequency_thz
+        sign = 1.0 if cal["branch"] == "direct" else -1.0
+        w = 2 * np.pi * (f - float(model.f0_thz))
+        ax.plot(f, aligned_phase(w, s.phase_rad, s.intensity, sign=sign), "k.", ms=3, label="retrieved")
+        for tw, style, lab in ((T.TwinParams(), "C0--", "nominal"), (twin, "C3-", "calibrated")):
+            e3 = np.asarray(T.twin_spectrum(model, tw, np.asarray(cfg.beta_ps)))
+            ph = np.interp(f, f_model, np.unwrap(np.angle(e3)))
+            amp = np.interp(f, f_model, np.abs(e3) ** 2)
+            ax.plot(f, aligned_phase(w, ph, amp * (s.intensity > 0.02)), style, lw=1, label=lab)
+        band = f[np.nan_to_num(s.intensity) > 0.02]
+        ax.set_xlim(band.min(), band.max())
+        ax.set_ylim(-8, 8)
+        ax.set_title(f"config {cfg.name} ({cal['branch']} branch)", fontsize=8)
+        ax.set_xlabel("frequency (THz)")
+        ax.legend(fontsize=6)
+    axes[0][0].set_ylabel("spectral phase (rad)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_posterior(path, res):
+    import matplotlib.pyplot as plt
+
+    from temporl_jax import calibrate_laser as CL
+
+    best, samples, cov = res["best"], res["samples"], res["cov"]
+    names = list(CL.XI)
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3))
+    burn = samples[len(samples) // 4:]
+    for ax, name in zip(axes, names):
+        i = best.free.index(name)
+        p = CL.PARAMS[name]
+        x = p.base + p.scale * burn[:, i]
+        ax.hist(x, bins=30, density=True, color="0.7", label="Metropolis")
+        mu, sd = p.base + p.scale * res["theta"][i], p.scale * np.sqrt(cov[i, i])
+        g = np.linspace(mu - 4 * sd, mu + 4 * sd, 200)
+        ax.plot(g, np.exp(-0.5 * ((g - mu) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), "C3", label="Laplace")
+        if name == "b_integral":
+            ax.axvline(2.0, color="C0", ls="--", label="paper B = 2")
+        ax.set_title(name, fontsize=9)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _recommend(res, ds, draws=24, seed=0):
+    """The twin's best device setting (beta5 held at the measured settings' mean)
+    and x there under posterior draws."""
+    from temporl_jax.laser_calibration import posterior_draws, twin_optimum
+
+    pred, twin = res["predictor"], res["twin"]
+    beta5 = float(np.mean([c.beta_ps[3] for c in ds.configs]))
+    opt = twin_optimum(pred, twin, beta5=beta5)
+    xs, xs_frog = [], []
+    for tw in posterior_draws(res["best"], res["theta"], res["cov"], draws, seed):
+        p = pred.pulse(tw, opt["beta_ps"])
+        xs.append(p["x"])
+        xs_frog.append(p["x_frog"])
+    best_measured = max(res["train"], key=lambda r: r["x_measured"])
+    cfg = next(c for c in ds.configs if c.name == best_measured["config"])
+    at_best = pred.pulse(twin, cfg.beta_ps)
+    return {**opt, "beta5_held_ps5": beta5, "x_interval_90": [float(np.quantile(xs, 0.05)),
+                                                               float(np.quantile(xs, 0.95))],
+            "x_frog_interval_90": [float(np.quantile(xs_frog, 0.05)), float(np.quantile(xs_frog, 0.95))],
+            "draws": draws, "best_measured_config": cfg.name, "x_twin_at_best_measured": at_best["x"]}
+
+
+def _fmt_row(r):
+    ok = lambda b: "met" if b else "**not met**"  # noqa: E731
+    from temporl_jax.laser_calibration import verdicts
+
+    v = verdicts(r)
+    return (f"| {r['config']} | {r['fwhm_measured_ps']:.3f} | {r['fwhm_ps']:.3f} | {100 * r['fwhm_rel_error']:+.1f} % "
+            f"({ok(v['fwhm'])}) | {r['x_measured']:.3f} | {r['x']:.3f} | {r['x_error']:+.3f} ({ok(v['x'])}) | "
+            f"{r['l1']:.3f} ({ok(v['l1'])}) | {r['branch']} |")
+
+
+HEAD = ("| config | FWHM measured ps | FWHM twin ps | FWHM error | x measured | x twin | x error | L1 | branch |\n"
+        "|---|---|---|---|---|---|---|---|---|")
+
+
+def _report(out, res, ds, rec, summary):
+    from temporl_jax import calibrate_laser as CL
+    from temporl_jax.laser_calibration import verdicts
+
+    best = res["best"]
+    cal = res["laser"]["calibration"]
+    lines = ["# Meet the laser: the twin calibrated on the L1 pump's SHG-FROG pulses (issue 36)", "",
+             f"Data: `{cal['dataset']}` ({len(ds.configs)} configurations, FROG retrieval exports; not in the "
+             "repository). Made by `python -m experiments.laser_l1 --data ../shared/data/L1PumpData --out "
+             f"results/laser-l1` in {cal['seconds']:.0f} s (fits on a 20000-sample time grid, predictions on the "
+             "35000-sample model). x: peak over energy relative to the transform limit of the same spectrum "
+             "(for the twin: its output spectrum, as the FROG's FTL profile); FWHM by linear interpolation; L1: "
+             "area-normalised profiles aligned by cross-correlation, the better SHG-FROG time direction "
+             "(`branch`).", "", "## Per configuration: measured, nominal model, calibrated twin (training fit)", "",
+             "Nominal: the paper's laser (B 2, compressor -267.422 ps^2 / 2.384 ps^3 / -0.0955 ps^4, the embedded "
+             "spectrum), the stretcher at the device's beta2-beta4.", "", "Nominal model:", "", HEAD]
+    lines += [_fmt_row(r) for r in res["nominal"]]
+    lines += ["", f"Calibrated twin (variant `{best.name}`: {best.describe()}), fitted on all four:", "", HEAD]
+    lines += [_fmt_row(r) for r in res["train"]]
+    lines += ["", "![profiles](profiles.png)", "", "![spectral phases](phases.png)", "",
+              "## Leave-one-out (fit on three, predict the fourth, every way round)", "",
+              f"Goals: {GOAL_TEXT}. Score: the mean over left-out configurations of the worst goal-normalised "
+              "error (<= 1 would meet every goal on average); the variant with the lowest score is chosen "
+              "(ties: fewer parameters).", "", "| variant | free parameters | score |", "|---|---|---|"]
+    for name, v in sorted(res["loo"].items(), key=lambda kv: kv[1]["score"]):
+        lines.append(f"| `{name}`{' (chosen)' if name == best.name else ''} | {v['n_free']}: {v['describe']} | "
+                     f"{v['score']:.3f} |")
+    rows = res["loo"][best.name]["rows"]
+    met = {k: sum(verdicts(r)[k] for r in rows) for k in ("fwhm", "x", "l1")}
+    lines += ["", f"The chosen variant's predictions of each left-out configuration:", "", HEAD]
+    lines += [_fmt_row(r) for r in rows]
+    lines += ["", "### Verdicts (leave-one-out, the chosen variant)", "",
+              f"- FWHM within 10 %: {met['fwhm']} of {len(rows)} ({'met' if met['fwhm'] == len(rows) else 'NOT met'}"
+              f"; errors " + ", ".join(f"{100 * r['fwhm_rel_error']:+.0f} %" for r in rows) + ").",
+              f"- x within 0.05: {met['x']} of {len(rows)} ({'met' if met['x'] == len(rows) else 'NOT met'}; "
+              "errors " + ", ".join(f"{r['x_error']:+.3f}" for r in rows) + ").",
+              f"- L1 <= 0.2: {met['l1']} of {len(rows)} ({'met' if met['l1'] == len(rows) else 'NOT met'}; "
+              + ", ".join(f"{r['l1']:.3f}" for r in rows) + ")."]
+    lines += ["", "## Posterior", "",
+              f"Laplace approximation at the best of {len(cal['starts'])} starts (final losses "
+              + ", ".join(f"{v:.0f}" for v in sorted(cal["starts"])) + "), residual scales estimated from the fit "
+              f"(temporal {cal['sigma_temporal']:.4f} /ps, spectral {cal['sigma_spectral']:.4f}); checked by "
+              f"{cal['metropolis']['steps']} Metropolis steps (acceptance {cal['metropolis']['acceptance']:.2f}, "
+              "first quarter dropped). The intervals are conditional on the model: its residuals are model error "
+              "more than FROG noise, so they understate the uncertainty of the laser itself.", "",
+              "| parameter | fit | Laplace std | Metropolis mean | Metropolis 90 % |", "|---|---|---|---|---|"]
+    std = {k: v["std"] for k, v in res["laser"]["xi"].items()}
+    for i, name in enumerate(best.free):
+        mc = cal["metropolis"]["summary"][name]
+        sd = CL.PARAMS[name].scale * float(np.sqrt(res["cov"][i, i]))
+        lines.append(f"| {name} | {cal['fitted'][name]:.4g} | {std.get(name, sd):.3g} | {mc['mean']:.4g} | "
+                     f"{mc['q05']:.4g} .. {mc['q95']:.4g} |")
+    b = cal["fitted"]["b_integral"]
+    b_sd = std["b_integral"]
+    lines += ["", f"The paper's B ~ 2 lies {(2.0 - b) / b_sd:+.1f} Laplace standard deviations from the fit "
+              f"(B = {b:.2f} +- {b_sd:.2f} rad).", "", "![posterior](posterior.png)", "",
+              "## Recommended stretcher setting", "",
+              f"The twin's optimum over the device's beta2-beta4 (beta5 held at the measured settings' mean, "
+              f"{rec['beta5_held_ps5']:.3f} ps^5): beta2 {rec['beta_ps'][0]:.3f} ps^2, beta3 {rec['beta_ps'][1]:.3f} "
+              f"ps^3, beta4 {rec['beta_ps'][2]:.3f} ps^4; predicted x {rec['x']:.3f} (90 % interval over "
+              f"{rec['draws']} posterior draws {rec['x_interval_90'][0]:.3f} .. {rec['x_interval_90'][1]:.3f}), "
+              f"FWHM {rec['fwhm_ps']:.3f} ps. At the best measured setting (config {rec['best_measured_config']}) "
+              f"the twin predicts x {rec['x_twin_at_best_measured']:.3f} (the project's x, against the input "
+              "spectrum's transform limit).", ""]
+    with open(os.path.join(out, "report.md"), "w") as fh:
+        fh.write("\n".join(lines))
+
+
+def main(argv=None) -> int:
+    args = _args(sys.argv[1:] if argv is None else argv)
+    import temporl_jax
+
+    temporl_jax.configure_cpu()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from temporl_jax.laser_calibration import calibrate
+    from temporl_jax.laser_cli import _variants
+    from temporl_jax.laser_file import save_laser
+    from temporl_jax.measured import load_dataset
+    from temporl_jax.spectra import default_spectrum
+
+    ds = load_dataset(args.data)
+    os.makedirs(args.out, exist_ok=True)
+    kw = dict(starts=2, loo_starts=1, maxiter=30, mcmc_steps=200) if args.quick else {}
+    res = calibrate(ds, default_spectrum(parity=True), variants=_variants(args.variants), seed=args.seed,
+                    log=lambda s: print(s, file=sys.stderr, flush=True), **kw)
+    rec = _recommend(res, ds, draws=4 if args.quick else 24, seed=args.seed)
+    res["laser"]["calibration"]["recommended"] = rec
+    save_laser(os.path.join(args.out, "laser.json"), res["laser"])
+    strip = lambda rows: [{k: v for k, v in r.items()} for r in rows]  # noqa: E731  (scalars only)
+    summary = {"nominal": strip(res["nominal"]), "calibrated": strip(res["train"]),
+               "loo": {k: {**v, "rows": strip(v["rows"])} for k, v in res["loo"].items()},
+               "chosen": res["best"].name, "recommended": rec}
+    with open(os.path.join(args.out, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=1)
+    _fig_profiles(os.path.join(args.out, "profiles.png"), res, ds)
+    _fig_phases(os.path.join(args.out, "phases.png"), res, ds)
+    _fig_posterior(os.path.join(args.out, "posterior.png"), res)
+    _report(args.out, res, ds, rec, summary)
+    print(f"wrote {args.out}/report.md", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
