@@ -19,6 +19,9 @@ after a crash, a kill or a stop: nothing is lost and nothing fired twice.
   --controller bo | nelder-mead | cmaes | random | fd-gradient   a safe baseline
                policy:DIR[:SEED]   a trained RL policy (agents.runner checkpoint)
                model | model-frog  the model-based controller (scalar or FROG readings)
+               or any registered name (temporl_jax.controllers): baseline:<method>,
+               model:scalar, model:frog, rl:DIR[:SEED]; e.g. baseline:facility_nm, the
+               facility's Nelder-Mead over GDD and TOD, each evaluation 50 readings
   --laser sim            the simulated laser in this process
           epics:PREFIX   EPICS Channel Access PVs under PREFIX (e.g. the simulator:
                          python -m temporl_jax.control.sim --prefix TEMPORL:), or a
@@ -97,35 +100,20 @@ def _first_line(e: BaseException) -> str:
 
 
 def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path: str = "", log_path: str = ""):
-    """The controller named on the command line (HELP)."""
-    from .controllers import SAFE_METHODS, MethodController, PolicyController
+    """The controller named on the command line (HELP): a name of ``temporl_jax.controllers`` or one of the
+    older spellings it reads (``controllers.canonical``); UsageError naming the spec otherwise."""
+    from ..controllers import canonical, shot_controller
 
-    name = spec.replace("-", "_")
-    if name in SAFE_METHODS:
-        return MethodController(name, shots, seed)
-    if spec.startswith("policy:"):
-        from ..agents.runner import load_policy
-
-        rest = spec[len("policy:"):]
-        path, sep, index = rest.rpartition(":")
-        if not sep or not index.isdigit():
-            path, index = rest, "0"
-        if not os.path.isdir(path):
-            raise UsageError(f"--controller {spec}: no checkpoint folder {path!r}")
-        try:  # the loaders name the file and what is wrong (ExportError, CheckpointError: ValueErrors)
-            policy = load_policy(path, int(index or 0))
-        except (ValueError, OSError, IndexError, KeyError) as e:
-            raise UsageError(f"--controller {spec}: {_first_line(e)}") from None
-        return PolicyController(policy, name=f"policy:{path}")
-    if spec in ("model", "model-frog"):
-        from ..baselines import model_based as MB
-        from .twin import ModelBasedController
-
-        table = _model_table(model, table_path, log_path)
-        return ModelBasedController(model, table, shots, seed=seed,
-                                    settings=MB.Settings(readings="frog" if spec == "model-frog" else "scalar"))
-    raise UsageError(f"--controller {spec!r}: expected one of {', '.join(s.replace('_', '-') for s in SAFE_METHODS)}, "
-                     "policy:DIR[:SEED], model or model-frog")
+    try:
+        canonical(spec)
+    except ValueError:
+        raise UsageError(f"--controller {spec!r}: expected one of bo, nelder-mead, cmaes, random, fd-gradient, "
+                         "policy:DIR[:SEED], model or model-frog, or a registered name (baseline:<method>, "
+                         "model:scalar, model:frog, rl:DIR[:SEED]; python -m temporl_jax control --help)") from None
+    try:  # the loaders name the file and what is wrong (ExportError, CheckpointError: ValueErrors)
+        return shot_controller(spec, shots, seed, model=model, table=lambda: _model_table(model, table_path, log_path))
+    except (ValueError, OSError, IndexError, KeyError) as e:
+        raise UsageError(f"--controller {spec}: {_first_line(e)}") from None
 
 
 def _sim_settings(args, frog: bool):

@@ -132,5 +132,5 @@ def shot_controller(name: str, shots: int, seed: int, *, model=None, table=None)
 
     path, index = _policy_path(entry.id)
     if not os.path.isdir(path):
-        raise FileNotFoundError(f"{name}: no checkpoint folder {path!r}")
+        raise FileNotFoundError(f"no checkpoint folder {path!r}")
     return PolicyController(load_policy(path, index), name=f"policy:{path}")
