@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from .cli import UsageError, _protect_negative_numbers, check_laser, run, window_warnings
+from .cli_common import UsageError, _protect_negative_numbers, check_laser, run, window_warnings
 
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
