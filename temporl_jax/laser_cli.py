@@ -8,7 +8,7 @@ import math
 import os
 import sys
 
-from .cli import UsageError, _check_plot_path, _protect_negative_numbers
+from .cli_common import UsageError, _check_plot_path, _protect_negative_numbers
 
 CALIBRATE_HELP = """\
 Fit the twin's unknowns to a FROG dataset (configs.json + the FROG software's
