@@ -3,4 +3,6 @@
 from experiments.studies.drift import main
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from temporl_jax.exits import run_command
+
+    raise SystemExit(run_command(main, prog="python -m experiments.drift"))

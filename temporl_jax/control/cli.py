@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from ..cli_common import UsageError
+from ..cli import UsageError
 
 HELP = """\
 Run a controller on a laser for --shots shots: every setting passes the safety
@@ -193,16 +193,28 @@ def _check_args(args):
         raise UsageError(f"--laser {args.laser!r}: expected sim or epics:PREFIX")
     if args.laser == "sim":
         _sim_settings(args, False)
-    if args.optimum_table is not None and not os.path.isfile(args.optimum_table):
-        raise UsageError(f"--optimum-table {args.optimum_table}: no such file")
+    if args.optimum_table is not None:
+        if not os.path.isfile(args.optimum_table):
+            raise UsageError(f"--optimum-table {args.optimum_table}: no such file")
+        try:
+            with open(args.optimum_table) as f:
+                json.load(f)
+        except (OSError, ValueError) as e:
+            raise UsageError(f"--optimum-table {args.optimum_table}: not a readable JSON file ({_first_line(e)})") from None
 
 
 def main(argv=None) -> int:
     """The command's exit status: 0 done, 1 stopped by the guard, 2 bad input or
     a storage error (one line on stderr), 3 no valid reading in the whole run,
     130 / 143 interrupted by SIGINT / SIGTERM (a ``stop`` event logged)."""
+    from ..exits import run_command
+
+    return run_command(_usage_errors, sys.argv[1:] if argv is None else argv)
+
+
+def _usage_errors(argv) -> int:
     try:
-        return _main(sys.argv[1:] if argv is None else argv)
+        return _main(argv)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -233,19 +245,10 @@ def _main(argv) -> int:
         log.close()
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where the run is, so that it stops as on Ctrl-C (the loop logs a ``stop``)."""
-
-    reason = "terminated (SIGTERM)"
-
-
-def _on_sigterm(signum, frame):
-    raise Terminated()
-
-
 def _run(args, settings, log, pv_map) -> int:
     import signal
 
+    from ..exits import Terminated, _on_sigterm
     from .loop import run_control
     from .shotlog import LogError
 

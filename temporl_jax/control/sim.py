@@ -207,11 +207,14 @@ def _parser():
 
 
 def _port_free(port: int) -> str | None:
-    """None if ``port`` on 127.0.0.1 is free for TCP and UDP alike, else what holds it. The UDP
-    check binds without SO_REUSEADDR: caproto's UDP sockets share a port (SO_REUSEPORT), so a second
-    simulator would answer half of the name searches as another laser."""
+    """None if ``port`` on 127.0.0.1 is free for TCP and UDP alike, else what holds it. TCP is
+    bound as a server binds it (SO_REUSEADDR: only a listening socket holds it); UDP without
+    SO_REUSEADDR: caproto's UDP sockets share a port (SO_REUSEPORT), so a second simulator would
+    answer half of the name searches as another laser."""
     for kind, name in ((socket.SOCK_STREAM, "TCP"), (socket.SOCK_DGRAM, "UDP")):
         with socket.socket(socket.AF_INET, kind) as probe:
+            if kind == socket.SOCK_STREAM:  # as a server binds: the TIME_WAIT of a killed one's clients is no holder
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
                 probe.bind(("127.0.0.1", port))
             except OSError as e:
@@ -255,6 +258,12 @@ def _check_args(args):
 
 def main(argv=None) -> int:
     """Exit status: 0 after --lifetime, 2 bad input (one line), 130 / 143 on SIGINT / SIGTERM."""
+    from ..exits import run_command
+
+    return run_command(_usage_errors, argv)
+
+
+def _usage_errors(argv) -> int:
     try:
         return _main(argv)
     except UsageError as e:
