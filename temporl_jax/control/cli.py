@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from ..cli import UsageError
+from ..cli_common import UsageError
 
 HELP = """\
 Run a controller on a laser for --shots shots: every setting passes the safety
