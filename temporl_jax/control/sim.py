@@ -48,7 +48,7 @@ import time
 
 import numpy as np
 
-from ..cli import UsageError
+from ..cli_common import UsageError
 
 __all__ = ["loopback_environment", "make_ioc", "main"]
 
