@@ -10,14 +10,24 @@
 
 Defaults (``FROG_PEAK_COUNTS``, ``FROG_BACKGROUND_COUNTS``) are the ones every study, the twin's
 assumption and the simulated laser use. Pure functions of explicit keys.
+
+A real camera's faults, each off by default (``Camera``, ``camera_reading``; with every fault off the
+reading is ``frog_noise``'s, bit for bit): saturation at ``full_well`` counts, quantisation by a
+``bits``-bit converter over [0, full_well], and calibration errors: the counts per unit intensity
+``gain_error`` (relative) off what the reading divides by, the subtracted background off by
+``background_error`` counts.
 """
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
-__all__ = ["FROG_PEAK_COUNTS", "FROG_BACKGROUND_COUNTS", "relative_errors", "scalar_noise", "frog_noise", "frog_variance"]
+__all__ = ["FROG_PEAK_COUNTS", "FROG_BACKGROUND_COUNTS", "relative_errors", "scalar_noise", "frog_noise", "frog_variance",
+           "Camera", "camera_reading"]
 
 FROG_PEAK_COUNTS = 1e4  # camera counts at the trace's maximum
 FROG_BACKGROUND_COUNTS = 10.0  # dark / stray counts per pixel
@@ -46,3 +56,45 @@ def frog_noise(key, trace, peak_counts=FROG_PEAK_COUNTS, background_counts=FROG_
 def frog_variance(trace, peak_counts=FROG_PEAK_COUNTS, background_counts=FROG_BACKGROUND_COUNTS):
     """Per-pixel variance of ``frog_noise``'s reading of ``trace``."""
     return (peak_counts * jnp.maximum(jnp.asarray(trace), 0.0) + background_counts) / peak_counts**2
+
+
+class Camera(NamedTuple):
+    """A FROG camera (module docstring); every fault off by default."""
+
+    peak_counts: float = FROG_PEAK_COUNTS  # counts at the trace's maximum (what the reading divides by)
+    background_counts: float = FROG_BACKGROUND_COUNTS
+    full_well: float = math.inf  # counts at which a pixel saturates (inf: never)
+    bits: int = 0  # converter bit depth over [0, full_well] (0: none; needs a finite full_well)
+    gain_error: float = 0.0  # the true counts per unit intensity are peak_counts (1 + gain_error)
+    background_error: float = 0.0  # counts: the subtracted background is background_counts + this
+
+
+def _check_camera(camera: Camera):
+    for name in ("peak_counts", "full_well"):
+        v = getattr(camera, name)
+        if not (isinstance(v, (int, float)) and v > 0):
+            raise ValueError(f"camera {name} must be a number > 0, got {v!r}")
+    bits = camera.bits
+    if isinstance(bits, bool) or not isinstance(bits, int) or not 0 <= bits <= 32:
+        raise ValueError(f"camera bits must be an integer in 0..32 (0: no quantisation), got {bits!r}")
+    if bits and not math.isfinite(camera.full_well):
+        raise ValueError(f"a {bits}-bit camera needs a finite full_well (the converter's range), got {camera.full_well}")
+    if not (isinstance(camera.gain_error, (int, float)) and camera.gain_error > -1):
+        raise ValueError(f"camera gain_error must be a number > -1, got {camera.gain_error!r}")
+
+
+def camera_reading(key, trace, camera: Camera = Camera()):
+    """A reading of the normalised FROG ``trace`` by ``camera`` (its settings static Python numbers): the
+    counts N (1 + gain_error) I + b with counting noise, clipped at the full well, quantised, the assumed
+    background subtracted, / N. With every fault off: ``frog_noise(key, trace, N, b)`` exactly."""
+    _check_camera(camera)
+    trace = jnp.asarray(trace)
+    n, b = camera.peak_counts, camera.background_counts
+    counts = (n * (1 + camera.gain_error) if camera.gain_error else n) * trace + b
+    noisy = counts + jnp.sqrt(jnp.maximum(counts, 0.0)) * jax.random.normal(key, trace.shape, trace.dtype)
+    if math.isfinite(camera.full_well):
+        noisy = jnp.clip(noisy, 0.0, camera.full_well)  # a pixel holds no fewer than none, no more than its well
+    if camera.bits:
+        step = camera.full_well / (2**camera.bits - 1)
+        noisy = jnp.round(noisy / step) * step
+    return (noisy - (b + camera.background_error if camera.background_error else b)) / n

@@ -350,7 +350,7 @@ class _Carry(NamedTuple):
 
 
 class Sensor(NamedTuple):
-    """The true measurement noise (``drift.scalar_noise`` / ``drift.frog_noise``); 0: noiseless."""
+    """The true measurement noise (``sensors.scalar_noise`` / ``sensors.frog_noise``); 0: noiseless."""
 
     rel_std: float = 0.0  # scalar readings
     peak_counts: float = 0.0  # FROG: counts at the maximum (<= 0: noiseless)

@@ -58,7 +58,7 @@ def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_f
 def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
     """The state with its newest measurement read through the sensor's noise:
     (log FWHM ratio, x) times (1 + noise_rel eps) each, or the FROG trace with
-    counting noise (``drift.frog_noise``); the knobs observation reads nothing."""
+    counting noise (``sensors.frog_noise``); the knobs observation reads nothing."""
     from ..sensors import frog_noise, relative_errors
     from ..envs.laser import MEASURED_LOG_FWHM, MEASURED_X
 

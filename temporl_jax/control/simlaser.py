@@ -3,8 +3,8 @@
 Shot t (0-based: the device's counter before it) fires at the laser
 xi_t = ``drift.drift_schedule(fold_in(key, 1), drift, laser0, max_shots)[t]``
 with the stretcher's setpoint, and is read through
-``drift.scalar_noise`` (FWHM and x, ``noise_rel``; the peak intensity is
-the noisy x times PI_TL) and, with ``frog``, ``drift.frog_noise``
+``sensors.scalar_noise`` (FWHM and x, ``noise_rel``; the peak intensity is
+the noisy x times PI_TL) and, with ``frog``, ``sensors.frog_noise``
 (``peak_counts`` > 0; 0: a noiseless camera), the noise drawn from
 ``fold_in(fold_in(key, 2), t)``: a run of the simulator is a pure function
 of its seed and the setpoints it is given, in-process as over the wire
@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from ..sensors import FROG_BACKGROUND_COUNTS
 from .protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_knobs
 
 __all__ = ["SimSettings", "SimPhysics", "SimLaser"]
@@ -66,7 +67,7 @@ class SimSettings:
     noise_rel: float = 0.0  # relative std of the FWHM and x readings
     frog: bool = False  # the diagnostics include an SHG-FROG trace
     peak_counts: float = 0.0  # FROG camera counts at the maximum (0: noiseless)
-    background_counts: float = 10.0
+    background_counts: float = FROG_BACKGROUND_COUNTS
     start_ps: tuple | None = None  # the stretcher at power-on (default: the centre of the region)
     max_shots: int = 10_000  # length of the drift schedule (later shots stay at its last laser)
 
@@ -108,7 +109,7 @@ def _shot_program(frog: bool):
     import jax.numpy as jnp
 
     from .. import frog as F
-    from ..drift import frog_noise, scalar_noise
+    from ..sensors import frog_noise, scalar_noise
     from ..physics import pulse_metrics
 
     def shot(model, laser, knobs, key, noise_rel, peak_counts, background_counts):
