@@ -108,10 +108,14 @@ def diagnose(study: str) -> dict:
 
 
 def group_table(diag: dict) -> list[dict]:
+    from experiments.engine.stats import iqm_ci
+
     out = []
     for g in sorted({r["group"] for r in diag["runs"]}):
         rs = [r for r in diag["runs"] if r["group"] == g]
-        out.append({"group": g, "runs": len(rs),
+        # higher is better for the interval: x / x*, or L1* / L1 on MDP-1
+        score = [r["ratio"] if diag["mdp"] == 2 else 1.0 / r["ratio"] for r in rs]
+        out.append({"group": g, "runs": len(rs), "score_iqm": iqm_ci(score),
                     "fails": sum(r["verdict"] == "fails" for r in rs),
                     "succeeds": sum(r["verdict"] == "succeeds" for r in rs),
                     "short_by_termination": sum(r["cause"] == "terminated episode" for r in rs),
@@ -177,15 +181,18 @@ def report(diags: list[dict], figures: list[str]) -> str:
              ">= 0.98 x*. `terminated`: the fraction of the final evaluation's 25 episodes that ended early;",
              "`late level`: the run's median metric over its late evaluations (second half of training) in which no",
              "episode ended early (their count in brackets). A failure is put down to a terminated episode when that",
-             "level does not fail by itself.", ""]
+             "level does not fail by itself. IQM: the interquartile mean over seeds with a 95 % bootstrap interval",
+             "(experiments.engine.stats; 2,000 resamples).", ""]
     for d in diags:
         ref = "L1*" if d["mdp"] == 1 else "x*"
         lines += [f"## MDP-{d['mdp']} ({d['study']}, {ref} = {d['reference']:.4g})", "",
-                  "| group | fails | succeeds | short of success by a terminated episode | late evaluations with a termination |",
-                  "|---|---|---|---|---|"]
+                  "| group | fails | succeeds | short of success by a terminated episode | late evaluations with a termination "
+                  f"| IQM of {'L1* / L1_T' if d['mdp'] == 1 else 'x_T / x*'} [95 % CI] |",
+                  "|---|---|---|---|---|---|"]
         for g in group_table(d):
             lines.append(f"| {g['group']} | {g['fails']} of {g['runs']} | {g['succeeds']} | {g['short_by_termination']} "
-                         f"| {g['late_evals_with_termination']:.0%} |")
+                         f"| {g['late_evals_with_termination']:.0%} | {g['score_iqm']['iqm']:.3f} "
+                         f"[{g['score_iqm']['ci_low']:.3f}, {g['score_iqm']['ci_high']:.3f}] |")
         lines += ["", "| run | final | / " + ref + " | terminated | late level | verdict | cause |",
                   "|---|---|---|---|---|---|---|"]
         for r in d["runs"]:
