@@ -70,8 +70,9 @@ def _model_table(model, path_table: str, log_path: str):
     from ..drift import OptimumTable
     from ..optimum import x_star_lookup
     from ..physics import LaserParams
+    from ..ranges import OPTIMUM_B_GRID_RAD
 
-    b = np.arange(1.0, 3.51, 0.5)
+    b = np.asarray(OPTIMUM_B_GRID_RAD)  # the committed x* table's B grid (results/optimum)
     table = None
     path_table = path_table or (DEFAULT_TABLE if os.path.isfile(DEFAULT_TABLE) else None)
     if path_table:
