@@ -112,3 +112,36 @@ def test_facility_on_the_laser_loop_equals_the_batched_driver(problem, tmp_path)
     sets = [json.loads(line)["set"] for line in log.read_text().splitlines() if '"intent"' in line]
     np.testing.assert_allclose(sets, from_unit(np.asarray(tr.points[0], np.float64)), rtol=1e-6)
     assert len({tuple(np.round(s, 6)) for s in sets}) > 3  # it moved through its simplex
+
+
+@pytest.mark.slow  # a FROG policy export and the FROG physics compile: ~1 min on 2 busy cores
+def test_a_policy_on_the_laser_loop_sets_exactly_the_batched_rollouts_knobs(tmp_path):
+    """The committed FROG SAC export through run_control on the noiseless simulator (FROG traces) sets, shot for
+    shot, the knobs drift_rollout moves to: the same env observation and float32 step (its traces are computed
+    from the knobs in ps on the laser, in the cube by the rollout: equal to float32 rounding, not bit for bit)."""
+    import os
+
+    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.baselines.policy import drift_rollout
+    from temporl_jax.control import run_control
+    from temporl_jax.control.protocol import from_unit, to_unit
+    from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
+    from temporl_jax.drift import linear_ramp
+    from temporl_jax.physics import LaserParams
+
+    path = os.path.join(os.path.dirname(__file__), "..", "results", "drift", "policies", "sac_mdp2_c1-1_adaptive-frog")
+    pol = load_policy(path, 0)
+    start, shots = np.array([0.4, 0.6, 0.5], np.float32), 6
+    sim = SimLaser(SimSettings(start_ps=tuple(from_unit(start.astype(np.float64))), frog=True),
+                   SimPhysics(pol.env_params.model))
+    log = tmp_path / "p.jsonl"
+    out = run_control(C.shot_controller(f"rl:{path}:0", shots, 0), sim, str(log), shots)
+    knobs, x, _, _ = drift_rollout(pol.env, pol.env_params, pol.act, pol.state,
+                                   linear_ramp(LaserParams(), jnp.zeros(4), shots), jnp.asarray(start),
+                                   jax.random.key(0), peak_counts=0.0)
+    import json
+
+    sets = [json.loads(line)["reading"]["knobs_ps"] for line in log.read_text().splitlines() if '"result"' in line]
+    assert pol.env.measure_at_reset and np.all(np.asarray(to_unit(sets[0]), np.float32) == start)  # shot 1 reads
+    np.testing.assert_allclose(np.asarray([to_unit(s) for s in sets[1:]]), np.asarray(knobs)[:-1], atol=2e-6)
+    np.testing.assert_allclose(out.xs[1:], np.asarray(x)[:-1], rtol=2e-5)

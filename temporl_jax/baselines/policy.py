@@ -16,6 +16,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ..envs.laser import step_knobs
 from ..sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS
 from .core import Trace, laser_x
 
@@ -28,11 +29,7 @@ def _rollout(act, budget, objective, agent_state, problem, starts, fraction):
 
     def step(s, _):
         a = jax.vmap(act, in_axes=(None, 0))(agent_state, s.astype(jnp.float32))
-        a = jnp.asarray(a, jnp.float32)
-        valid = jnp.all(jnp.isfinite(a), axis=-1, keepdims=True)
-        a = jnp.clip(a, -1.0, 1.0)
-        moved = jnp.clip(s + (-f + f * (a + 1.0)), 0.0, 1.0).astype(s.dtype)
-        s = jnp.where(valid, moved, s)
+        s = jax.vmap(step_knobs, in_axes=(0, 0, None))(s, a, f)[0]
         return s, (s, jax.vmap(objective, in_axes=(None, 0))(problem, s))
 
     _, (pts, vals) = jax.lax.scan(step, starts, None, length=budget)

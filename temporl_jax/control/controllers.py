@@ -10,14 +10,15 @@ keys are ``core.run``'s for a batch of one start, so on the same laser
 the same seed gives the same shots as the batched program.
 
 ``PolicyController``: a policy from ``agents.runner.load_policy``, observing
-what it observed in training (``envs.laser``): the knobs (normalised,
-float32) of where the stretcher is, with "measured" the last ``history``
-readings (log(FWHM / FWHM_TL), x) clipped as the env clips them, oldest
-first, blank (0, 0) before the first; with "frog" the last FROG trace (all
-zeros before the first). Its action a in [-1, 1]^3 moves each knob by
-a * action_fraction of its range (the env's step, computed in float64 ps);
-a non-finite action is passed on as a non-finite wish, which the guard
-refuses (the knobs hold). Shot k is the setting after the k-th action, as
+what it observed in training through the env's own code (``envs.laser``:
+``get_obs`` of an env state holding the knobs, normalised float32, of where
+the stretcher is, and its measurements put in by the env's ``_measure``:
+with "measured" the last ``history`` readings (log(FWHM / FWHM_TL), x)
+clipped as the env clips them, oldest first, blank before the first; with
+"frog" the last FROG trace). Its action moves the knobs by the env's step
+(``envs.laser.step_knobs``, float32, as in training and in
+``baselines.policy``); a non-finite action is passed on as a non-finite
+wish, which the guard refuses (the knobs hold). Shot k is the setting after the k-th action, as
 in ``baselines.policy``; a policy trained with ``measure_at_reset`` first
 measures the start.
 """
@@ -29,7 +30,7 @@ import types
 
 import numpy as np
 
-from .protocol import HIGH_PS, LOW_PS, RANGE_PS, Reading, as_knobs, from_unit, to_unit, tree_digest
+from .protocol import HIGH_PS, LOW_PS, Reading, as_knobs, from_unit, to_unit, tree_digest
 
 __all__ = ["MethodController", "PolicyController", "SAFE_METHODS"]
 
@@ -123,7 +124,20 @@ def _measurement(reading: Reading, tl_fwhm_ps):
     from ..envs.laser import measurement
 
     m = types.SimpleNamespace(fwhm_ps=jnp.asarray(reading.fwhm_ps, jnp.float32), x=jnp.asarray(reading.x, jnp.float32))
-    return np.asarray(measurement(m, types.SimpleNamespace(tl_fwhm_ps=tl_fwhm_ps)))
+    return measurement(m, types.SimpleNamespace(tl_fwhm_ps=tl_fwhm_ps))
+
+
+@functools.lru_cache(maxsize=8)
+def _env_programs(env):
+    """The env's own observation, step and measurement, jitted: what the policy saw in training."""
+    import jax
+
+    from ..envs.laser import step_knobs
+
+    def observe(state, knobs):
+        return env.get_obs(state.replace(state=knobs))
+
+    return jax.jit(observe), jax.jit(step_knobs), jax.jit(env._measure)
 
 
 class PolicyController:
@@ -132,50 +146,62 @@ class PolicyController:
     def __init__(self, policy, name: str = "policy"):
         import jax.numpy as jnp
 
+        from ..envs.laser import LaserEnvState
+
         env, params = policy.env, policy.env_params
         self.name = name
         self.policy = policy
         self.observation = getattr(env, "observation", "knobs")
         self.needs_frog = self.observation == "frog"
-        self.fraction = float(params.action_fraction)
+        self.fraction = jnp.float32(params.action_fraction)
         self.tl_fwhm_ps = jnp.asarray(params.model.tl_fwhm_ps, jnp.float32)
         self.measure_first = bool(getattr(env, "measure_at_reset", False)) and self.observation != "knobs"
         low, high = np.asarray(params.bounds_low_ps, np.float64), np.asarray(params.bounds_high_ps, np.float64)
         if not (np.allclose(low, LOW_PS) and np.allclose(high, HIGH_PS)):
             raise ValueError(f"the policy was trained on knob bounds {low.tolist()} .. {high.tolist()}, "
                              f"not the stretcher's {LOW_PS.tolist()} .. {HIGH_PS.tolist()}")
-        shape = env.observation_space(params).shape
-        self.history = np.zeros((int(getattr(env, "history", 1)), 2), np.float32)
-        self.trace = np.zeros(shape if self.needs_frog else (1, 1), np.float32)
+        # the env's state as drift_rollout keeps it: the knobs and the blank measurements of its observation
+        self._env_state = env.complete_state(LaserEnvState(state=jnp.full((3,), 0.5, jnp.float32),
+                                                           time=jnp.int32(0)), params)
+        self._observe, self._step, self._measure = _env_programs(env)
+        self._shape = env.observation_space(params).shape
         self.told = 0
         self._identity = tree_digest(policy.state)
 
+    def _knobs(self, current_ps):
+        import jax.numpy as jnp
+
+        return jnp.asarray(np.clip(to_unit(current_ps), 0.0, 1.0), jnp.float32)
+
     def observe(self, current_ps) -> np.ndarray:
-        knobs = np.asarray(np.clip(to_unit(current_ps), 0.0, 1.0), np.float32)
-        if self.observation == "knobs":
-            return knobs
-        if self.observation == "measured":
-            return np.concatenate([knobs, self.history.reshape(-1)])
-        return self.trace
+        """The observation at the stretcher's ``current_ps``: the env's ``get_obs``."""
+        return np.asarray(self._observe(self._env_state, self._knobs(current_ps)))
 
     def ask(self, current_ps) -> np.ndarray:
         current_ps = as_knobs(current_ps)
         if self.measure_first and self.told == 0:
             return current_ps.copy()
-        a = np.asarray(self.policy(self.observe(current_ps)), np.float64).reshape(-1)
+        knobs = self._knobs(current_ps)
+        a = np.asarray(self.policy(self._observe(self._env_state, knobs)), np.float64).reshape(-1)
         if a.shape != (3,) or not np.all(np.isfinite(a)):
             return np.full(3, np.nan)  # the guard holds the knobs
-        return np.clip(current_ps + np.clip(a, -1.0, 1.0) * self.fraction * RANGE_PS, LOW_PS, HIGH_PS)
+        moved, _ = self._step(knobs, a.astype(np.float32), self.fraction)  # the env's step, float32
+        return from_unit(np.asarray(moved, np.float64))
 
     def tell(self, reading: Reading) -> None:
+        import jax.numpy as jnp
+
         if self.observation == "measured":
-            self.history = np.concatenate([self.history[1:], _measurement(reading, self.tl_fwhm_ps)[None]])
+            self._env_state = self._measure(self._env_state, _measurement(reading, self.tl_fwhm_ps))
         elif self.observation == "frog":
-            if reading.frog is None or reading.frog.shape != self.trace.shape:
-                raise ValueError(f"a FROG policy needs a FROG trace {self.trace.shape} in every reading, got "
-                                 f"{None if reading.frog is None else reading.frog.shape}")
-            self.trace = np.asarray(reading.frog, np.float32)
+            if reading.frog is None or tuple(np.shape(reading.frog)) != tuple(self._shape):
+                raise ValueError(f"a FROG policy needs a FROG trace {tuple(self._shape)} in every reading, got "
+                                 f"{None if reading.frog is None else np.shape(reading.frog)}")
+            self._env_state = self._measure(self._env_state, jnp.asarray(reading.frog, jnp.float32))
         self.told += 1
 
     def digest(self) -> str:
-        return tree_digest((self._identity.encode(), self.history, self.trace, np.int64(self.told)))
+        st = self._env_state
+        history = np.zeros((1, 2), np.float32) if st.history is None else np.asarray(st.history)
+        trace = np.zeros((1, 1), np.float32) if st.trace is None else np.asarray(st.trace)
+        return tree_digest((self._identity.encode(), history, trace, np.int64(self.told)))

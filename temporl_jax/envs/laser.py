@@ -213,6 +213,19 @@ def measurement(m, model: PulseModel):
 OBSERVATION_OPTIONS = ("observation", "history", "measure_at_reset")  # constructor keywords, not params
 
 
+def step_knobs(s, action, fraction):
+    """The env's move of the knobs ``s`` (normalised, float32) by ``action`` in [-1, 1]^3: the reference's
+    affine map [-1, 1] -> [-f, f] (f = ``fraction`` of each range), clipped into the cube, in float32 like its
+    obs; a non-finite action leaves them alone. Returns (knobs, the action was finite); the env's step, the
+    policy rollouts and the laser loop's policy adapter all move this way."""
+    a = jnp.asarray(action, jnp.float32)
+    valid = jnp.all(jnp.isfinite(a))
+    a = jnp.clip(a, -1.0, 1.0)
+    f = jnp.asarray(fraction, jnp.float32)
+    moved = jnp.clip(s + (-f + f * (a + 1.0)), 0.0, 1.0).astype(jnp.float32)
+    return jnp.where(valid, moved, s), valid
+
+
 def check_observation_options(observation: str = "knobs", history: int = 4, measure_at_reset: bool = False):
     """Raise ValueError naming a bad observation option of the laser envs."""
     if observation not in OBSERVATIONS:
@@ -349,12 +362,7 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
         if a.shape != (3,):  # at trace time; broadcasting would move all knobs alike
             raise ValueError(f"{self.name}: an action has shape (3,), one step per knob (GDD, TOD, FOD) in "
                              f"[-1, 1]; got shape {a.shape} (vmap the env for a batch of actions)")
-        valid = jnp.all(jnp.isfinite(a))
-        a = jnp.clip(a, -1.0, 1.0)
-        f = jnp.asarray(params.action_fraction, jnp.float32)
-        # The reference's affine map [-1, 1] -> [-f, f], in float32 like its obs.
-        moved = jnp.clip(state.state + (-f + f * (a + 1.0)), 0.0, 1.0).astype(jnp.float32)
-        s = jnp.where(valid, moved, state.state)  # a non-finite action leaves the knobs alone
+        s, valid = step_knobs(state.state, a, params.action_fraction)
         metrics, measured = self._evaluate(s, episode_laser(state, params), params)
         reward, terminated, cause = self.reward_and_termination(metrics, params)
         reward = jnp.where(valid, reward, self.failure_reward(reward, terminated, params))
