@@ -8,8 +8,8 @@ import pathlib
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # circles not yet broken (issue 35 item 6), each to leave this list when it is
 KNOWN = [
-    {"temporl_jax", "temporl_jax.envs", "temporl_jax.envs.laser", "temporl_jax.envs.params"},  # the registry in
-    # temporl_jax/__init__ (an arrow up from envs/) and laser.default_params <-> params.make_params
+    # the env registry in temporl_jax/__init__: envs.laser reads OBSERVATION_SUFFIX from it (an arrow up)
+    {"temporl_jax", "temporl_jax.envs", "temporl_jax.envs.laser"},
     {"temporl_jax.agents.export", "temporl_jax.agents.runner"},  # load_policy of an export <-> load_run
 ]
 
@@ -102,6 +102,7 @@ def test_no_import_circle_in_the_library_but_the_known_ones():
     assert not new, f"import circles (every import counts, lazy ones too): {new}"
     assert ("temporl_jax.optimum_cli", "temporl_jax.cli") not in edges  # broken: both import cli_common
     assert ("temporl_jax.cli", "temporl_jax.optimum_cli") in edges  # the dispatcher imports the command
+    assert ("temporl_jax.envs.params", "temporl_jax.envs.laser") not in edges  # both build on envs.laser_params
 
 
 def test_the_library_never_imports_the_experiments():

@@ -66,6 +66,8 @@ from .. import constants as K
 from .. import frog as F
 from ..physics import LaserParams, PulseModel, build_pulse_model, denormalise, pulse_metrics
 from ..spectra import Spectrum, default_spectrum
+from .laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
+from .params import make_params
 from .rows import cond_rows
 
 # termination_cause codes in ``info``
@@ -73,7 +75,6 @@ NOT_TERMINATED, L1_LIMIT, FWHM_LIMIT, INVALID_ACTION = 0, 1, 2, 3
 
 
 OBSERVATIONS = tuple(OBSERVATION_SUFFIX)  # ("knobs", "measured", "frog")
-XI_NAMES = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 MEASURED_LOG_FWHM = (-2.0, 8.0)  # clip of log(FWHM / FWHM_TL)
 MEASURED_X = (0.0, 2.0)  # clip of x = PI / PI_TL
 XI_KEY_TAG = 1  # xi is drawn from fold_in(reset key, XI_KEY_TAG): the s0 draw stays as it was
@@ -96,40 +97,6 @@ class LaserEnvState(environment.EnvState):
     trace: jax.Array | None = None  # "frog": (64, 64) float32, the last FROG trace
 
 
-def _vec3(v):
-    return jnp.asarray(v, jnp.float32)
-
-
-@struct.dataclass
-class LaserEnvParams(environment.EnvParams):
-    """Everything an episode depends on; all leaves can be batched."""
-
-    model: PulseModel = None  # built by the env from its spectrum
-    laser: LaserParams = struct.field(default_factory=LaserParams)
-    bounds_low_ps: jax.Array = struct.field(default_factory=lambda: jnp.asarray(K.BOUNDS_LOW_PS))
-    bounds_high_ps: jax.Array = struct.field(default_factory=lambda: jnp.asarray(K.BOUNDS_HIGH_PS))
-    c1: float = 1.0
-    c2: float = 1.0
-    init_mean: jax.Array = struct.field(default_factory=lambda: _vec3([0.5, 0.5, 0.5]))
-    init_variance: float = 0.1  # Sigma = init_variance * I (a variance, std 0.316)
-    action_fraction: float = 0.1  # max step, as a fraction of each knob's range
-    l1_max: float = 500.0  # MDP-1 normalisation and termination threshold
-    fwhm_max_ps: float = 20.0  # MDP-2 termination threshold
-    termination_penalty: float = 20.0  # MDP-2
-    max_steps_in_episode: int = struct.field(pytree_node=False, default=50)
-    # Laser drift: xi uniform over [xi_low, xi_high] ((4,) each, in XI_NAMES
-    # order and units); None (both): xi fixed at ``laser``, the nominal env.
-    xi_low: jax.Array | None = None
-    xi_high: jax.Array | None = None
-
-
-def _is_number(v) -> bool:
-    """A real Python or numpy number, finite or not (bools are not numbers here)."""
-    import numpy as np
-
-    return not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
-
-
 def ood_params(params: LaserEnvParams, factor: float = 50.0) -> LaserEnvParams:
     """The paper's out-of-distribution test: Sigma_test = 50 Sigma."""
     import numpy as np
@@ -141,26 +108,6 @@ def ood_params(params: LaserEnvParams, factor: float = 50.0) -> LaserEnvParams:
         raise ValueError(f"ood_params: factor {factor!r} makes the start variance {variance!r}, over float32's "
                          f"largest number {K.FLOAT32_MAX:.4g} (the env computes in float32)")
     return params.replace(init_variance=variance)
-
-
-def _float():
-    return jnp.zeros(()).dtype  # float32, or float64 when x64 is on
-
-
-def laser_vector(laser: LaserParams):
-    """xi = (B, compressor GDD, TOD, FOD) of a LaserParams as one array (..., 4)."""
-    return jnp.stack([jnp.asarray(getattr(laser, n), _float()) for n in XI_NAMES], -1)
-
-
-def xi_bounds(params: LaserEnvParams):
-    """(low, high) of the params' xi distribution, (4,) each (both
-    ``params.laser`` when no range is set)."""
-    if (params.xi_low is None) != (params.xi_high is None):
-        raise ValueError("LaserEnvParams: give both xi_low and xi_high (or neither), not one")
-    if params.xi_low is None:
-        v = laser_vector(params.laser)
-        return v, v
-    return jnp.asarray(params.xi_low, _float()), jnp.asarray(params.xi_high, _float())
 
 
 def sample_xi(key, params: LaserEnvParams):
@@ -280,8 +227,6 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
             self._model = build_pulse_model(self.spectrum, fast_trig=self.fast_trig)
         params = LaserEnvParams(model=self._model)
         if self._param_overrides:
-            from .params import make_params
-
             params = make_params(params, **self._param_overrides)
         return params
 

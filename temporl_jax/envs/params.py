@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .. import constants as K
-from .laser import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
+from .laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
 
 _PARAM_FIELDS = {
     "c1",
