@@ -291,3 +291,24 @@ def test_control_names_a_crafted_policy_in_one_line(toy_run, tmp_path, secret, c
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1 and "TOP-SECRET" not in err, err
     assert sorted(os.listdir(tmp_path)) == ["ckpt", "p.json", "policy", "secret.txt"]  # no log, no lock
+
+
+@pytest.mark.parametrize("study", ["robust", pytest.param("drift", marks=pytest.mark.slow)])  # drift: x* first, ~90 s
+def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_path, secret, capsys):
+    import importlib
+
+    from temporl_jax.exits import run_command
+
+    ckpt = _copy_folder(toy_run[0], tmp_path, "ckpt")
+    _craft_meta(ckpt, lambda m: m.update(env_kwargs={"spectrum_path": secret, "gain_path": secret}))
+    main = importlib.import_module(f"experiments.studies.{study}").main
+    argv = {"robust": ["--policies", ckpt, "--out", str(tmp_path / "out"), "--no-progress"],
+            "drift": ["--policies", ckpt, "--out", str(tmp_path / "out"), "--no-progress", "--b-grid", "2",
+                      "--gdd-grid", "-267.422", "--drift", "none", "--shots", "5", "--seeds", "1", "--starts", "1"]}[study]
+    try:
+        code = run_command(main, argv)
+    except SystemExit as e:  # argparse's error: usage, then one line
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "TOP-SECRET" not in err, err
+    assert "names a file outside the checkpoint folder" in err, err
