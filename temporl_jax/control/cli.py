@@ -26,6 +26,13 @@ after a crash, a kill or a stop: nothing is lost and nothing fired twice.
           epics:PREFIX   EPICS Channel Access PVs under PREFIX (e.g. the simulator:
                          python -m temporl_jax.control.sim --prefix TEMPORL:), or a
                          facility's names with --pv-map FILE.json (docs/control.md)
+
+One run per log (a second is refused, naming the run that holds it). A shot
+counts as fired only when the device's shot counter says so; the last line
+says "n of N shots fired; m invalid; k valid; best x ...". Exit status: 0 done,
+1 stopped by the guard or the device, 2 bad input or a storage error (one
+line), 3 no valid reading in the whole run, 130 Ctrl-C, 143 SIGTERM (logged
+as a stop: run the same command again to resume).
 """
 
 
