@@ -77,6 +77,7 @@ def test_a_changed_array_file_is_named(toy_run, tmp_path):
     (lambda d: d.update(algo_module="os"), UnknownAlgorithmError, "never imported"),
     (lambda d: d["files"].update({"../outside.txt": "0" * 64}), ValueError, "not a plain name"),
     (lambda d: d.update(env_kwargs={"spectrum_path": "/etc/passwd"}), export.ExportError, "is not one of its files"),
+    (lambda d: d.update(env_kwargs={"laser": "/etc/passwd"}), export.ExportError, "env_kwargs laser '/etc/passwd' is not"),
     (lambda d: d.update(format_version=99), export.ExportError, "format_version 99"),
     (lambda d: d["leaves"][0].update(shape=[7, 7]), export.ExportError, "does not fit this version's state"),
     (lambda d: d.update(num_leaves=3), export.ExportError, "has 3 leaves"),
@@ -224,6 +225,9 @@ def test_metadata_naming_a_file_outside_is_refused_unread(toy_run, tmp_path, sec
     with pytest.raises(checkpoint.UnsafePathError, match="leads outside") as e:
         runner.load_run(ckpt)
     assert "TOP-SECRET" not in str(e.value)
+    _craft_meta(ckpt, lambda m: m.update(env_kwargs={"laser": secret}))  # a laser file (make(laser=...)) likewise
+    with pytest.raises(checkpoint.UnsafePathError, match=f"env_kwargs laser {secret!r} names a file outside"):
+        runner.load_run(ckpt)
 
 
 def test_the_measured_files_a_run_reads_are_kept_inside_and_read_from_there(tmp_path):

@@ -27,7 +27,7 @@ a manifest (written before checksums existed, or killed before it was
 recorded) is restored unverified, with a note.
 
 A step holding a link out of ``<dir>`` is broken like a changed file. The
-measured files a run reads (``env_kwargs`` ``spectrum_path``, ``gain_path``)
+files a run reads (``env_kwargs`` ``spectrum_path``, ``gain_path``, ``laser``)
 are copied into ``<dir>/env_files/`` at each save and loaders open only
 those copies (``files_inside``): a path in the metadata (kept as given, for
 resuming) is never opened; without a copy it is an ``UnsafePathError``.
@@ -65,7 +65,7 @@ class UnsafePathError(CheckpointError):
 
 
 ENV_FILES = "env_files"  # the copies of the measured files a run reads
-FILE_KWARGS = {"spectrum_path": "spectrum.csv", "gain_path": "gain.txt"}
+FILE_KWARGS = {"spectrum_path": "spectrum.csv", "gain_path": "gain.txt", "laser": "laser.json"}  # make()'s files
 
 
 class CheckpointWarning(UserWarning):

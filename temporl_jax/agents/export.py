@@ -20,7 +20,8 @@ The folder:
   saved leaf of the TrainState, with the number of leaves the state has;
   ``files``: the SHA-256 of every other file of the folder.
 - ``arrays.npz``: the saved leaves, ``leaf_<index>``, each with the seed axis.
-- ``spectrum.csv`` / ``gain.txt`` where the run used measured files: copied,
+- ``spectrum.csv`` / ``gain.txt`` / ``laser.json`` where the run used measured
+  files or a laser file: copied,
   so that the export names no path outside its folder (``env_kwargs``
   records the copies' plain names).
 
@@ -52,8 +53,8 @@ FORMAT = "temporl-jax policy export"
 FORMAT_VERSION = 1
 POLICY_JSON = "policy.json"
 ARRAYS = "arrays.npz"
-# env_kwargs naming files: copied into the export under these names
-_FILE_KWARGS = {"spectrum_path": "spectrum.csv", "gain_path": "gain.txt"}
+# env_kwargs naming files (a laser file too): copied into the export under these names
+_FILE_KWARGS = ckpt.FILE_KWARGS
 
 
 class ExportError(ValueError):
