@@ -8,8 +8,6 @@ import pathlib
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # circles not yet broken (issue 35 item 6), each to leave this list when it is
 KNOWN = [
-    # the env registry in temporl_jax/__init__: envs.laser reads OBSERVATION_SUFFIX from it (an arrow up)
-    {"temporl_jax", "temporl_jax.envs", "temporl_jax.envs.laser"},
     {"temporl_jax.agents.export", "temporl_jax.agents.runner"},  # load_policy of an export <-> load_run
 ]
 
@@ -103,6 +101,19 @@ def test_no_import_circle_in_the_library_but_the_known_ones():
     assert ("temporl_jax.optimum_cli", "temporl_jax.cli") not in edges  # broken: both import cli_common
     assert ("temporl_jax.cli", "temporl_jax.optimum_cli") in edges  # the dispatcher imports the command
     assert ("temporl_jax.envs.params", "temporl_jax.envs.laser") not in edges  # both build on envs.laser_params
+    # the env registry lives in envs/ (the package re-exports it): no arrow from envs/ up to the package
+    assert not [e for e in edges if e[0].startswith("temporl_jax.envs") and e[1] == "temporl_jax"]
+
+
+def test_importing_the_package_loads_neither_jax_nor_gymnax():
+    """The registry's names are re-exported at import (envs.ids, envs.registry) without the env modules."""
+    import subprocess
+    import sys
+
+    code = ("import sys, temporl_jax; assert callable(temporl_jax.make) and temporl_jax.ENV_IDS; "
+            "print(sorted(m for m in ('jax', 'gymnax', 'temporl_jax.envs.laser') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_the_library_never_imports_the_experiments():

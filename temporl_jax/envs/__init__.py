@@ -5,26 +5,28 @@ the observation variants ("knobs", "measured", "frog") are described in
 ``envs.laser``'s docstring.
 """
 
-from .laser import (
-    FWHM_LIMIT,
-    INVALID_ACTION,
-    L1_LIMIT,
-    NOT_TERMINATED,
-    OBSERVATIONS,
-    XI_NAMES,
-    LaserEnvParams,
-    LaserEnvState,
-    PhysicsInformedEnv,
-    ShapeMatchingEnv,
-    episode_laser,
-    ood_params,
-    peak_intensity_bonus,
-    privileged_xi,
-    sample_xi,
-    xi_bounds,
-)
-from .params import make_params
-from .probe import PointProbe, TimeLimitProbe
+# Each name is imported from its module when first used: importing temporl_jax.envs.ids (the package re-exports
+# the registry at import) must not load jax and gymnax.
+_FROM_LASER = ("FWHM_LIMIT", "INVALID_ACTION", "L1_LIMIT", "NOT_TERMINATED", "OBSERVATIONS", "XI_NAMES",
+               "LaserEnvParams", "LaserEnvState", "PhysicsInformedEnv", "ShapeMatchingEnv", "episode_laser",
+               "ood_params", "peak_intensity_bonus", "privileged_xi", "sample_xi", "xi_bounds")
+
+
+def __getattr__(name):
+    if name in _FROM_LASER:
+        from . import laser
+
+        return getattr(laser, name)
+    if name == "make_params":
+        from .params import make_params
+
+        return make_params
+    if name in ("PointProbe", "TimeLimitProbe"):
+        from . import probe
+
+        return getattr(probe, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "FWHM_LIMIT",

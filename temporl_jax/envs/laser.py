@@ -61,11 +61,11 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from .. import OBSERVATION_SUFFIX
 from .. import constants as K
 from .. import frog as F
 from ..physics import LaserParams, PulseModel, build_pulse_model, denormalise, pulse_metrics
 from ..spectra import Spectrum, default_spectrum
+from .ids import OBSERVATION_SUFFIX
 from .laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
 from .params import make_params
 from .rows import cond_rows
