@@ -50,12 +50,9 @@ def _fig_profiles(path, res, ds):
             p = pred.pulse(tw, cfg.beta_ps)
             t = p["time_ps"]
             prof = p["intensity_frog"]
-            if row["branch"] == "reversed":
+            if row["branch"] == "reversed":  # the lag was found on the reversed axis
                 t, prof = -t[::-1], prof[::-1]
-                shift = -row["shift_ps"]
-            else:
-                shift = row["shift_ps"]
-            ax.plot(t - shift, prof, style, lw=1.2,
+            ax.plot(t - row["shift_ps"], prof, style, lw=1.2,
                     label=f"{lab}: {row['fwhm_ps']:.2f} ps, x {row['x']:.3f}, L1 {row['l1']:.2f}")
         ax.set_xlim(-12, 12)
         ax.set_title(f"config {cfg.name}: beta = " + ", ".join(f"{b:.3g}" for b in cfg.beta_ps), fontsize=8)
@@ -205,7 +202,8 @@ def _report(out, res, ds, rec, summary):
     lines += ["", "## Posterior", "",
               f"Laplace approximation at the best of {len(cal['starts'])} starts (final losses "
               + ", ".join(f"{v:.0f}" for v in sorted(cal["starts"])) + "), residual scales estimated from the fit "
-              f"(temporal {cal['sigma_temporal']:.4f} /ps, spectral {cal['sigma_spectral']:.4f}); checked by "
+              f"(temporal {cal['sigma_temporal']:.4f} /ps, spectral intensity {cal['sigma_spectral']:.4f}, spectral "
+              f"phase curvature {cal.get('sigma_phase', float('nan')):.4f} rad); checked by "
               f"{cal['metropolis']['steps']} Metropolis steps (acceptance {cal['metropolis']['acceptance']:.2f}, "
               "first quarter dropped). The intervals are conditional on the model: its residuals are model error "
               "more than FROG noise, so they understate the uncertainty of the laser itself.", "",
@@ -216,6 +214,15 @@ def _report(out, res, ds, rec, summary):
         sd = CL.PARAMS[name].scale * float(np.sqrt(res["cov"][i, i]))
         lines.append(f"| {name} | {cal['fitted'][name]:.4g} | {std.get(name, sd):.3g} | {mc['mean']:.4g} | "
                      f"{mc['q05']:.4g} .. {mc['q95']:.4g} |")
+    burn = res["samples"][len(res["samples"]) // 4:]
+    sd_l = np.sqrt(np.diag(res["cov"]))
+    shift = np.max(np.abs(burn.mean(0) - res["theta"]) / sd_l)
+    ratio = burn.std(0) / sd_l
+    lines += ["", f"Check of the Laplace approximation by the sampler: the chain's means lie within {shift:.1f} "
+              f"Laplace standard deviations of the fit, its standard deviations are {ratio.min():.2f} .. "
+              f"{ratio.max():.2f} times Laplace's ({'agreement' if shift < 1 and 0.5 < ratio.min() and ratio.max() < 2 else 'NOT in agreement: the posterior is not Gaussian about the fit'})"
+              + (f"; the sampler met better points {cal['metropolis']['refits']} time(s) and the fit was restarted "
+                 "from them" if cal["metropolis"].get("refits") else "") + "."]
     b = cal["fitted"]["b_integral"]
     b_sd = std["b_integral"]
     lines += ["", f"The paper's B ~ 2 lies {(2.0 - b) / b_sd:+.1f} Laplace standard deviations from the fit "

@@ -52,7 +52,7 @@ PARAMS = {p.name: p for p in (
     Param("compressor_tod_ps3", 2.384, 4.0),
     Param("compressor_fod_ps4", -0.0954893, 4.0),
     Param("compressor_ps5", 0.0, 4.0),
-    Param("scale3", 1.0, 1.0), Param("scale4", 1.0, 1.0), Param("scale5", 1.0, 1.0),
+    Param("scale2", 1.0, 1.0), Param("scale3", 1.0, 1.0), Param("scale4", 1.0, 1.0), Param("scale5", 1.0, 1.0),
     Param("stretcher_shift_thz", 0.0, 0.1),
     Param("frog_blur_ps", 0.0, 0.5, 0.0, 4.0),
     *[Param(f"shape{k}", 0.0, 1.0) for k in range(len(T.SHAPE_CENTRES_THZ))],
@@ -77,16 +77,16 @@ class Variant:
                 f"{'; ' + ', '.join(f'{k} = {v:g}' for k, v in self.fixed) if self.fixed else ''}")
 
 
-SCALES = ("scale3", "scale4", "scale5")
+SCALES = ("scale2", "scale3", "scale4", "scale5")
 VARIANTS = (
     Variant("paper", XI),
     Variant("beta5", XI, fifth_order=True),
     Variant("beta5+shape", XI + SHAPE, fifth_order=True),
     Variant("beta5+scales", XI + SCALES, fifth_order=True),
     Variant("beta5+shape+scales", XI + SHAPE + SCALES, fifth_order=True),
-    Variant("beta5+shape+scales+blur", XI + SHAPE + SCALES + ("frog_blur_ps",), fifth_order=True),
 )
 EXTRA_VARIANTS = (  # candidates one can name (--variants), outside the default set
+    Variant("beta5+shape+scales+blur", XI + SHAPE + SCALES + ("frog_blur_ps",), fifth_order=True),
     Variant("beta5+shape+c5", XI + SHAPE + ("compressor_ps5",), fifth_order=True),
     Variant("beta5+shape+shift", XI + SHAPE + ("stretcher_shift_thz",), fifth_order=True),
     Variant("all", XI + SHAPE + SCALES + ("compressor_ps5", "stretcher_shift_thz", "frog_blur_ps"),
@@ -104,7 +104,7 @@ def theta_to_twin(theta, variant: Variant) -> T.TwinParams:
         b_integral=val["b_integral"], compressor_gdd_ps2=val["compressor_gdd_ps2"],
         compressor_tod_ps3=val["compressor_tod_ps3"], compressor_fod_ps4=val["compressor_fod_ps4"],
         compressor_ps5=val["compressor_ps5"],
-        stretcher_scale=jnp.stack([jnp.asarray(1.0), val["scale3"], val["scale4"], val["scale5"]]),
+        stretcher_scale=jnp.stack([val["scale2"], val["scale3"], val["scale4"], val["scale5"]]),
         stretcher_shift_thz=val["stretcher_shift_thz"], shape=jnp.stack([val[n] for n in SHAPE]),
         frog_blur_ps=val["frog_blur_ps"], fifth_order=variant.fifth_order)
 
@@ -118,9 +118,25 @@ class CalibData(NamedTuple):
     f_meas: jax.Array  # (C, S) THz offsets from the model's f0
     s_meas: jax.Array  # (C, S) spectral intensity, max 1
     s_weight: jax.Array  # (C, S) 1 inside the model's frequency window, else 0
+    d2_meas: jax.Array  # (C, S) second difference of the retrieved spectral phase (rad), 0 where unknown
+    d2_weight: jax.Array  # (C, S) the spectral intensity where d2_meas is known (0: no phase term)
 
 
-def prepare(ds: MeasuredDataset, model) -> CalibData:
+def _phase_curvature(phase, intensity, window):
+    """Second differences of a retrieved spectral phase (insensitive to its
+    constant and linear parts: a FROG cannot see them) and their weights."""
+    d2 = np.zeros_like(phase)
+    w = np.zeros_like(phase)
+    d2[1:-1] = phase[2:] - 2 * phase[1:-1] + phase[:-2]
+    ok = np.zeros(phase.shape, bool)
+    ok[1:-1] = np.isfinite(d2[1:-1]) & (intensity[1:-1] > 0.01) & (window[2:] * window[:-2] > 0)
+    w[ok] = intensity[ok]
+    return np.where(ok, d2, 0.0), w
+
+
+def prepare(ds: MeasuredDataset, model, *, phase: bool = True) -> CalibData:
+    """The dataset as arrays on the model's frequencies; ``phase``: include the
+    retrieved spectral phase's curvature in the likelihood."""
     f0 = float(model.f0_thz)
     span = float(model.omega_ps[-1]) / (2 * np.pi), float(model.omega_ps[0]) / (2 * np.pi)
     rows = []
@@ -131,7 +147,8 @@ def prepare(ds: MeasuredDataset, model) -> CalibData:
         f = c.spectral.frequency_thz - f0
         s = np.nan_to_num(c.spectral.intensity)
         w = ((f > span[1]) & (f < span[0])).astype(np.float64)
-        rows.append((np.asarray(c.beta_ps), t, i, f, s, w))
+        d2, dw = _phase_curvature(np.asarray(c.spectral.phase_rad, np.float64), s, w)
+        rows.append((np.asarray(c.beta_ps), t, i, f, s, w, d2, dw if phase else 0 * dw))
     return CalibData(*[jnp.asarray(np.stack(col)) for col in zip(*rows)])
 
 
@@ -185,24 +202,65 @@ def residuals(model, twin, data: CalibData, c, free=()):
     spec = spec / jnp.max(spec)
     f_model = model.omega_ps / (2 * np.pi)
     rs = (jnp.interp(row.f_meas, f_model, spec, left=0.0, right=0.0) - row.s_meas) * row.s_weight
-    return rt, branch, rs
+    # the output phase's curvature at the FROG's frequencies: E[k+1] E[k-1] E*[k]^2
+    # cancels any constant and linear phase; the reversed branch sees -phi
+    e = jnp.interp(row.f_meas, f_model, jnp.real(e3)) + 1j * jnp.interp(row.f_meas, f_model, jnp.imag(e3))
+    z = jnp.pad(e[2:] * e[:-2] * jnp.conj(e[1:-1]) ** 2, (1, 1), constant_values=1.0)
+    d2 = jnp.angle(jnp.where(row.d2_weight > 0, z, 1.0))
+    sign = 1.0 - 2.0 * branch
+    rp = (d2 - sign * row.d2_meas) * jnp.sqrt(row.d2_weight)
+    return rt, branch, rs, rp
+
+
+def _loss_fn(model, data: CalibData, variant: Variant):
+    """loss(theta, weights (C,), sigma_t, sigma_s, sigma_p): the negative log posterior
+    (up to a constant) with configuration c counted weights[c] times (0: left
+    out). Every configuration is one row of a vmap: one trace whatever the
+    rows, and the weights and scales are data, so one compilation serves every
+    leave-one-out fold and both passes of ``fit``."""
+
+    def loss(theta, weights, sigma_t, sigma_s, sigma_p):
+        twin = theta_to_twin(theta, variant)
+        rt, _, rs, rp = jax.vmap(lambda c: residuals(model, twin, data, c, variant.free))(
+            jnp.arange(data.beta.shape[0]))
+        per = (0.5 * jnp.sum(rt**2, -1) / sigma_t**2 + 0.5 * jnp.sum(rs**2, -1) / sigma_s**2
+               + 0.5 * jnp.sum(rp**2, -1) / sigma_p**2)
+        return jnp.sum(weights * per) + 0.5 * jnp.sum(theta**2)
+
+    return loss
+
+
+_COMPILED = {}
+
+
+def _compiled(model, data, variant):
+    """(value_and_grad, hessian, residuals of every row) jitted once per (model, data, variant)."""
+    key = (id(model), id(data), variant)
+    if key not in _COMPILED:
+        loss = _loss_fn(model, data, variant)
+
+        def all_residuals(theta):
+            twin = theta_to_twin(theta, variant)
+            return jax.vmap(lambda c: residuals(model, twin, data, c, variant.free))(jnp.arange(data.beta.shape[0]))
+
+        _COMPILED.clear()  # one problem at a time: the compiled programs hold the model
+        _COMPILED[key] = (model, data, jax.jit(jax.value_and_grad(loss)), jax.jit(jax.hessian(loss)),
+                          jax.jit(all_residuals))
+    return _COMPILED[key][2:]
+
+
+def _weights(data, rows):
+    w = np.zeros(data.beta.shape[0])
+    w[[int(r) for r in rows]] = 1.0
+    return jnp.asarray(w)
 
 
 def make_loss(model, data: CalibData, variant: Variant, rows, *, sigma_t: float, sigma_s: float,
-              prior: bool = True):
-    """Negative log posterior (up to a constant) of scaled theta over ``rows``
-    (the configurations vectorised: one trace, whatever their number)."""
-    rows = jnp.asarray([int(r) for r in rows], jnp.int32)
-
-    def loss(theta):
-        twin = theta_to_twin(theta, variant)
-        rt, _, rs = jax.vmap(lambda c: residuals(model, twin, data, c, variant.free))(rows)
-        total = 0.5 * jnp.sum(rt**2) / sigma_t**2 + 0.5 * jnp.sum(rs**2) / sigma_s**2
-        if prior:
-            total = total + 0.5 * jnp.sum(theta**2)
-        return total
-
-    return loss
+              sigma_p: float = 0.05):
+    """Negative log posterior (up to a constant) of scaled theta over ``rows``."""
+    loss = _loss_fn(model, data, variant)
+    w = _weights(data, rows)
+    return lambda theta: loss(theta, w, sigma_t, sigma_s, sigma_p)
 
 
 class FitResult(NamedTuple):
@@ -211,11 +269,13 @@ class FitResult(NamedTuple):
     starts: list  # (start theta, final loss) per start
     sigma_t: float
     sigma_s: float
+    sigma_p: float  # of the spectral phase curvature (rad)
 
 
 def _starts(variant: Variant, n: int, key) -> np.ndarray:
     """Start points: the paper's laser, then random draws; GDD and TOD spread
-    over the basins (net GDD of a few ps^2 either way, net TOD of either sign)."""
+    over the basins (net GDD of a few ps^2 either way, net TOD of either sign),
+    the device-beta scales of either sign (its sign conventions)."""
     rng = np.random.default_rng(key)
     d = len(variant.free)
     out = [np.zeros(d)]
@@ -225,6 +285,9 @@ def _starts(variant: Variant, n: int, key) -> np.ndarray:
         th[idx["compressor_gdd_ps2"]] = rng.uniform(-2.0, 0.25)  # -275 .. -266 ps^2
         th[idx["compressor_tod_ps3"]] = rng.uniform(-1.0, 2.0)
         th[idx["b_integral"]] = rng.uniform(-1.0, 1.5)
+        for name in SCALES:  # either sign convention of the device's beta, |scale| 0.2 .. 1.2
+            if name in idx:
+                th[idx[name]] = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 1.2) - 1.0
         out.append(th)
     return np.stack(out)
 
@@ -241,54 +304,63 @@ def _lbfgs(fun, x0, bounds, maxiter):
 
 
 def fit(model, data: CalibData, variant: Variant, rows, *, starts: int = 8, maxiter: int = 200, seed: int = 0,
-        sigma_t: float = 0.02, sigma_s: float = 0.05, refine_sigma: bool = True) -> FitResult:
+        sigma_t: float = 0.02, sigma_s: float = 0.05, sigma_p: float = 0.05, refine_sigma: bool = True) -> FitResult:
     """Multi-start MAP fit over ``rows``; with ``refine_sigma`` the residual
     scales are re-estimated from the best fit and the fit repeated from it."""
     bounds = [(PARAMS[n].lo, PARAMS[n].hi) for n in variant.free]
-    vg = jax.jit(jax.value_and_grad(make_loss(model, data, variant, rows, sigma_t=sigma_t, sigma_s=sigma_s)))
+    vg_all, _, _ = _compiled(model, data, variant)
+    w = _weights(data, rows)
+    vg = lambda th: vg_all(th, w, sigma_t, sigma_s, sigma_p)  # noqa: E731
     tried = []
     for x0 in _starts(variant, starts, seed):
         x, v = _lbfgs(vg, x0, bounds, maxiter)
         tried.append((x, v))
     best = min(tried, key=lambda z: z[1])[0]
     if refine_sigma:
-        sigma_t, sigma_s = residual_scales(model, data, variant, rows, best)
-        vg = jax.jit(jax.value_and_grad(make_loss(model, data, variant, rows, sigma_t=sigma_t, sigma_s=sigma_s)))
-        best, _ = _lbfgs(vg, best, bounds, maxiter)
-    v = float(vg(jnp.asarray(best))[0])
-    return FitResult(np.asarray(best), v, [(x.tolist(), float(f)) for x, f in tried], sigma_t, sigma_s)
+        sigma_t, sigma_s, sigma_p = residual_scales(model, data, variant, rows, best)
+        best, _ = _lbfgs(lambda th: vg_all(th, w, sigma_t, sigma_s, sigma_p), best, bounds, maxiter)
+    v = float(vg_all(jnp.asarray(best), w, sigma_t, sigma_s, sigma_p)[0])
+    return FitResult(np.asarray(best), v, [(x.tolist(), float(f)) for x, f in tried], sigma_t, sigma_s, sigma_p)
 
 
 def residual_scales(model, data, variant, rows, theta):
-    """RMS temporal and spectral residuals at theta (the likelihood's scales)."""
-    twin = theta_to_twin(jnp.asarray(theta), variant)
-    rt, rs, ns = [], [], 0.0
-    for c in rows:
-        a, _, b = residuals(model, twin, data, c, variant.free)
-        rt.append(np.asarray(a))
-        rs.append(np.asarray(b))
-        ns += float(jnp.sum(data.s_weight[c] * (data.s_meas[c] > 1e-3)))
-    st = float(np.sqrt(np.mean(np.concatenate(rt) ** 2)))
-    ss = float(np.sqrt(np.sum(np.concatenate(rs) ** 2) / max(ns, 1.0)))
-    return max(st, 1e-4), max(ss, 1e-4)
+    """RMS temporal and spectral residuals at theta over ``rows`` (the likelihood's scales)."""
+    _, _, res_all = _compiled(model, data, variant)
+    rt, _, rs, rp = (np.asarray(v) for v in res_all(jnp.asarray(theta)))
+    rows = [int(r) for r in rows]
+    ns = float(np.sum(np.asarray(data.s_weight)[rows] * (np.asarray(data.s_meas)[rows] > 1e-3)))
+    st = float(np.sqrt(np.mean(rt[rows] ** 2)))
+    ss = float(np.sqrt(np.sum(rs[rows] ** 2) / max(ns, 1.0)))
+    wp = float(np.sum(np.asarray(data.d2_weight)[rows]))
+    sp = float(np.sqrt(np.sum(rp[rows] ** 2) / wp)) if wp > 0 else 1.0
+    return max(st, 1e-4), max(ss, 1e-4), max(sp, 1e-4)
+
+
+def branches(model, data, variant, theta):
+    """The matched time direction of every configuration (0 direct, 1 reversed)."""
+    return np.asarray(_compiled(model, data, variant)[2](jnp.asarray(theta))[1])
 
 
 def laplace(model, data, variant, rows, res: FitResult):
     """Gaussian posterior at the fit: (mean theta, covariance of theta)."""
-    loss = make_loss(model, data, variant, rows, sigma_t=res.sigma_t, sigma_s=res.sigma_s)
-    h = np.asarray(jax.jit(jax.hessian(loss))(jnp.asarray(res.theta)), np.float64)
+    _, hess, _ = _compiled(model, data, variant)
+    h = np.asarray(hess(jnp.asarray(res.theta), _weights(data, rows), res.sigma_t, res.sigma_s, res.sigma_p),
+                   np.float64)
     h = 0.5 * (h + h.T)
     w, v = np.linalg.eigh(h)
-    w = np.maximum(w, 1e-6)  # a flat direction gets a wide (prior-sized at most) interval
+    # Curvature below the prior's own (1 per scaled unit: a fit stopped short
+    # of the minimum, or the loss's kinks) is floored there: no interval wider
+    # than the prior's.
+    w = np.maximum(w, 1.0)
     return res.theta, (v / w) @ v.T
 
 
 def metropolis(model, data, variant, rows, res: FitResult, cov, *, steps: int = 2000, seed: int = 0,
-               scale: float = 0.7):
+               scale: float = 0.7, return_logp: bool = False):
     """Random-walk Metropolis on the same log posterior, proposals from the
     Laplace covariance (scaled by ``scale * 2.4 / sqrt(d)``), in one lax.scan.
-    Returns (samples (steps, d), acceptance rate)."""
-    loss = make_loss(model, data, variant, rows, sigma_t=res.sigma_t, sigma_s=res.sigma_s)
+    Returns (samples (steps, d), acceptance rate[, log posterior per step])."""
+    loss = make_loss(model, data, variant, rows, sigma_t=res.sigma_t, sigma_s=res.sigma_s, sigma_p=res.sigma_p)
     lo = jnp.asarray([PARAMS[n].lo for n in variant.free])
     hi = jnp.asarray([PARAMS[n].hi for n in variant.free])
     d = len(variant.free)
@@ -306,12 +378,27 @@ def metropolis(model, data, variant, rows, res: FitResult, cov, *, steps: int = 
         accept = jnp.log(jax.random.uniform(k2, (), th.dtype)) < lp_new - lp
         th = jnp.where(accept, prop, th)
         lp = jnp.where(accept, lp_new, lp)
-        return (th, lp), (th, accept)
+        return (th, lp), (th, accept, lp)
 
     th0 = jnp.asarray(res.theta)
     keys = jax.random.split(jax.random.PRNGKey(seed), steps)
-    _, (samples, acc) = jax.jit(lambda k: jax.lax.scan(step, (th0, logp(th0)), k))(keys)
+    _, (samples, acc, lps) = jax.jit(lambda k: jax.lax.scan(step, (th0, logp(th0)), k))(keys)
+    if return_logp:
+        return np.asarray(samples), float(np.mean(acc)), np.asarray(lps)
     return np.asarray(samples), float(np.mean(acc))
+
+
+def refit_from(model, data, variant, rows, theta0, res: FitResult, maxiter: int = 200) -> FitResult:
+    """The fit restarted from ``theta0`` (e.g. the best point a sampler met)
+    at ``res``'s residual scales; ``res`` itself where that is no better."""
+    bounds = [(PARAMS[n].lo, PARAMS[n].hi) for n in variant.free]
+    vg_all, _, _ = _compiled(model, data, variant)
+    w = _weights(data, rows)
+    x, v = _lbfgs(lambda th: vg_all(th, w, res.sigma_t, res.sigma_s, res.sigma_p), np.asarray(theta0), bounds,
+                  maxiter)
+    if v >= res.loss:
+        return res
+    return res._replace(theta=np.asarray(x), loss=v)
 
 
 def leave_one_out(model, data, variant, names, predict, **fit_kw):

@@ -129,9 +129,24 @@ def calibrate(ds: MeasuredDataset, spectrum, *, variants=CL.VARIANTS, starts=6, 
     best = min(variants, key=lambda v: (round(loo[v.name]["score"], 3), len(v.free)))
     log(f"chosen by leave-one-out: {best.name}")
     res = CL.fit(fit_model, data, best, range(len(ds.configs)), starts=starts, maxiter=maxiter, seed=seed)
-    mean, cov = CL.laplace(fit_model, data, best, range(len(ds.configs)), res)
-    samples, acc = CL.metropolis(fit_model, data, best, range(len(ds.configs)), res, cov, steps=mcmc_steps,
-                                 seed=seed)
+    rows = range(len(ds.configs))
+    mean, cov = CL.laplace(fit_model, data, best, rows, res)
+    samples, acc, lps = CL.metropolis(fit_model, data, best, rows, res, cov, steps=mcmc_steps, seed=seed,
+                                      return_logp=True)
+    # the sampler can meet a better point than the multi-start fit (the loss has
+    # kinks: the cross-correlation lag, the time direction); then refit from it
+    # and check again
+    refits = 0
+    while -float(np.max(lps)) < res.loss - 1.0 and refits < 2:
+        new = CL.refit_from(fit_model, data, best, rows, samples[int(np.argmax(lps))], res)
+        if new is res:
+            break
+        log(f"Metropolis met a better point (loss {-float(np.max(lps)):.1f} < {res.loss:.1f}): refitted from it, "
+            f"loss {new.loss:.1f}")
+        res, refits = new, refits + 1
+        mean, cov = CL.laplace(fit_model, data, best, rows, res)
+        samples, acc, lps = CL.metropolis(fit_model, data, best, rows, res, cov, steps=mcmc_steps,
+                                          seed=seed + refits, return_logp=True)
     twin = CL.theta_to_twin(jnp.asarray(res.theta), best)
     scales = np.array([CL.PARAMS[n].scale for n in best.free])
     cov_phys = cov * np.outer(scales, scales)
@@ -146,9 +161,9 @@ def calibrate(ds: MeasuredDataset, spectrum, *, variants=CL.VARIANTS, starts=6, 
     calibration = {
         "dataset": ds.folder.rstrip("/").split("/")[-1], "configs": ds.names, "variant": best.name,
         "describe": best.describe(), "free": list(best.free), "fitted": _physical(best, res.theta),
-        "sigma_temporal": res.sigma_t, "sigma_spectral": res.sigma_s, "loss": res.loss,
+        "sigma_temporal": res.sigma_t, "sigma_spectral": res.sigma_s, "sigma_phase": res.sigma_p, "loss": res.loss,
         "starts": [f for _, f in res.starts], "loo_scores": {k: v["score"] for k, v in loo.items()},
-        "metropolis": {"steps": mcmc_steps, "acceptance": acc, "summary": mc},
+        "metropolis": {"steps": mcmc_steps, "acceptance": acc, "summary": mc, "refits": refits},
         "seconds": round(time.time() - t_start, 1)}
     doc = laser_document(twin, name=f"calibrated on {calibration['dataset']}", xi_std=std,
                          covariance_names=best.free, covariance=cov_phys, calibration=calibration)

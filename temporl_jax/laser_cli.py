@@ -284,3 +284,37 @@ def run_calibrate(argv) -> int:
 def run_predict(argv) -> int:
     predict_main(argv)
     return 0
+
+
+def laser_optimum(laser_path, *, beta5=None, draws=24, as_json=False) -> dict:
+    """``optimum --laser FILE``: where the measured laser's stretcher should be
+    set (the device's beta2-beta4, beta5 held) and the twin's x there, with
+    its 90 % interval over posterior draws of the laser file."""
+    from .laser_file import LaserFileError, load_laser
+
+    try:
+        laser = load_laser(laser_path)
+    except LaserFileError as e:
+        raise UsageError(str(e)) from None
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from .laser_calibration import Predictor, twin_optimum
+
+    if beta5 is None:
+        rec = laser.document.get("calibration", {}).get("recommended", {})
+        beta5 = float(rec.get("beta5_held_ps5", 0.0))
+    pred = Predictor(laser.model())
+    opt = twin_optimum(pred, laser.twin, beta5=beta5)
+    out = {"laser": os.path.basename(laser_path), **opt, "beta5_held_ps5": beta5,
+           **_intervals(pred, laser, opt["beta_ps"], draws)}
+    if as_json:
+        print(json.dumps({"results": [out]}))
+    else:
+        b = opt["beta_ps"]
+        iv = out.get("x_interval_90")
+        print(f"{laser_path}: set the stretcher to beta2 {b[0]:.3f} ps^2, beta3 {b[1]:.3f} ps^3, beta4 {b[2]:.3f} "
+              f"ps^4 (beta5 {beta5:.3f} ps^5 held): the twin predicts x {opt['x']:.3f}"
+              + (f" (90 % interval {iv[0]:.3f}-{iv[1]:.3f} over {out['draws']} posterior draws)" if iv else "")
+              + f", FWHM {opt['fwhm_ps']:.3f} ps")
+    return out

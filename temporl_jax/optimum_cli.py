@@ -20,6 +20,8 @@ physics, one jit for every setting (temporl_jax.optimum).
   python -m temporl_jax optimum                          # nominal laser (B = 2)
   python -m temporl_jax optimum --b-integral 3 --json
   python -m temporl_jax optimum --xi settings.json       # [{"b_integral": 1.5, "compressor_gdd_ps2": -277}, ...]
+  python -m temporl_jax optimum --laser laser.json       # a measured laser's twin (calibrate): where to set
+                                                         # its stretcher (device beta2-beta4) and x there
 """
 
 
@@ -48,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help='a JSON list of laser settings {"b_integral": B, "compressor_gdd_ps2": G, '
                         '"compressor_tod_ps3": T, "compressor_fod_ps4": F}; missing keys take the defaults '
                         "(or --b-integral / --compressor)")
+    p.add_argument("--laser", metavar="LASER.json",
+                   help="a calibrated laser file: the best device setting (beta2 ps^2, beta3 ps^3, beta4 ps^4) of "
+                        "its twin and the predicted x with its 90 %% interval (the other laser options do not apply)")
+    p.add_argument("--beta5", type=_number, metavar="B5",
+                   help="with --laser: the device's beta5 (ps^5) held during the search (default: the laser file's)")
     p.add_argument("--x64", action="store_true", help="float64 (default float32)")
     p.add_argument("--json", action="store_true", help="print JSON: {\"results\": [...]}")
     return p
@@ -107,6 +114,16 @@ def checked_settings(argv):
 
 def main(argv=None) -> int:
     args, settings = checked_settings(argv)
+    if args.laser:
+        if args.spectrum or args.xi or args.b_integral is not None or args.compressor is not None:
+            raise UsageError("--laser takes the laser from its file; drop --spectrum/--gain/--xi/--b-integral/"
+                             "--compressor")
+        from .laser_cli import laser_optimum
+
+        laser_optimum(args.laser, beta5=args.beta5, as_json=args.json)
+        return 0
+    if args.beta5 is not None:
+        raise UsageError("--beta5 applies only with --laser")
     import jax
 
     if args.x64:

@@ -40,7 +40,7 @@ def _check_recovered(small, data, variant, res, tol):
         assert abs(got[n] - true[n]) < t, (n, got, true)
     # the branch of the reversed configuration is found
     twin = CL.theta_to_twin(jnp.asarray(res.theta), variant)
-    assert [int(CL.residuals(small, twin, data, c)[1]) for c in range(3)] == [0, 1, 0]
+    assert list(CL.branches(small, data, variant, res.theta)) == [0, 1, 0]
 
 
 def test_synthetic_dataset_is_calibrated_back(small):
@@ -148,3 +148,17 @@ def test_predict_end_to_end(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 1000
     bad = subprocess.run(cmd[:7] + ["268", "-2"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert bad.returncode == 2 and "--beta takes 3 or 4 numbers" in bad.stderr
+
+
+def test_phase_curvature_ignores_constant_and_linear_phase():
+    w = np.linspace(-3, 3, 61)
+    inten = np.exp(-w**2)
+    window = np.ones_like(w)
+    a, wa = CL._phase_curvature(0.7 + 5.0 * w + 1.5 * w**2, inten, window)
+    b, wb = CL._phase_curvature(1.5 * w**2, inten, window)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    assert np.array_equal(wa, wb) and wa[0] == 0 and wa[30] == 1.0
+    np.testing.assert_allclose(a[wa > 0], 2 * 1.5 * (w[1] - w[0]) ** 2 / 2 * 2, rtol=1e-9)
+    nan = np.where(np.abs(w) > 2, np.nan, 1.5 * w**2)
+    c, wc = CL._phase_curvature(nan, inten, window)
+    assert np.all(wc[np.abs(w) > 1.95] == 0) and np.all(np.isfinite(c))
