@@ -316,3 +316,14 @@ def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_p
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "TOP-SECRET" not in err, err
     assert "names a file outside the checkpoint folder" in err, err
+
+
+@pytest.mark.parametrize("edit", [
+    lambda d: d.update(leaves=["x"]), lambda d: d.update(leaves=[{"index": "a"}]), lambda d: d.update(config=5),
+    lambda d: d.update(config={"bogus": 1}), lambda d: d.update(num_leaves=-1), lambda d: d.update(num_seeds=0),
+    lambda d: d.update(env_id="NoSuchEnv"), lambda d: d.update(env_kwargs={"b_integral": "x"}),
+    lambda d: d["leaves"][0].update(index=10**6), lambda d: d["leaves"][0].pop("shape"),
+])
+def test_whatever_a_crafted_policy_json_holds_is_an_export_error(edit, toy_run, tmp_path):
+    with pytest.raises((export.ExportError, UnknownAlgorithmError)):
+        runner.load_policy(_tampered(toy_run, tmp_path, edit=edit))

@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..files import inside, plain_name, read_json, write_atomic, write_json
+from . import UnknownAlgorithmError
 from . import checkpoint as ckpt
 
 FORMAT = "temporl-jax policy export"
@@ -206,7 +207,17 @@ def read_export(path: str) -> dict:
 def load_export(path: str):
     """(doc, trainer, env, env_params, leaves, template): the checked
     ``policy.json``, the rebuilt trainer and evaluation env, the saved leaves
-    by index (seed axis first) and the per-seed abstract TrainState they fit."""
+    by index (seed axis first) and the per-seed abstract TrainState they fit.
+    Whatever a crafted ``policy.json`` holds is an ExportError naming the folder."""
+    try:
+        return _load_export(path)
+    except (ExportError, UnknownAlgorithmError):
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+        raise ExportError(f"{path}: not a policy export this version reads ({type(e).__name__}: {e})") from None
+
+
+def _load_export(path: str):
     from .runner import _compiled
 
     doc = read_export(path)
