@@ -74,6 +74,18 @@ def _budget(text):
     return v
 
 
+def _method(text):
+    """A method of ``temporl_jax.baselines`` from ``baseline:<method>`` (``temporl_jax.controllers``'s name) or the
+    method alone; argparse's error naming it otherwise."""
+    from temporl_jax.controllers import resolve
+
+    try:
+        entry = resolve(text if text.startswith("baseline:") else f"baseline:{text}")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return entry.id
+
+
 def parse_args(argv=None):
     from temporl_jax.baselines import DEFAULT_METHODS, METHODS
 
@@ -81,8 +93,10 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="quick")
     p.add_argument("--out", help="output folder (default: per preset)")
-    p.add_argument("--methods", nargs="+", choices=METHODS,
-                   help=f"methods (default: {' '.join(DEFAULT_METHODS)}; facility_nm is the facility's incumbent)")
+    p.add_argument("--methods", nargs="+", type=_method, metavar="METHOD",
+                   help=f"methods, by the registry's name baseline:<method> or the method alone (one of "
+                        f"{', '.join(METHODS)}; default: {' '.join(DEFAULT_METHODS)}; facility_nm is the facility's "
+                        "incumbent, temporl_jax.baselines.facility)")
     p.add_argument("--variants", nargs="+", choices=VARIANTS, help="default: both")
     p.add_argument("--budgets", nargs="+", type=_budget, help="shot budgets (default: per preset)")
     p.add_argument("--starts", type=positive_int, help="starts per start set (default: per preset)")
