@@ -297,7 +297,8 @@ def test_control_names_a_crafted_policy_in_one_line(toy_run, tmp_path, secret, c
     assert sorted(os.listdir(tmp_path)) == ["ckpt", "p.json", "policy", "secret.txt"]  # no log, no lock
 
 
-@pytest.mark.parametrize("study", ["robust", pytest.param("drift", marks=pytest.mark.slow)])  # drift: x* first, ~90 s
+@pytest.mark.parametrize("study", ["robust", "baselines",  # baselines: refused before x* and every method run
+                                   pytest.param("drift", marks=pytest.mark.slow)])  # drift: x* first, ~90 s
 def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_path, secret, capsys):
     import importlib
 
@@ -307,6 +308,7 @@ def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_p
     _craft_meta(ckpt, lambda m: m.update(env_kwargs={"spectrum_path": secret, "gain_path": secret}))
     main = importlib.import_module(f"experiments.studies.{study}").main
     argv = {"robust": ["--policies", ckpt, "--out", str(tmp_path / "out"), "--no-progress"],
+            "baselines": ["--policies", ckpt, "--out", str(tmp_path / "out"), "--no-progress"],
             "drift": ["--policies", ckpt, "--out", str(tmp_path / "out"), "--no-progress", "--b-grid", "2",
                       "--gdd-grid", "-267.422", "--drift", "none", "--shots", "5", "--seeds", "1", "--starts", "1"]}[study]
     try:
@@ -316,6 +318,8 @@ def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_p
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "TOP-SECRET" not in err, err
     assert "names a file outside the checkpoint folder" in err, err
+    if study == "baselines":  # in one line, before anything ran or was written
+        assert err.count("\n") == 1 and not os.path.exists(tmp_path / "out"), err
 
 
 @pytest.mark.parametrize("edit", [

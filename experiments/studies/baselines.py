@@ -153,7 +153,8 @@ def check_policies(policies):
     """Every (ckpt, seed index) readable, its seed index one of its seeds, and
     no two of them sharing a unit file name (``policy_label``: the folder's
     last names); ValueError naming the folder otherwise. Reads each
-    checkpoint's metadata only (``folder.checkpoint_meta``)."""
+    checkpoint's metadata only (``folder.checkpoint_meta``), and refuses one
+    naming a file outside its folder (``checkpoint.files_inside``)."""
     names = {}
     for path, seed in policies:
         name = f"rl_{policy_label(path)}" + ("" if seed is None else f"_seed{seed}")
@@ -161,8 +162,12 @@ def check_policies(policies):
         if os.path.abspath(other) != os.path.abspath(path):
             raise ValueError(f"--policies {other} and {path} would share the unit name {name!r} (the folders' last "
                              "names are the label): give folders whose last names differ")
+    from temporl_jax.agents.checkpoint import files_inside
+
     for path, seed in policies:
-        n = folder.checkpoint_meta(path)["num_seeds"]
+        meta = folder.checkpoint_meta(path)
+        files_inside(meta, os.path.abspath(path))  # a file its metadata names outside the folder: refused unread
+        n = meta["num_seeds"]
         if seed is not None and not seed < n:
             raise ValueError(f"--policies {path}:{seed}: seed index {seed} is out of range: this checkpoint holds "
                              f"{n} seed(s), 0..{n - 1}")
@@ -348,6 +353,7 @@ def setting_of(args, log) -> Setting:
     from temporl_jax.baselines import laser_problem
 
     env, params = temporl_jax.make("TempoRL-MDP2", spectrum_path=args.spectrum, gain_path=args.gain)
+    os.makedirs(args.out, exist_ok=True)  # once the spectrum reads: bad input leaves no folder behind
     spectrum_name = "embedded default" if args.spectrum is None else os.path.basename(args.spectrum)
     opt = optimum(args.out, params.model, params, spectrum_name, log)
     problem = laser_problem(params.model, params.laser, params.bounds_low_ps, params.bounds_high_ps)
@@ -440,7 +446,6 @@ def study(argv=None) -> dict:
 
     log = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
     policies, policy_note = choose_policies(args.policies)  # a bad folder is refused before anything runs
-    os.makedirs(args.out, exist_ok=True)
     st = setting_of(args, log)
     results, policy_results, wall = run_all(args, st, policies)
     summary = build_summary(args, st.opt, results, policy_results, policy_note, wall)
