@@ -20,12 +20,14 @@ import sys
 
 import numpy as np
 
+from temporl_jax.cli_common import ArgumentParser
+
 GOAL_TEXT = "FWHM within 10 %, x within 0.05 (absolute), L1 <= 0.2"
 
 
 def _args(argv):
-    p = argparse.ArgumentParser(prog="python -m experiments.laser_l1", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m experiments.laser_l1", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="dataset folder (configs.json + FROG exports)")
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--variants", help="comma-separated candidate variants (default: all)")

@@ -8,7 +8,7 @@ import math
 import sys
 
 # (re-exported: other commands and tests import them from here too)
-from .cli_common import (WINDOW_FRACTION, UsageError, _check_plot_path, _protect_negative_numbers, check_laser, run,
+from .cli_common import (ArgumentParser, WINDOW_FRACTION, UsageError, _check_plot_path, _protect_negative_numbers, check_laser, run,
                          window_warnings)
 from .scripts import prog, version_line
 
@@ -126,7 +126,7 @@ def _print_table(spec, laser, out: dict):
 
 
 def _pulse_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = ArgumentParser(
         prog=prog("python -m temporl_jax pulse"), description=PULSE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--state", nargs=3, action="append", default=[], metavar=("GDD", "TOD", "FOD"), help=argparse.SUPPRESS)
@@ -244,6 +244,14 @@ def _pulse_command(argv) -> int:
 
 
 def main(argv=None):
+    """``python -m temporl_jax``'s commands, also when called in process: the expected errors (a bad file, a
+    folder, a value, Ctrl-C) as one line and an exit status (``exits.run_command``), never a traceback."""
+    from .exits import run_command
+
+    return run_command(_dispatch, argv)
+
+
+def _dispatch(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     import temporl_jax
 
@@ -274,5 +282,6 @@ def main(argv=None):
         from .control.cli import main as control_main
 
         return control_main(argv[1:])
-    print(f"error: unknown command {argv[0]!r}; expected 'pulse', 'optimum' or 'control'", file=sys.stderr)
+    print(f"error: unknown command {argv[0]!r}; expected one of pulse, optimum, control, calibrate, predict",
+          file=sys.stderr)
     return 2

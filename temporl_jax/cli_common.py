@@ -5,11 +5,12 @@ from here, so the dispatcher (``cli.main``) imports the commands and no command 
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import sys
 
-__all__ = ["UsageError", "WINDOW_FRACTION", "window_warnings", "check_laser", "run", "_protect_negative_numbers",
+__all__ = ["ArgumentParser", "UsageError", "WINDOW_FRACTION", "window_warnings", "check_laser", "run", "_protect_negative_numbers",
            "_check_plot_path"]
 
 
@@ -23,6 +24,16 @@ class UsageError(SystemExit):
 
     def __str__(self):
         return self.message
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser whose error is one line on stderr, ``prog: error: <message> (see --help)``, exit 2:
+    the usage lines argparse prints first buried the one line that names the bad value (``--help`` still
+    prints them). Subcommands' parsers are of the same class (``add_subparsers`` takes the parent's)."""
+
+    def error(self, message):
+        text = " ".join(str(message).split())  # a multi-line message (a project error's text) kept on one line
+        self.exit(2, f"{self.prog}: error: {text} (see --help)\n")
 
 
 # A pulse is measured only while it fits well inside the model's time window

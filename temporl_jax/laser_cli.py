@@ -8,7 +8,7 @@ import math
 import os
 import sys
 
-from .cli_common import UsageError, _check_plot_path, _protect_negative_numbers
+from .cli_common import ArgumentParser, UsageError, _check_plot_path, _protect_negative_numbers
 
 CALIBRATE_HELP = """\
 Fit the twin's unknowns to a FROG dataset (configs.json + the FROG software's
@@ -61,8 +61,8 @@ def _positive_int(text):
 def calibrate_parser():
     from .scripts import prog
 
-    p = argparse.ArgumentParser(prog=prog("python -m temporl_jax calibrate"), description=CALIBRATE_HELP,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog=prog("python -m temporl_jax calibrate"), description=CALIBRATE_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, metavar="DIR", help="dataset folder (configs.json + FROG exports)")
     p.add_argument("--out", required=True, metavar="LASER.json", help="laser file to write (atomically)")
     p.add_argument("--variants", metavar="A,B,...", help="candidate variants (default: all; see docs/laser.md)")
@@ -121,8 +121,8 @@ def calibrate_main(argv=None) -> int:
 def predict_parser():
     from .scripts import prog
 
-    p = argparse.ArgumentParser(prog=prog("python -m temporl_jax predict"), description=PREDICT_HELP,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog=prog("python -m temporl_jax predict"), description=PREDICT_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--laser", required=True, metavar="LASER.json", help="a laser file (calibrate writes one)")
     p.add_argument("--beta", required=True, nargs="+", type=_number, metavar="B",
                    help="the stretcher's beta2 ps^2, beta3 ps^3, beta4 ps^4 [, beta5 ps^5]")

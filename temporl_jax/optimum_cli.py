@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from .cli_common import UsageError, _protect_negative_numbers, check_laser, run, window_warnings
+from .cli_common import ArgumentParser, UsageError, _protect_negative_numbers, check_laser, run, window_warnings
 
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
@@ -38,8 +38,8 @@ def _number(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     from .scripts import prog
 
-    p = argparse.ArgumentParser(prog=prog("python -m temporl_jax optimum"), description=OPTIMUM_HELP,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog=prog("python -m temporl_jax optimum"), description=OPTIMUM_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--spectrum", metavar="FILE", help="measured spectrum CSV (wavelength nm, counts)")
     p.add_argument("--gain", metavar="FILE", help="gain file (2 header lines, then nm and gain)")
     p.add_argument("--correct", action="store_true", help="correct conventions instead of the reference's (parity)")

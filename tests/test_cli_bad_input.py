@@ -29,7 +29,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _files(folder):
-    return sorted(os.path.relpath(os.path.join(r, n), folder) for r, _, names in os.walk(folder) for n in names)
+    """Every file and folder below ``folder`` (an empty folder left behind counts)."""
+    return sorted(os.path.relpath(os.path.join(r, n), folder) for r, dirs, names in os.walk(folder)
+                  for n in dirs + names)
 
 
 def _check(main, argv, words, capsys, folder, code=2):
@@ -40,8 +42,8 @@ def _check(main, argv, words, capsys, folder, code=2):
     except SystemExit as e:  # argparse's errors pass through: the process exits with their status
         got = e.code
     out, err = capsys.readouterr()
-    errors = [line for line in err.splitlines() if "error" in line.lower()]
-    assert got == code and "Traceback" not in err and len(errors) == 1, (got, err)
+    errors = err.splitlines()  # exactly one line on stderr: no usage lines before it (cli_common.ArgumentParser)
+    assert got == code and "Traceback" not in err and len(errors) == 1 and "error" in err, (got, err)
     assert words in errors[0], err
     assert _files(folder) == before
     return errors[0]
@@ -143,6 +145,44 @@ OTHERS = [  # (main and argv given the inputs folder, words)
 def test_every_other_command_line(case, inputs, capsys):
     (main, argv), words = OTHERS[case][0](inputs), OTHERS[case][1]
     _check(main, argv, words, capsys, inputs)
+
+
+ARGPARSE = [  # argparse's own errors, one line each (cli_common.ArgumentParser): (main and argv, words)
+    (lambda t: _top("pulse", "--b-integral", "x"), "python -m temporl_jax pulse: error: argument --b-integral"),
+    (lambda t: _top("optimum", "--nope"), "python -m temporl_jax optimum: error: unrecognized arguments: --nope"),
+    (lambda t: _top("control", "--shots"), "python -m temporl_jax control: error: argument --shots"),
+    (lambda t: _top("calibrate"), "python -m temporl_jax calibrate: error: the following arguments are required"),
+    (lambda t: _top("predict", "--beta", "x"), "predict: error: argument --beta: expected a number, got 'x'"),
+    (lambda t: (control_sim.main, ["--port", "x"]), "control.sim: error: argument --port: invalid int value: 'x'"),
+    (lambda t: _experiment("experiments.studies.robust", "--nope"), "experiments.robust: error: unrecognized"),
+    (lambda t: _experiment("experiments.studies.drift", "--shots", "x", "--out", str(t / "d")), "--shots"),
+    (lambda t: _experiment("experiments.reports.report"), "experiments.report: error: the following arguments"),
+    (lambda t: _experiment("experiments.engine.sweep", "--steps"), "experiments.sweep: error: argument --steps"),
+    (lambda t: _experiment("experiments.tools.bench", "--nope"), "python -m experiments.bench: error: unrecognized"),
+    (lambda t: _experiment("experiments.studies.baselines", "--spectrum", "a.csv", "--out", str(t / "b")),
+     "experiments.baselines: error: give both --spectrum and --gain"),
+    (lambda t: _experiment("experiments.engine.merge"), "experiments.merge: error: the following arguments"),
+]
+
+
+@pytest.mark.parametrize("case", range(len(ARGPARSE)))
+def test_argparse_errors_are_one_line_without_the_usage(case, inputs, capsys):
+    (main, argv), words = ARGPARSE[case][0](inputs), ARGPARSE[case][1]
+    line = _check(main, argv, words, capsys, inputs)
+    assert line.endswith("(see --help)") and "usage:" not in line, line
+
+
+def test_the_commands_called_in_process_take_the_same_path(inputs, capsys):
+    """``temporl_jax.cli.main`` itself (no run_command around it) turns a bad file into one line, exit 2."""
+    from temporl_jax.cli import main
+
+    before = _files(inputs)
+    for argv, words in ((["pulse", "--spectrum", "/etc/passwd", "--gain", "/etc/passwd"], "/etc/passwd:1"),
+                        (["optimum", "--xi", str(inputs / "truncated.json")], "--xi")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err and "Traceback" not in err, err
+    assert _files(inputs) == before
 
 
 @settings(max_examples=25, deadline=None)

@@ -23,13 +23,13 @@ it trained (its ``machine``), so the report gives every group's machine.
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 from types import SimpleNamespace
 
 from experiments.engine import folder, summary
 from experiments.engine.folder import FolderLock
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import remove_temporaries
 
 
@@ -95,7 +95,7 @@ def merge(sources: list[str], into: str, *, with_checkpoints: bool = False, log=
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.merge", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m experiments.merge", description=__doc__.split("\n\n")[0])
     p.add_argument("sources", nargs="+", metavar="SRC", help="sweep folders holding finished groups")
     p.add_argument("--into", required=True, metavar="DIR", help="the sweep folder they belong to")
     p.add_argument("--with-checkpoints", action="store_true",

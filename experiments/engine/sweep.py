@@ -51,6 +51,7 @@ from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, met
 from experiments.engine.limits import INT32_MAX, check_memory
 from experiments.engine.overrides import parse_pair, parse_seeds, text_overrides
 from experiments.engine.presets import ALGOS, MDP_IDS, PRESETS, Spec, default_out, resolve
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
 from temporl_jax.scripts import prog
 
@@ -438,7 +439,7 @@ def _preset_help() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog=prog("python -m experiments.sweep"),
         description="Train a grid of TempoRL agents (algorithm x MDP x c x gamma x seed), "
         "evaluate them as the paper does, and write tables, figures and checkpoints.",

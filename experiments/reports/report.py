@@ -30,7 +30,6 @@ Writes into the folder:
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
@@ -40,6 +39,7 @@ from experiments.reports import claims, figures
 from experiments.engine import paper
 from experiments.reports.claims import QUASI_TL
 from experiments.engine.summary import diverged_runs
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import fmt_number as _fmt
 from temporl_jax.files import inside, read_json, write_atomic, write_json
 from temporl_jax.scripts import prog
@@ -569,7 +569,7 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog=prog("python -m experiments.report"), description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog=prog("python -m experiments.report"), description=__doc__.split("\n\n")[0])
     p.add_argument("dir", help="a sweep results folder (with config.json and summary.json)")
     p.add_argument("--episodes", type=int, default=64, help="episodes of the test-time figure (default 64)")
     p.add_argument("--no-test-time", action="store_true", help="skip the test-time figure (no checkpoint loading)")

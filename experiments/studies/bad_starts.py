@@ -20,7 +20,6 @@ measures, on the embedded default spectrum at B = 2:
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import os
 import sys
@@ -28,11 +27,12 @@ import sys
 import numpy as np
 
 import temporl_jax
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import write_json
 
 
 def _parse(argv):
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m experiments.studies.bad_starts",
         description="Measure the MDP-2 starts that terminate on the first step, which single "
         "actions save them, and (with --checkpoint) how often a trained policy does.",

@@ -46,6 +46,8 @@ import time
 import zlib
 from typing import NamedTuple
 
+from temporl_jax.cli_common import ArgumentParser
+
 from experiments.engine import folder
 from experiments.engine.folder import FORMAT_VERSION, READ_VERSIONS
 from experiments.engine.overrides import positive_int
@@ -89,8 +91,8 @@ def _method(text):
 def parse_args(argv=None):
     from temporl_jax.baselines import DEFAULT_METHODS, METHODS
 
-    p = argparse.ArgumentParser(prog="python -m experiments.baselines", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m experiments.baselines", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="quick")
     p.add_argument("--out", help="output folder (default: per preset)")
     p.add_argument("--methods", nargs="+", type=_method, metavar="METHOD",

@@ -50,6 +50,7 @@ from experiments.engine import folder
 from experiments.engine.overrides import positive_int
 from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
                                       grid_value)
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import inside, read_json, write_json
 from temporl_jax.ranges import (COMPRESSOR_FOD_RANGE_PS4, COMPRESSOR_TOD_RANGE_PS3, DRIFT_X_STAR_B_GRID_RAD,
                                 DRIFT_XI_HIGH, DRIFT_XI_LOW)
@@ -316,8 +317,8 @@ def _obs_of(loaded) -> str:
 def build_parser() -> argparse.ArgumentParser:
     from temporl_jax import constants as K
 
-    p = argparse.ArgumentParser(prog="python -m experiments.drift", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m experiments.drift", description=__doc__.split("\n\n")[0],
+                       epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=os.path.join("results", "drift"), help="output folder (default results/drift)")
     p.add_argument("--controllers", nargs="*", default=list(CONTROLLERS), metavar="NAME",
                    help="baseline:<method>, model:scalar / model:frog, and the references oracle:now / "

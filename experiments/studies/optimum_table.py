@@ -25,6 +25,7 @@ import platform
 import time
 
 from experiments.reports.robust import cell_row, x_star_figure
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.ranges import OPTIMUM_B_GRID_RAD as B_GRID
 from temporl_jax.ranges import OPTIMUM_COMPRESSOR_GDD_GRID_PS2 as COMPRESSOR_GDD_GRID
 _ROW_NUMBERS = ("b_integral", "compressor_gdd_ps2", "x_star", "fwhm_ps")
@@ -155,8 +156,8 @@ def figure(summary: dict, path: str):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.optimum_table", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m experiments.optimum_table", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="results/optimum", metavar="DIR", help="output folder (default results/optimum)")
     p.add_argument("--spectrum", metavar="FILE", help="measured spectrum CSV (default: the embedded fit)")
     p.add_argument("--gain", metavar="FILE", help="measured gain file")

@@ -57,6 +57,7 @@ from experiments.reports import robust as report
 from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
                                       grid_value)
 from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID, read_table
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import inside
 
 __all__ = ["Policy", "discover", "train_xi_of", "evaluate_policy", "optimum_on_grid", "summary_rows",
@@ -238,8 +239,8 @@ def write_results(out: str, results: list[dict], optimum: dict, b_grid, gdd_grid
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="python -m experiments.robust", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m experiments.robust", description=__doc__.split("\n\n")[0],
+                       epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policies", nargs="+", metavar="DIR", default=["runs/robust"],
                    help="sweep folders (groups/*/ckpt), group folders or checkpoint folders (default runs/robust)")
     p.add_argument("--out", metavar="DIR", default=os.path.join("results", "robust"),

@@ -23,7 +23,6 @@ and figures:
 
 from __future__ import annotations
 
-import argparse
 import csv
 import glob
 import os
@@ -31,6 +30,7 @@ import sys
 
 import numpy as np
 
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import write_atomic, write_json
 
 STUDIES = ("results/paper-mdp1", "results/paper-mdp2")
@@ -206,10 +206,10 @@ def report(diags: list[dict], figures: list[str]) -> str:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(prog="python -m experiments.studies.seed_failures",
-                                description="Classify every run of the committed paper studies by its final "
-                                "evaluation and tell a terminated evaluation episode from a policy that did not "
-                                "converge. Reads run CSVs only; trains nothing.")
+    p = ArgumentParser(prog="python -m experiments.studies.seed_failures",
+                       description="Classify every run of the committed paper studies by its final "
+                       "evaluation and tell a terminated evaluation episode from a policy that did not "
+                       "converge. Reads run CSVs only; trains nothing.")
     p.add_argument("--studies", nargs="+", default=list(STUDIES), metavar="DIR",
                    help="study folders (default: results/paper-mdp1 results/paper-mdp2)")
     p.add_argument("--out", default="results/seed-failures", metavar="DIR",

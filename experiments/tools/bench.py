@@ -71,6 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import temporl_jax
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import write_json
 from temporl_jax.ranges import TRAINING_RANGES
 
@@ -498,7 +499,8 @@ def run_issue27(args) -> dict:
 
 def main(argv=None):
     temporl_jax.configure_cpu()  # before jax starts its backend (allocator tuning, XLA flags)
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m experiments.bench", description=__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", metavar="FILE", help="write all figures to FILE (JSON)")
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 4, 16, 64, 256, 1024], help="env batch sizes")
     ap.add_argument("--mdps", type=int, nargs="+", default=[1, 2], choices=[1, 2])

@@ -23,13 +23,13 @@ running it twice changes nothing.
 
 from __future__ import annotations
 
-import argparse
 import glob
 import os
 
 import numpy as np
 
 from experiments.engine import folder
+from temporl_jax.cli_common import ArgumentParser
 from temporl_jax.files import read_json, write_json
 
 MACHINE_KEYS = ("backend", "cpu_count", "jax")
@@ -135,7 +135,7 @@ def migrate(root: str, *, write: bool = True, log=print) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.tools.migrate", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m experiments.tools.migrate", description=__doc__.split("\n\n")[0])
     p.add_argument("roots", nargs="+", metavar="DIR", help="result folders, or folders holding them")
     p.add_argument("--check", action="store_true", help="say what would change; write nothing (exit 1 if anything)")
     args = p.parse_args(argv)

@@ -28,7 +28,6 @@ checks that every metric agrees to float32 rounding.
 
 from __future__ import annotations
 
-import argparse
 import os
 import socket
 import subprocess
@@ -36,6 +35,8 @@ import sys
 import time
 
 import numpy as np
+
+from temporl_jax.cli_common import ArgumentParser
 
 TINY = [
     "--preset", "quick", "--algos", "ppo", "--seeds", "2", "--steps", "1200", "--eval-every", "600",
@@ -111,8 +112,8 @@ def compare(out_a, out_b, rtol=1e-4, atol=1e-6):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.tools.multihost_demo", description=__doc__.split("\n\n")[0],
-                                epilog="arguments after -- go to experiments.sweep (default: a tiny PPO sweep)")
+    p = ArgumentParser(prog="python -m experiments.tools.multihost_demo", description=__doc__.split("\n\n")[0],
+                       epilog="arguments after -- go to experiments.sweep (default: a tiny PPO sweep)")
     p.add_argument("--out", default=os.path.join("results", "multihost-demo"), help="results folder")
     p.add_argument("--port", type=int, help="coordinator port (default: a free one)")
     p.add_argument("--compare", action="store_true", help="also run in one process and compare")

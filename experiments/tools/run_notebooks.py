@@ -30,13 +30,14 @@ Prints the wall time of every notebook; exits 1 if any failed.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from temporl_jax.cli_common import ArgumentParser
 
 ROOT = Path(__file__).resolve().parents[2]
 NOTEBOOK_DIR = ROOT / "notebooks"
@@ -206,7 +207,7 @@ def _coalesce_streams(outputs):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("names", nargs="*", help="notebook name prefixes (default: all in notebooks/)")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--small", dest="small", action="store_true", default=None, help="set TEMPORL_SMALL=1")

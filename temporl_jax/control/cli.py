@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from ..cli_common import UsageError
+from ..cli_common import ArgumentParser, UsageError
 
 HELP = """\
 Run a controller on a laser for --shots shots: every setting passes the safety
@@ -42,8 +42,8 @@ DEFAULT_TABLE = os.path.join("results", "optimum", "summary.json")
 def _parser():
     from ..scripts import prog
 
-    ap = argparse.ArgumentParser(prog=prog("python -m temporl_jax control"), description=HELP,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog=prog("python -m temporl_jax control"), description=HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controller", required=True)
     ap.add_argument("--laser", required=True, help="sim or epics:PREFIX")
     ap.add_argument("--shots", type=int, required=True)

@@ -48,7 +48,7 @@ import time
 
 import numpy as np
 
-from ..cli_common import UsageError
+from ..cli_common import ArgumentParser, UsageError
 
 __all__ = ["loopback_environment", "make_ioc", "main"]
 
@@ -185,8 +185,8 @@ def make_ioc(prefix: str, sim, *, rate_hz: float = 0.0):
 
 
 def _parser():
-    ap = argparse.ArgumentParser(prog="python -m temporl_jax.control.sim", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m temporl_jax.control.sim", description=__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--prefix", default="TEMPORL:", help="PV name prefix (default TEMPORL:)")
     ap.add_argument("--port", type=int, default=5090, help="Channel Access server port on 127.0.0.1 (default 5090)")
     ap.add_argument("--repeater-port", type=int, default=None, help="beacon/repeater port (default port + 1)")
