@@ -119,19 +119,31 @@ def cell_name(cell: dict) -> str:
             f"_fod{cell['compressor_fod_ps4']:g}")
 
 
-def schedules(cell: dict, drift: str, seeds: int, shots: int, seed: int):
-    """xi of every shot of every seed's run: LaserParams with leaves (seeds, shots); seed s's path
-    is a pure function of (``seed``, cell, drift, s)."""
+def plant_of(cell: dict, drift: str, seeds: int, shots: int, seed: int, noise: float = 0.0, setup=None):
+    """The unit's plant (``temporl_jax.plant.study_plant``): the cell's laser drifting by ``drift``, one run
+    per seed (seed s's path a pure function of (``seed``, cell, drift, s)), ``shots`` shots, readings with
+    relative ``noise``; its physics and knob bounds ``setup``'s env params (default: TempoRL-MDP2's)."""
     import jax
-    import jax.numpy as jnp
 
-    from temporl_jax.drift import Drift, drift_schedule
-    from temporl_jax.physics import LaserParams
+    from temporl_jax.plant import study_plant
 
-    laser0 = LaserParams(**{k: jnp.asarray(v, jnp.float32) for k, v in cell.items() if k != "grid"})
-    spec = Drift(kind=drift, scale=DRIFT_SCALE.get(drift, (0.0, 0.0, 0.0, 0.0)))
+    params = _params() if setup is None else setup["params"]
     keys = jax.random.split(_key(seed, f"drift/{cell_name(cell)}/{drift}"), seeds)
-    return jax.vmap(lambda k: drift_schedule(k, spec, laser0, shots))(keys)
+    return study_plant(params.model, cell, drift, DRIFT_SCALE.get(drift, (0.0, 0.0, 0.0, 0.0)), keys, shots, noise,
+                       low_ps=params.bounds_low_ps, high_ps=params.bounds_high_ps)
+
+
+def schedules(cell: dict, drift: str, seeds: int, shots: int, seed: int):
+    """xi of every shot of every seed's run: LaserParams with leaves (seeds, shots) (``plant_of``'s schedule)."""
+    from temporl_jax.plant import schedule
+
+    return schedule(plant_of(cell, drift, seeds, shots, seed))
+
+
+def _params():
+    import temporl_jax
+
+    return temporl_jax.make("TempoRL-MDP2")[1]
 
 
 def _key(seed: int, name: str):
@@ -195,17 +207,12 @@ def stored_unit(path: str, spec: dict) -> dict | None:
 
 
 def build_setup(out: str, log) -> dict:
-    import jax.numpy as jnp
-
-    import temporl_jax
-    from temporl_jax.baselines import laser_problem
+    """The controllers' twin (``model``, the x* ``table``) and the env params the plants are built from."""
     from temporl_jax.drift import build_optimum_table
 
-    _, params = temporl_jax.make("TempoRL-MDP2")
+    params = _params()
     table = build_optimum_table(params.model, X_STAR_B_GRID, cache=os.path.join(out, "x_star_cache.json"), log=log)
-    problem = laser_problem(params.model, params.laser, jnp.asarray(params.bounds_low_ps),
-                            jnp.asarray(params.bounds_high_ps))
-    return {"model": params.model, "table": table, "problem": problem, "params": params}
+    return {"model": params.model, "table": table, "params": params}
 
 
 def draw_starts(n: int, seed: int):
@@ -222,21 +229,18 @@ def units_of(args) -> list[tuple[dict, str, float]]:
 
 
 def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=None) -> dict:
-    import jax
-
-    from temporl_jax.controllers.batch import run_batch
+    from temporl_jax.controllers.batch import plant_paths, policy_paths, run_batch
     from temporl_jax.drift import table_x_star
 
-    lasers = schedules(cell, drift, args.seeds, args.shots, args.seed)
+    plant = plant_of(cell, drift, args.seeds, args.shots, args.seed, noise, setup)
     key = _key(args.seed, f"{controller}/{cell_name(cell)}/{drift}/{noise:g}")
     t0 = time.perf_counter()
     run, rows = None, None
     if loaded is not None:
         policy, run = loaded
         rows = policy.rows if policy.rows is not None else list(range(int(run.meta["num_seeds"])))
-    res = run_batch(controller, setup, lasers, starts, key, noise, loaded=run, rows=rows)
-    if rows is not None:
-        lasers = jax.tree.map(lambda a: a[np.arange(len(rows)) % a.shape[0]], lasers)
+    res = run_batch(controller, setup, plant, starts, key, loaded=run, rows=rows)
+    lasers = plant_paths(plant) if rows is None else policy_paths(plant, rows)
     x_star = np.asarray(table_x_star(setup["table"], lasers))
     return dict(summarise(res, x_star), wall_s=time.perf_counter() - t0)
 

@@ -1,14 +1,20 @@
-"""The batched driver: a registered controller from many starts on a laser path per seed, in one program.
+"""The batched driver: a registered controller from many starts on a plant's runs, in one program.
 
-``run_batch(name, setup, lasers, starts, key, noise, loaded)`` runs the controller ``name``
-(``temporl_jax.controllers``) on every seed's laser path (``lasers``: LaserParams with leaves (seeds,
-shots)) from every start (S, 3), each reading with relative ``noise`` (a FROG trace with
-``sensors.FROG_PEAK_COUNTS`` counts at its peak where noise > 0), and returns the knobs of every shot
-(seeds, starts, shots, 3) and the true x there. Each kind's program is one ``jit(vmap(lax.scan))`` over
+``run_batch(name, setup, plant, starts, key, loaded)`` runs the controller ``name``
+(``temporl_jax.controllers``) on every run of the ``plant`` (``temporl_jax.plant``: a plant of n keys is
+n runs of one laser, each its own xi path, ``plant.schedule``) from every start (S, 3), each reading
+through the plant's sensors (relative noise ``plant.noise_rel`` on the scalar readings, a FROG trace
+with ``plant.peak_counts`` counts at its peak, 0: noiseless), and returns the knobs of every shot
+(runs, starts, shots, 3) and the true x there. Each kind's program is one ``jit(vmap(lax.scan))`` over
 the same pure init / ask / tell the laser loop runs one shot at a time: the baselines' ``core.run``, the
 twin's ``model_based.run``, a policy's ``policy.drift_rollout``; an oracle steps safely toward the optimum
-at the xi it is given. ``setup``: ``{"model", "table", "problem"}`` (the twin's PulseModel and
-``drift.OptimumTable``, the laser as a ``baselines.LaserProblem``).
+at the xi it is given. ``setup``: ``{"model", "table"}``, the controller's twin (its PulseModel and
+``drift.OptimumTable``, used by ``model:*`` and the oracles).
+
+What each run's reading noise is drawn from is the driver's own, from ``key`` (as the drift study has
+always drawn it), not ``plant.noise_key`` (the simulated laser's shot-by-shot draw); the model-based
+driver fires its shots on its twin's model, the others on ``plant.model``. A camera with faults
+(``plant.faults``) is not read here yet: refused by name.
 """
 
 from __future__ import annotations
@@ -17,9 +23,8 @@ import functools
 
 import numpy as np
 
-from ..sensors import FROG_PEAK_COUNTS
 
-__all__ = ["run_batch", "true_x"]
+__all__ = ["run_batch", "true_x", "plant_paths", "plant_problem", "policy_paths"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -47,33 +52,53 @@ def _per_seed(lasers):
         yield s, jax.tree.map(lambda a: a[s], lasers)
 
 
-def run_baseline(method: str, setup, lasers, starts, key, noise: float) -> dict:
-    """A safe baseline on each seed's laser path: knobs (seeds, starts, shots, 3) and true x."""
+def plant_problem(plant):
+    """The plant as the baselines' objective (``baselines.LaserProblem``: its model and knob bounds)."""
+    from ..baselines import laser_problem
+
+    return laser_problem(plant.model, plant.laser0, plant.low_ps, plant.high_ps)
+
+
+def plant_paths(plant):
+    """xi of every shot of every run (leaves (runs, shots)): a plant of one key is one run."""
+    import jax
+
+    from ..plant import schedule
+
+    path = schedule(plant)
+    return jax.tree.map(lambda a: a[None], path) if np.ndim(plant.key) == 0 else path
+
+
+def run_baseline(method: str, plant, starts, key) -> dict:
+    """A safe baseline on each run of the plant: knobs (runs, starts, shots, 3) and true x."""
     import jax
     import jax.numpy as jnp
 
     from .. import baselines as BL
 
+    lasers, base = plant_paths(plant), plant_problem(plant)
     shots = np.shape(lasers.b_integral)[1]
     points, xs = [], []
     for s, path in _per_seed(lasers):
-        problem = BL.DriftingProblem(setup["problem"], path, jnp.asarray(noise, jnp.float32))
+        problem = BL.DriftingProblem(base, path, jnp.asarray(plant.noise_rel, jnp.float32))
         tr = BL.run_method(method, BL.laser_x, problem, starts, jax.random.fold_in(key, s), shots, safe=True)
         points.append(np.asarray(tr.points))
-        xs.append(np.asarray(true_x(setup["problem"], path, tr.points)))
+        xs.append(np.asarray(true_x(base, path, tr.points)))
     return {"points": np.stack(points), "x": np.stack(xs)}
 
 
-def run_model(readings: str, setup, lasers, starts, key, noise: float) -> dict:
-    """The model-based controller on each seed's path (``readings``: "scalar" or "frog")."""
+def run_model(readings: str, setup, plant, starts, key) -> dict:
+    """The model-based controller on each run of the plant (``readings``: "scalar" or "frog"); its twin
+    assumes the plant's scalar noise (at least 0.5 %)."""
     import jax
 
     from ..baselines import model_based as MB
 
-    settings = MB.Settings(readings=readings, rel_noise=max(noise, 0.005))
-    sensor = MB.Sensor(rel_std=noise, peak_counts=FROG_PEAK_COUNTS if noise > 0 else 0.0)
+    settings = MB.Settings(readings=readings, rel_noise=max(plant.noise_rel, 0.005))
+    sensor = MB.Sensor(rel_std=plant.noise_rel, peak_counts=plant.peak_counts,
+                       background_counts=plant.background_counts)
     points, xs = [], []
-    for s, path in _per_seed(lasers):
+    for s, path in _per_seed(plant_paths(plant)):
         tr = MB.run(settings, setup["model"], setup["table"], path, starts, jax.random.fold_in(key, s), sensor=sensor)
         points.append(np.asarray(tr.points))
         xs.append(np.asarray(tr.values))
@@ -103,28 +128,28 @@ def _oracle_program(lag: int):
     return jax.jit(one_path)
 
 
-def run_oracle(lag: int, setup, lasers, starts) -> dict:
+def run_oracle(lag: int, setup, plant, starts) -> dict:
     """A reference, not a controller a laser has: it knows xi of shot t - ``lag`` exactly and moves
     safely toward that laser's optimum (``drift.table_state``). ``lag`` 0 is the ceiling of every safe
     controller (x*(xi_t) reached as fast as 10 % steps allow); ``lag`` 1 knows all the past and nothing
     of the next step: on a random walk that step is unknown until its shot is read, so no causal
     controller is expected to beat it by more than what a setting robust to the step gains."""
-    points, xs = [], []
-    for _, path in _per_seed(lasers):
+    points, xs, base = [], [], plant_problem(plant)
+    for _, path in _per_seed(plant_paths(plant)):
         pts = _oracle_program(lag)(setup["table"], path, starts)
         points.append(np.asarray(pts))
-        xs.append(np.asarray(true_x(setup["problem"], path, pts)))
+        xs.append(np.asarray(true_x(base, path, pts)))
     return {"points": np.stack(points), "x": np.stack(xs)}
 
 
 @functools.lru_cache(maxsize=8)
-def _policy_program(env, act, noise: float):
+def _policy_program(env, act, noise: float, peak_counts: float, background_counts: float):
     import jax
 
     from ..baselines.policy import drift_rollout
 
-    one = functools.partial(drift_rollout, env, act=act, noise_rel=noise,
-                            peak_counts=FROG_PEAK_COUNTS if noise > 0 else 0.0)
+    one = functools.partial(drift_rollout, env, act=act, noise_rel=noise, peak_counts=peak_counts,
+                            background_counts=background_counts)
 
     def runs(params, states, lasers, starts, keys):  # seeds x starts
         per_start = jax.vmap(lambda st, la, s0, k: one(params, agent_state=st, lasers=la, start=s0, key=k),
@@ -134,32 +159,45 @@ def _policy_program(env, act, noise: float):
     return jax.jit(runs)
 
 
-def run_policy(loaded, rows, lasers, starts, key, noise: float) -> dict:
-    """An RL policy (a ``runner.LoadedRun``): its training seed i (``rows``) on seed i's laser path."""
+def policy_paths(plant, rows):
+    """The plant's run i % runs for the policy's training seed ``rows[i]`` (leaves (len(rows), shots))."""
+    import jax
+
+    return jax.tree.map(lambda a: a[np.arange(len(rows)) % a.shape[0]], plant_paths(plant))
+
+
+def run_policy(loaded, rows, plant, starts, key) -> dict:
+    """An RL policy (a ``runner.LoadedRun``): its training seed i (``rows``) on the plant's run i (``policy_paths``)."""
     import jax
 
     states = jax.tree.map(lambda x: x[np.asarray(rows)], loaded.states)
     n = len(rows)
-    lasers = jax.tree.map(lambda a: a[np.arange(n) % a.shape[0]], lasers)
+    lasers = policy_paths(plant, rows)
     keys = jax.vmap(lambda k: jax.random.split(k, starts.shape[0]))(jax.random.split(key, n))
-    prog = _policy_program(loaded.env, loaded.trainer.act, float(noise))
+    prog = _policy_program(loaded.env, loaded.trainer.act, float(plant.noise_rel), float(plant.peak_counts),
+                           float(plant.background_counts))
     knobs, x, fwhm, term = jax.device_get(prog(loaded.env_params, states, lasers, starts, keys))
     return {"points": np.concatenate([np.broadcast_to(np.asarray(starts)[None, :, None], knobs.shape[:2] + (1, 3)),
                                       knobs], axis=2), "x": x, "terminated": term, "starts_in_points": True}
 
 
-def run_batch(name: str, setup, lasers, starts, key, noise: float, loaded=None, rows=None) -> dict:
-    """The registered controller ``name`` (module docstring); an ``rl:`` one needs ``loaded`` (its LoadedRun)
-    and ``rows`` (its training seeds, one per laser path). ValueError for an unknown name."""
+def run_batch(name: str, setup, plant, starts, key, loaded=None, rows=None) -> dict:
+    """The registered controller ``name`` (module docstring) on the ``plant``'s runs; an ``rl:`` one needs
+    ``loaded`` (its LoadedRun) and ``rows`` (its training seeds, one per run). ValueError for an unknown
+    name or a camera with faults."""
+    from ..plant import has_faults
     from . import ORACLES, resolve
 
     entry = resolve(name)
+    if has_faults(plant):
+        raise ValueError(f"{name}: the batched driver reads through a fault-free camera; the plant's faults "
+                         f"{plant.faults} are for the laser loop")
     if entry.kind == "baseline":
-        return run_baseline(entry.id, setup, lasers, starts, key, noise)
+        return run_baseline(entry.id, plant, starts, key)
     if entry.kind == "model":
-        return run_model(entry.id, setup, lasers, starts, key, noise)
+        return run_model(entry.id, setup, plant, starts, key)
     if entry.kind == "oracle":
-        return run_oracle(ORACLES[entry.name], setup, lasers, starts)
+        return run_oracle(ORACLES[entry.name], setup, plant, starts)
     if loaded is None or rows is None:
         raise ValueError(f"{name}: an RL policy runs from its loaded run and training seeds (loaded=, rows=)")
-    return run_policy(loaded, rows, lasers, starts, key, noise)
+    return run_policy(loaded, rows, plant, starts, key)
