@@ -163,44 +163,58 @@ HEAD = ("| config | FWHM measured ps | FWHM twin ps | FWHM error | x measured | 
         "|---|---|---|---|---|---|---|---|---|")
 
 
-def _report(out, res, ds, rec, summary):
-    from temporl_jax import calibrate_laser as CL
-    from temporl_jax.laser_calibration import verdicts
+def _net_gdd(cfg, branch, f0_thz):
+    """The net GDD (ps^2) the FROG saw: twice the quadratic coefficient of the
+    retrieved spectral phase (intensity-weighted fit, matched time direction)."""
+    s = cfg.spectral
+    w = 2 * np.pi * (s.frequency_thz - f0_thz)
+    ph = (1.0 if branch == "direct" else -1.0) * s.phase_rad
+    ok = np.isfinite(ph) & (np.nan_to_num(s.intensity) > 0.02)
+    return float(2 * np.polyfit(w[ok], ph[ok], 2, w=np.sqrt(s.intensity[ok]))[0])
 
-    best = res["best"]
-    cal = res["laser"]["calibration"]
-    lines = ["# Meet the laser: the twin calibrated on the L1 pump's SHG-FROG pulses (issue 36)", "",
-             f"Data: `{cal['dataset']}` ({len(ds.configs)} configurations, FROG retrieval exports; not in the "
-             "repository). Made by `python -m experiments.laser_l1 --data ../shared/data/L1PumpData --out "
-             f"results/laser-l1` in {cal['seconds']:.0f} s (fits on a 20000-sample time grid, predictions on the "
-             "35000-sample model). x: peak over energy relative to the transform limit of the same spectrum "
-             "(for the twin: its output spectrum, as the FROG's FTL profile); FWHM by linear interpolation; L1: "
-             "area-normalised profiles aligned by cross-correlation, the better SHG-FROG time direction "
-             "(`branch`).", "", "## Per configuration: measured, nominal model, calibrated twin (training fit)", "",
-             "Nominal: the paper's laser (B 2, compressor -267.422 ps^2 / 2.384 ps^3 / -0.0955 ps^4, the embedded "
-             "spectrum), the stretcher at the device's beta2-beta4.", "", "Nominal model:", "", HEAD]
-    lines += [_fmt_row(r) for r in res["nominal"]]
-    lines += ["", f"Calibrated twin (variant `{best.name}`: {best.describe()}), fitted on all four:", "", HEAD]
-    lines += [_fmt_row(r) for r in res["train"]]
-    lines += ["", "![profiles](profiles.png)", "", "![spectral phases](phases.png)", "",
-              "## Leave-one-out (fit on three, predict the fourth, every way round)", "",
-              f"Goals: {GOAL_TEXT}. Score: the mean over left-out configurations of the worst goal-normalised "
-              "error (<= 1 would meet every goal on average); the variant with the lowest score is chosen "
-              "(ties: fewer parameters).", "", "| variant | free parameters | score |", "|---|---|---|"]
-    for name, v in sorted(res["loo"].items(), key=lambda kv: kv[1]["score"]):
-        lines.append(f"| `{name}`{' (chosen)' if name == best.name else ''} | {v['n_free']}: {v['describe']} | "
-                     f"{v['score']:.3f} |")
-    rows = res["loo"][best.name]["rows"]
-    met = {k: sum(verdicts(r)[k] for r in rows) for k in ("fwhm", "x", "l1")}
-    lines += ["", f"The chosen variant's predictions of each left-out configuration:", "", HEAD]
-    lines += [_fmt_row(r) for r in rows]
-    lines += ["", "### Verdicts (leave-one-out, the chosen variant)", "",
-              f"- FWHM within 10 %: {met['fwhm']} of {len(rows)} ({'met' if met['fwhm'] == len(rows) else 'NOT met'}"
-              f"; errors " + ", ".join(f"{100 * r['fwhm_rel_error']:+.0f} %" for r in rows) + ").",
-              f"- x within 0.05: {met['x']} of {len(rows)} ({'met' if met['x'] == len(rows) else 'NOT met'}; "
-              "errors " + ", ".join(f"{r['x_error']:+.3f}" for r in rows) + ").",
-              f"- L1 <= 0.2: {met['l1']} of {len(rows)} ({'met' if met['l1'] == len(rows) else 'NOT met'}; "
-              + ", ".join(f"{r['l1']:.3f}" for r in rows) + ")."]
+
+def _findings(res, ds):
+    """What the data say the nominal model lacks, in numbers."""
+    from temporl_jax import twin as T
+
+    f0 = float(res["predictor"].model.f0_thz)
+    twin = res["twin"]
+    scores = {k: v["score"] for k, v in res["loo"].items()}
+    lines = ["## What the model lacked", "",
+             "| config | net GDD seen by the FROG ps^2 | nominal model's ps^2 | calibrated twin's ps^2 |",
+             "|---|---|---|---|"]
+    for cfg, row in zip(ds.configs, res["train"]):
+        nom = float(T.effective_stretcher(np.asarray(cfg.beta_ps), T.TwinParams())[0]) - 267.422
+        cal = float(T.effective_stretcher(np.asarray(cfg.beta_ps), twin)[0]) + float(twin.compressor_gdd_ps2)
+        lines.append(f"| {cfg.name} | {_net_gdd(cfg, row['branch'], f0):+.2f} | {nom:+.2f} | {cal:+.2f} |")
+    lines += ["", "(The FROG's figure is the retrieved phase's curvature, self-phase modulation's share included; "
+              "the model's are the linear optics' net GDD: stretcher as the twin applies it plus compressor.) "
+              f"The nominal model's compressor leaves about +4 ps^2 of net GDD; the data ask for less "
+              f"(compressor GDD {float(twin.compressor_gdd_ps2):.2f} ps^2 fitted against -267.42), and an "
+              "intensity-only fit cannot tell the sign of the net GDD (the same intensity either side): the "
+              "likelihood therefore takes the retrieved phase's curvature too.", "",
+              "Leave-one-out scores of the candidates (lower is better; the nominal model's own structure is "
+              f"`paper`): " + ", ".join(f"`{k}` {v:.2f}" for k, v in sorted(scores.items(), key=lambda kv: kv[1]))
+              + "."]
+    lines += [_compare(scores, "beta5", "paper", "the stretcher's fifth order beta5"),
+              _compare(scores, "beta5+shape", "beta5", "the amplified spectrum's shape"),
+              _compare(scores, "beta5+shape+scales", "beta5+shape", "the device's beta scale per order (on top of "
+                       "the shape)"), ""]
+    return [ln for ln in lines if ln is not None]
+
+
+def _compare(scores, with_, without, what):
+    if with_ not in scores or without not in scores:
+        return None
+    better = scores[with_] < scores[without]
+    return (f"- {what}: leave-one-out score {scores[without]:.2f} -> {scores[with_]:.2f} "
+            f"({'it helps a prediction' if better else 'it does not help a prediction'}).")
+
+
+def _posterior_lines(res, best, cal):
+    from temporl_jax import calibrate_laser as CL
+
+    lines = []
     lines += ["", "## Posterior", "",
               f"Laplace approximation at the best of {len(cal['starts'])} starts (final losses "
               + ", ".join(f"{v:.0f}" for v in sorted(cal["starts"])) + "), residual scales estimated from the fit "
@@ -220,11 +234,57 @@ def _report(out, res, ds, rec, summary):
     sd_l = np.sqrt(np.diag(res["cov"]))
     shift = np.max(np.abs(burn.mean(0) - res["theta"]) / sd_l)
     ratio = burn.std(0) / sd_l
+    agree = shift < 1 and 0.5 < ratio.min() and ratio.max() < 2
+    verdict = "in agreement" if agree else "NOT in agreement: the posterior is not Gaussian about the fit"
+    refits = cal["metropolis"].get("refits")
     lines += ["", f"Check of the Laplace approximation by the sampler: the chain's means lie within {shift:.1f} "
               f"Laplace standard deviations of the fit, its standard deviations are {ratio.min():.2f} .. "
-              f"{ratio.max():.2f} times Laplace's ({'agreement' if shift < 1 and 0.5 < ratio.min() and ratio.max() < 2 else 'NOT in agreement: the posterior is not Gaussian about the fit'})"
-              + (f"; the sampler met better points {cal['metropolis']['refits']} time(s) and the fit was restarted "
-                 "from them" if cal["metropolis"].get("refits") else "") + "."]
+              f"{ratio.max():.2f} times Laplace's ({verdict})"
+              + (f"; the sampler met better points {refits} time(s) and the fit was restarted from them" if refits
+                 else "") + "."]
+    return lines
+
+
+def _report(out, res, ds, rec, summary):
+    from temporl_jax.laser_calibration import verdicts
+
+    best = res["best"]
+    cal = res["laser"]["calibration"]
+    lines = ["# Meet the laser: the twin calibrated on the L1 pump's SHG-FROG pulses (issue 36)", "",
+             f"Data: `{cal['dataset']}` ({len(ds.configs)} configurations, FROG retrieval exports; not in the "
+             "repository). Made by `python -m experiments.laser_l1 --data ../shared/data/L1PumpData --out "
+             f"results/laser-l1` in {cal['seconds']:.0f} s (fits on a 20000-sample time grid, predictions on the "
+             "35000-sample model). x: peak over energy relative to the transform limit of the same spectrum "
+             "(for the twin: its output spectrum, as the FROG's FTL profile); FWHM by linear interpolation; L1: "
+             "area-normalised profiles aligned by cross-correlation, the better SHG-FROG time direction "
+             "(`branch`).", "", "## Per configuration: measured, nominal model, calibrated twin (training fit)", "",
+             "Nominal: the paper's laser (B 2, compressor -267.422 ps^2 / 2.384 ps^3 / -0.0955 ps^4, the embedded "
+             "spectrum), the stretcher at the device's beta2-beta4.", "", "Nominal model:", "", HEAD]
+    lines += [_fmt_row(r) for r in res["nominal"]]
+    lines += ["", f"Calibrated twin (variant `{best.name}`: {best.describe()}), fitted on all four:", "", HEAD]
+    lines += [_fmt_row(r) for r in res["train"]]
+    lines += ["", "![profiles](profiles.png)", "", "![spectral phases](phases.png)", ""] + _findings(res, ds)
+    lines += [
+              "## Leave-one-out (fit on three, predict the fourth, every way round)", "",
+              f"Goals: {GOAL_TEXT}. Score: the mean over left-out configurations of the worst goal-normalised "
+              "error (<= 1 would meet every goal on average); the variant with the lowest score is chosen "
+              "(ties: fewer parameters).", "", "| variant | free parameters | score |", "|---|---|---|"]
+    for name, v in sorted(res["loo"].items(), key=lambda kv: kv[1]["score"]):
+        lines.append(f"| `{name}`{' (chosen)' if name == best.name else ''} | {v['n_free']}: {v['describe']} | "
+                     f"{v['score']:.3f} |")
+    rows = res["loo"][best.name]["rows"]
+    met = {k: sum(verdicts(r)[k] for r in rows) for k in ("fwhm", "x", "l1")}
+    lines += ["", f"The chosen variant's predictions of each left-out configuration:", "", HEAD]
+    lines += [_fmt_row(r) for r in rows]
+    lines += ["", "### Verdicts (leave-one-out, the chosen variant)", "",
+              f"- FWHM within 10 %: {met['fwhm']} of {len(rows)} ({'met' if met['fwhm'] == len(rows) else 'NOT met'}"
+              f"; errors " + ", ".join(f"{100 * r['fwhm_rel_error']:+.0f} %" for r in rows) + ").",
+              f"- x within 0.05: {met['x']} of {len(rows)} ({'met' if met['x'] == len(rows) else 'NOT met'}; "
+              "errors " + ", ".join(f"{r['x_error']:+.3f}" for r in rows) + ").",
+              f"- L1 <= 0.2: {met['l1']} of {len(rows)} ({'met' if met['l1'] == len(rows) else 'NOT met'}; "
+              + ", ".join(f"{r['l1']:.3f}" for r in rows) + ")."]
+    lines += _posterior_lines(res, best, cal)
+    std = {k: v["std"] for k, v in res["laser"]["xi"].items()}
     b = cal["fitted"]["b_integral"]
     b_sd = std["b_integral"]
     lines += ["", f"The paper's B ~ 2 lies {(2.0 - b) / b_sd:+.1f} Laplace standard deviations from the fit "

@@ -244,8 +244,8 @@ def _compiled(model, data, variant):
             return jax.vmap(lambda c: residuals(model, twin, data, c, variant.free))(jnp.arange(data.beta.shape[0]))
 
         _COMPILED.clear()  # one problem at a time: the compiled programs hold the model
-        _COMPILED[key] = (model, data, jax.jit(jax.value_and_grad(loss)), jax.jit(jax.hessian(loss)),
-                          jax.jit(all_residuals))
+        _COMPILED[key] = (model, data, T.safe_jit(jax.value_and_grad(loss)), T.safe_jit(jax.hessian(loss)),
+                          T.safe_jit(all_residuals))
     return _COMPILED[key][2:]
 
 
@@ -382,7 +382,7 @@ def metropolis(model, data, variant, rows, res: FitResult, cov, *, steps: int = 
 
     th0 = jnp.asarray(res.theta)
     keys = jax.random.split(jax.random.PRNGKey(seed), steps)
-    _, (samples, acc, lps) = jax.jit(lambda k: jax.lax.scan(step, (th0, logp(th0)), k))(keys)
+    _, (samples, acc, lps) = T.safe_jit(lambda k: jax.lax.scan(step, (th0, logp(th0)), k))(keys)
     if return_logp:
         return np.asarray(samples), float(np.mean(acc)), np.asarray(lps)
     return np.asarray(samples), float(np.mean(acc))

@@ -47,7 +47,7 @@ class Predictor:
             return (prof, seen / jnp.max(seen), T.tl_profile_of(model, T.twin_amplitude(model, tw)),
                     T.tl_profile_of(model, jnp.sqrt(T.P._abs2(e3))))
 
-        self._parts = jax.jit(parts)
+        self._parts = T.safe_jit(parts)
 
     def pulse(self, twin, beta) -> dict:
         """The laser's pulse (``intensity``, x against the input spectrum's TL,
@@ -184,8 +184,8 @@ def twin_optimum(pred: Predictor, twin, *, beta5=0.0, box=((266.0, 277.0), (-12.
         full = jnp.concatenate([b, jnp.asarray([beta5], dtype)])
         return -T.twin_metrics(model, twin, full)[0]
 
-    f = jax.jit(neg_x)
-    vg = jax.jit(jax.value_and_grad(neg_x))
+    f = T.safe_jit(neg_x)
+    vg = T.safe_jit(jax.value_and_grad(neg_x))
     axes = [np.linspace(lo, hi, n) for (lo, hi), n in zip(box, grid)]
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     vals = np.asarray(jax.lax.map(f, jnp.asarray(cells, dtype), batch_size=64))

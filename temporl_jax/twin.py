@@ -32,7 +32,7 @@ from . import physics as P
 
 __all__ = ["TwinParams", "SHAPE_CENTRES_THZ", "SHAPE_SIGMA_THZ", "REF_STRETCHER_PS", "twin_model",
            "twin_amplitude", "effective_stretcher", "twin_spectrum", "twin_profile", "twin_output_spectrum",
-           "twin_metrics", "tl_profile_of", "blur", "measured_profile", "frog_spectrum"]
+           "twin_metrics", "tl_profile_of", "safe_jit", "blur", "measured_profile", "frog_spectrum"]
 
 # Spectral shape bumps: centres offset from f0 (THz), one width (THz).
 SHAPE_CENTRES_THZ = tuple(float(v) for v in np.linspace(-0.45, 0.45, 7))
@@ -68,6 +68,15 @@ class TwinParams:
         # as given (not cast): the paper's Python-float defaults round as physics' own do
         return P.LaserParams(b_integral=self.b_integral, compressor_gdd_ps2=self.compressor_gdd_ps2,
                              compressor_tod_ps3=self.compressor_tod_ps3, compressor_fod_ps4=self.compressor_fod_ps4)
+
+
+def safe_jit(fun, **kw):
+    """jax.jit with XLA's CPU FFTs kept off the shared intra-op pool (as
+    ``optimum`` does): programs with several independent FFTs (a vmap over
+    configurations, a scan of them) otherwise can hang at 0 % CPU on jaxlib
+    0.11 (seen here: a Metropolis run stuck after 5 CPU-minutes)."""
+    options = {"xla_cpu_multi_thread_eigen": False} if jax.default_backend() == "cpu" else None
+    return jax.jit(fun, compiler_options=options, **kw)
 
 
 def twin_model(spectrum, *, m: int = K.M_TIME, parity: bool = False) -> P.PulseModel:

@@ -129,6 +129,21 @@ def test_make_takes_a_laser_file(tmp_path):
         temporl_jax.make("TempoRL-MDP2", laser=str(p))
 
 
+def test_predict_refuses_bad_arguments_in_one_line(tmp_path):
+    from temporl_jax.cli import UsageError
+    from temporl_jax.laser_cli import predict_inputs
+
+    p = tmp_path / "laser.json"
+    LF.save_laser(p, _doc())
+    with pytest.raises(UsageError, match="--beta takes 3 or 4 numbers"):
+        predict_inputs(["--laser", str(p), "--beta", "268", "-2"])
+    with pytest.raises(UsageError, match="cannot read the laser file"):
+        predict_inputs(["--laser", str(tmp_path / "none.json"), "--beta", "268", "-2", "0.1"])
+    args, laser, measured = predict_inputs(["--laser", str(p), "--beta", "268", "-2", "0.1"])
+    assert args.beta == [268.0, -2.0, 0.1] and measured is None and laser.twin.fifth_order
+
+
+@pytest.mark.slow  # a subprocess compiling the full 35000-sample model in float64, with posterior draws
 def test_predict_end_to_end(tmp_path):
     p = tmp_path / "laser.json"
     LF.save_laser(p, _doc())
