@@ -94,6 +94,11 @@ def calibrate_main(argv=None) -> int:
     out_dir = os.path.dirname(os.path.abspath(args.out))
     if not os.path.isdir(out_dir):
         raise UsageError(f"--out {args.out}: folder {out_dir} does not exist")
+    if os.path.isdir(args.out) or not os.access(out_dir, os.W_OK):  # refused before the fit, not after minutes of it
+        raise UsageError(f"--out {args.out}: " + ("is a folder; give the laser file's name (LASER.json)"
+                                                  if os.path.isdir(args.out) else f"folder {out_dir} is not writable"))
+    if not 0 <= args.seed < 2**32:
+        raise UsageError(f"--seed must be an integer in [0, 2^32), got {args.seed}")
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the Hessian of the posterior wants float64
@@ -208,6 +213,20 @@ def _with_values(twin, values):
     return twin.replace(stretcher_scale=tuple(scale), shape=tuple(shape), **direct)
 
 
+def _check_window(time_ps, fwhm_ps, beta, laser):
+    """UsageError naming --beta where the twin's pulse does not fit the model's time window: its FWHM and x
+    there are the window's, not the laser's (--beta 1e300 0 0 printed FWHM 2405 ps, x 0.005, exit 0)."""
+    from .cli_common import WINDOW_FRACTION
+
+    window = float(time_ps[-1] - time_ps[0])
+    if not (math.isfinite(fwhm_ps) and fwhm_ps <= WINDOW_FRACTION * window):
+        got = f"FWHM {fwhm_ps:.1f} ps" if math.isfinite(fwhm_ps) else "a non-finite FWHM"
+        raise UsageError(f"--beta {' '.join(f'{b:g}' for b in beta)}: the twin's pulse ({got}) does not fit the "
+                         f"model's time window (it holds pulses up to FWHM {WINDOW_FRACTION * window:.0f} ps of its "
+                         f"{window:.0f} ps); give the stretcher near the setting that cancels the compressor "
+                         f"(beta2 ~ {-float(laser.twin.compressor_gdd_ps2):.0f} ps^2)")
+
+
 def predict_main(argv=None) -> dict:
     args, laser, measured = predict_inputs(argv)
     import jax
@@ -222,6 +241,7 @@ def predict_main(argv=None) -> dict:
     beta = list(args.beta)
     p = pred.pulse(laser.twin, beta)
     t, prof = p["time_ps"], p["intensity"]
+    _check_window(t, p["fwhm_ps"], beta, laser)
     half = max(20.0, 4 * p["fwhm_ps"]) if math.isfinite(p["fwhm_ps"]) else 40.0
     c = t[int(np.argmax(prof))]
     keep = (t >= c - half) & (t <= c + half)

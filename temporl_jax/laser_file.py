@@ -63,7 +63,13 @@ class Laser:
         if src["source"] == "default":
             return default_spectrum(parity=parity)
         folder = os.path.dirname(os.path.abspath(self.path))
-        return load_spectrum(os.path.join(folder, src["spectrum"]), os.path.join(folder, src["gain"]), parity=parity)
+        paths = [os.path.join(folder, src[k]) for k in ("spectrum", "gain")]
+        real = os.path.realpath(folder)
+        for key, path in zip(("spectrum.spectrum", "spectrum.gain"), paths):  # a planted link would open any file
+            if os.path.commonpath([real, os.path.realpath(path)]) != real:
+                raise _err(self.path, key, f"{src[key.split('.')[1]]!r} is a link out of the laser file's folder; "
+                                           "a laser file opens only files inside its folder (copy the file in)")
+        return load_spectrum(*paths, parity=parity)
 
     def shaped_spectrum(self, parity: bool = True):
         """The input spectrum with the fitted shape folded into its amplitude
@@ -170,6 +176,11 @@ def _covariance(path, doc):
     names, mat = (cov.get("names"), cov.get("matrix")) if isinstance(cov, dict) else (None, None)
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise _err(path, "covariance.names", f"expected a list of parameter names, got {names!r}")
+    known = list(XI) + ["compressor_ps5", "stretcher_shift_thz", "frog_blur_ps"] + [f"scale{k}" for k in range(2, 6)] \
+        + [f"shape{i}" for i in range(len(T.SHAPE_CENTRES_THZ))]
+    bad = [n for n in names if n not in known] or [n for i, n in enumerate(names) if n in names[:i]]
+    if bad:  # an unknown one was looked up at prediction (AttributeError); a repeated one drew twice
+        raise _err(path, "covariance.names", f"unknown or repeated {bad}; expected distinct names of {known}")
     try:
         m = np.asarray(mat, np.float64)
     except (TypeError, ValueError):

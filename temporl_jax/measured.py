@@ -229,7 +229,16 @@ def _inside(folder, name, what):
             or name in (".", ".."):
         raise FrogDataError(f"{os.path.join(folder, 'configs.json')}: {what} must be a plain file name inside "
                             f"the folder, got {name!r}")
-    return os.path.join(folder, name)
+    return _no_link_out(folder, os.path.join(folder, name))
+
+
+def _no_link_out(folder, path):
+    """``path``, unless it is a link leading out of ``folder`` (refused unread: a planted link would open any file)."""
+    real = os.path.realpath(folder)
+    if os.path.islink(path) and os.path.commonpath([real, os.path.realpath(path)]) != real:
+        raise FrogDataError(f"{path}: a link out of the dataset folder {folder!r}; a dataset opens only files inside "
+                            "its folder (copy the file in)")
+    return path
 
 
 def _beta(cfg, name, cj):
@@ -249,7 +258,9 @@ def load_dataset(folder) -> MeasuredDataset:
     """A dataset folder: ``configs.json`` and one file pair per configuration."""
     folder = os.fspath(folder)
     cj = os.path.join(folder, "configs.json")
-    if not os.path.isfile(cj):
+    if os.path.isfile(cj):
+        _no_link_out(folder, cj)
+    else:
         raise FrogDataError(f"{folder!r}: no configs.json (a dataset folder holds configs.json and the "
                             "FROG exports of each configuration)")
     try:

@@ -69,18 +69,28 @@ class Camera(NamedTuple):
     background_error: float = 0.0  # counts: the subtracted background is background_counts + this
 
 
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isnan(v)
+
+
 def _check_camera(camera: Camera):
-    for name in ("peak_counts", "full_well"):
+    # a non-finite count, gain or background error gave NaN or zero readings under the camera's own name
+    for name, ok, expected in (
+            ("peak_counts", lambda v: math.isfinite(v) and v > 0, "a finite number > 0"),
+            ("full_well", lambda v: v > 0, "a number > 0 (inf: never saturates)"),
+            ("background_counts", lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")):
         v = getattr(camera, name)
-        if not (isinstance(v, (int, float)) and v > 0):
-            raise ValueError(f"camera {name} must be a number > 0, got {v!r}")
+        if not (_number(v) and ok(v)):
+            raise ValueError(f"camera {name} must be {expected}, got {v!r}")
     bits = camera.bits
     if isinstance(bits, bool) or not isinstance(bits, int) or not 0 <= bits <= 32:
         raise ValueError(f"camera bits must be an integer in 0..32 (0: no quantisation), got {bits!r}")
     if bits and not math.isfinite(camera.full_well):
         raise ValueError(f"a {bits}-bit camera needs a finite full_well (the converter's range), got {camera.full_well}")
-    if not (isinstance(camera.gain_error, (int, float)) and camera.gain_error > -1):
-        raise ValueError(f"camera gain_error must be a number > -1, got {camera.gain_error!r}")
+    if not (_number(camera.gain_error) and math.isfinite(camera.gain_error) and camera.gain_error > -1):
+        raise ValueError(f"camera gain_error must be a number > -1 (finite), got {camera.gain_error!r}")
+    if not (_number(camera.background_error) and math.isfinite(camera.background_error)):
+        raise ValueError(f"camera background_error must be a finite number (counts), got {camera.background_error!r}")
 
 
 def camera_reading(key, trace, camera: Camera = Camera()):
