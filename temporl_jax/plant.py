@@ -58,7 +58,7 @@ class Plant:
     laser0: LaserParams  # xi at shot 0 (scalar leaves)
     drift: Drift  # how xi moves (its kind static)
     key: jax.Array  # typed key(s) of the xi schedule: () one run, (n,) n runs of this laser
-    noise_key: jax.Array  # typed key of the readings' noise (the simulated laser's shot by shot draw)
+    noise_key: jax.Array  # typed key(s) of the readings' noise (the simulated laser's shot-by-shot draw)
     low_ps: jax.Array  # (3,) the stretcher's knob bounds (GDD ps^2, TOD ps^3, FOD ps^4)
     high_ps: jax.Array  # (3,)
     shots: int = struct.field(pytree_node=False, default=10_000)  # the schedule's length
@@ -90,7 +90,10 @@ def make_plant(model: PulseModel, laser0: LaserParams, *, key, noise_key=None, d
     default: the schedule's key folded with 2). ValueError naming a bad setting."""
     _check(shots, noise_rel, peak_counts, background_counts, faults)
     key = _key(key)
-    noise_key = jax.random.fold_in(key, 2) if noise_key is None else _key(noise_key)
+    if noise_key is None:  # one per run
+        noise_key = jax.vmap(lambda k: jax.random.fold_in(k, 2))(key) if jnp.ndim(key) else jax.random.fold_in(key, 2)
+    else:
+        noise_key = _key(noise_key)
     return Plant(model=model, laser0=laser0, drift=Drift() if drift is None else drift, key=key, noise_key=noise_key,
                  low_ps=jnp.asarray(low_ps), high_ps=jnp.asarray(high_ps), shots=int(shots),
                  noise_rel=float(noise_rel), peak_counts=float(peak_counts),

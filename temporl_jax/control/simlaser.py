@@ -1,12 +1,14 @@
-"""The simulated laser in-process: the physics with drift and noise behind the ``Laser`` protocol.
+"""The simulated laser in-process: a plant (``temporl_jax.plant``) behind the ``Laser`` protocol.
 
-Shot t (0-based: the device's counter before it) fires at the laser
-xi_t = ``drift.drift_schedule(fold_in(key, 1), drift, laser0, max_shots)[t]``
-with the stretcher's setpoint, and is read through
-``sensors.scalar_noise`` (FWHM and x, ``noise_rel``; the peak intensity is
-the noisy x times PI_TL) and, with ``frog``, ``sensors.frog_noise``
-(``peak_counts`` > 0; 0: a noiseless camera), the noise drawn from
-``fold_in(fold_in(key, 2), t)``: a run of the simulator is a pure function
+The laser is ``plant.sim_plant(model, settings)`` (or a ``Plant`` given):
+shot t (0-based: the device's counter before it) fires at the laser
+xi_t = ``plant.schedule(plant)[t]`` (``drift.drift_schedule`` from
+``fold_in(key(seed), 1)``) with the stretcher's setpoint, and is read
+through the plant's sensors (``plant.shot``: ``sensors.scalar_noise`` on
+FWHM and x, ``noise_rel``; the peak intensity is the noisy x times PI_TL;
+with ``frog``, ``sensors.frog_noise``, ``peak_counts`` > 0; 0: a noiseless
+camera), the noise drawn from ``plant.reading_key(plant, t)`` =
+``fold_in(fold_in(key(seed), 2), t)``: a run of the simulator is a pure function
 of its seed and the setpoints it is given, in-process as over the wire
 (``control.sim`` serves this object). Faults for tests, as an operator
 would see them: ``inject(nan_shots=n)`` makes the next n shots read NaN,
@@ -18,7 +20,6 @@ are float64 as written.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import threading
 import time
 
@@ -104,29 +105,6 @@ class SimSettings:
         return dataclasses.asdict(self)
 
 
-def _shot_program(frog: bool):
-    import jax
-    import jax.numpy as jnp
-
-    from .. import frog as F
-    from ..sensors import frog_noise, scalar_noise
-    from ..physics import pulse_metrics
-
-    def shot(model, laser, knobs, key, noise_rel, peak_counts, background_counts):
-        if frog:
-            met, trace = F.pulse_frog_trace(model, laser, knobs, with_l1=False)
-        else:
-            met, trace = pulse_metrics(model, laser, knobs, with_l1=False), None
-        k_scalar, k_frog = jax.random.split(key)
-        fwhm, x = scalar_noise(k_scalar, jnp.stack([met.fwhm_ps, met.x]), noise_rel)
-        if frog:
-            noisy = frog_noise(k_frog, trace, jnp.maximum(peak_counts, 1.0), background_counts)
-            trace = jnp.where(peak_counts > 0, noisy, trace)
-        return fwhm, x, x * model.tl_peak_intensity, met.x, trace
-
-    return jax.jit(shot)
-
-
 class SimPhysics:
     """The pulse model and the jitted shot (built once: seconds; share it between simulators)."""
 
@@ -136,30 +114,33 @@ class SimPhysics:
 
         self.model = build_pulse_model(default_spectrum()) if model is None else model
 
-    @functools.lru_cache(maxsize=2)
-    def program(self, frog: bool):
-        return _shot_program(frog)
+    @staticmethod
+    def program(frog: bool, faults=None):
+        """The jitted shot (``plant.shot_program``)."""
+        from ..plant import shot_program
+
+        return shot_program(frog, faults)
 
 
 class SimLaser:
-    """``SimSettings`` behind the ``Laser`` protocol (module docstring)."""
+    """``SimSettings`` behind the ``Laser`` protocol (module docstring). ``plant``: the laser to simulate
+    (one run: a ``Plant`` of one key; default ``plant.sim_plant(physics.model, settings)``); then
+    ``settings`` says only whether a trace is read (``frog``) and where the stretcher starts."""
 
     needs_trigger = True
 
-    def __init__(self, settings: SimSettings = SimSettings(), physics: SimPhysics | None = None):
-        import jax
-
-        from ..drift import Drift, drift_schedule, laser_vector
-        from ..physics import LaserParams
+    def __init__(self, settings: SimSettings = SimSettings(), physics: SimPhysics | None = None, plant=None):
+        from ..drift import laser_vector
+        from ..plant import camera_of, schedule, sim_plant
 
         self.settings = settings
         self.physics = SimPhysics() if physics is None else physics
-        key = jax.random.key(settings.seed)
-        laser0 = LaserParams(b_integral=settings.b_integral, compressor_gdd_ps2=settings.compressor_ps[0],
-                             compressor_tod_ps3=settings.compressor_ps[1], compressor_fod_ps4=settings.compressor_ps[2])
-        drift = Drift(scale=tuple(float(v) for v in settings.drift_scale), kind=settings.drift)
-        self._xi = np.asarray(laser_vector(drift_schedule(jax.random.fold_in(key, 1), drift, laser0, settings.max_shots)))
-        self._noise_key = jax.random.fold_in(key, 2)
+        self.plant = sim_plant(self.physics.model, settings) if plant is None else plant
+        if np.ndim(self.plant.key) != 0:
+            raise ValueError(f"the simulated laser is one run of a plant: one key, got keys shaped {np.shape(self.plant.key)}")
+        self._xi = np.asarray(laser_vector(schedule(self.plant)))
+        self._noise_key = self.plant.noise_key
+        self._program = self.physics.program(settings.frog, camera_of(self.plant))
         start = (LOW_PS + HIGH_PS) / 2 if settings.start_ps is None else as_knobs(settings.start_ps)
         self._setpoint = np.array(start, np.float64)
         self._count = 0
@@ -209,26 +190,25 @@ class SimLaser:
 
         from ..drift import vector_laser
 
-        s = self.settings
-        out = self.physics.program(s.frog)(self.physics.model, vector_laser(jnp.asarray(self._xi[0])),
-                                           jnp.asarray(self._setpoint, jnp.float32), self._noise_key, s.noise_rel,
-                                           s.peak_counts, s.background_counts)
+        p = self.plant
+        out = self._program(p.model, vector_laser(jnp.asarray(self._xi[0])), jnp.asarray(self._setpoint, jnp.float32),
+                            self._noise_key, p.noise_rel, p.peak_counts, p.background_counts)
         jax.block_until_ready(out)
 
     def measure(self) -> Reading:
         """Fire one shot now and publish its reading (after the injected delay); the reading."""
-        import jax
         import jax.numpy as jnp
 
         from ..drift import vector_laser
+        from ..plant import reading_key
 
         with self._lock:
             t = self._count
             xi = self._xi[min(t, len(self._xi) - 1)]
-            s = self.settings
-            fwhm, x, peak, x_true, trace = self.physics.program(s.frog)(
-                self.physics.model, vector_laser(jnp.asarray(xi)), jnp.asarray(self._setpoint, jnp.float32),
-                jax.random.fold_in(self._noise_key, t), s.noise_rel, s.peak_counts, s.background_counts)
+            p = self.plant
+            fwhm, x, peak, x_true, trace = self._program(
+                p.model, vector_laser(jnp.asarray(xi)), jnp.asarray(self._setpoint, jnp.float32),
+                reading_key(p, t), p.noise_rel, p.peak_counts, p.background_counts)
             values = [float(v) for v in (fwhm, x, peak)]
             if self._nan_shots > 0:
                 self._nan_shots -= 1

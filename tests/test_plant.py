@@ -1,0 +1,179 @@
+"""temporl_jax.plant: one laser for the studies, the batched driver and the simulated laser (in-process, EPICS)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from temporl_jax import plant as P
+from temporl_jax.drift import Drift, drift_schedule, laser_vector
+from temporl_jax.physics import LaserParams
+from temporl_jax.sensors import Camera, frog_noise, scalar_noise
+
+RAMP = dict(drift="ramp", drift_scale=(0.5, 10.0, 0.0, 0.0))
+
+
+@pytest.fixture(scope="module")
+def physics():
+    from temporl_jax.control.simlaser import SimPhysics
+
+    return SimPhysics()
+
+
+def test_a_plant_of_n_keys_is_n_runs_and_passes_through_jit(physics):
+    keys = jax.random.split(jax.random.key(4), 3)
+    plant = P.make_plant(physics.model, LaserParams(b_integral=2.5), key=keys, drift=Drift(kind="random_walk",
+                         scale=(0.05, 1.0, 0.0, 0.0)), shots=7, noise_rel=0.02)
+    paths = laser_vector(P.schedule(plant))
+    assert paths.shape == (3, 7, 4)
+    for i in range(3):  # run i is the schedule of key i, as the drift study has always drawn it
+        one = drift_schedule(keys[i], plant.drift, plant.laser0, 7)
+        np.testing.assert_array_equal(paths[i], laser_vector(one))
+    assert not np.array_equal(paths[0], paths[1])
+    np.testing.assert_array_equal(laser_vector(jax.jit(P.schedule)(plant)), paths)
+    leaves, treedef = jax.tree.flatten(plant)
+    back = jax.tree.unflatten(treedef, leaves)
+    assert (back.shots, back.noise_rel, back.drift.kind) == (7, 0.02, "random_walk")
+    one = P.schedule(plant.replace(key=keys[0]))
+    np.testing.assert_array_equal(laser_vector(P.laser_at(one, 99)), paths[0, -1])  # past the end: the last laser
+    for bad, match in ((dict(noise_rel=-0.1), "plant noise_rel must be a finite number >= 0, got -0.1"),
+                       (dict(shots=0), "plant shots must be an integer >= 1"),
+                       (dict(peak_counts=float("nan")), "plant peak_counts must be a finite number >= 0, got nan"),
+                       (dict(faults="saturating"), "plant faults must be a sensors.Camera, got str")):
+        with pytest.raises(ValueError, match=match):
+            P.make_plant(physics.model, LaserParams(), key=0, **bad)
+
+
+def test_the_simulated_laser_reads_its_plant_as_it_always_has(physics):
+    """SimLaser's shots are the documented draw (xi from fold_in(key(seed), 1), the noise of shot t from
+    fold_in(fold_in(key(seed), 2), t), split into the scalar and the camera's), recomputed here from drift and
+    sensors alone; and a SimLaser given the plant reads exactly what the one built from its settings reads."""
+    from temporl_jax import frog as F
+    from temporl_jax.control.simlaser import SimLaser, SimSettings
+
+    settings = SimSettings(seed=5, noise_rel=0.02, frog=True, peak_counts=1e4, max_shots=4, **RAMP)
+    sim, twin = SimLaser(settings, physics), SimLaser(settings, physics, plant=P.sim_plant(physics.model, settings))
+    key = jax.random.key(5)
+    xi = drift_schedule(jax.random.fold_in(key, 1), Drift(kind="ramp", scale=RAMP["drift_scale"]),
+                        LaserParams(b_integral=2.0, compressor_gdd_ps2=-267.422, compressor_tod_ps3=2.384,
+                                    compressor_fod_ps4=-0.0954893), 4)
+    for t in range(5):
+        knobs = sim.knobs() + np.array([0.4 * t, 0.02 * t, -0.0005 * t])
+        sim.set_knobs(knobs)
+        twin.set_knobs(knobs)
+        r, q = sim.measure(), twin.measure()
+        assert (r.fwhm_ps, r.x, r.peak_intensity) == (q.fwhm_ps, q.x, q.peak_intensity)
+        np.testing.assert_array_equal(r.frog, q.frog)
+        laser = jax.tree.map(lambda a: a[min(t, 3)], xi)
+        met, trace = F.pulse_frog_trace(physics.model, laser, jnp.asarray(knobs, jnp.float32), with_l1=False)
+        k_scalar, k_frog = jax.random.split(jax.random.fold_in(jax.random.fold_in(key, 2), t))
+        fwhm, x = scalar_noise(k_scalar, jnp.stack([met.fwhm_ps, met.x]), 0.02)
+        np.testing.assert_allclose([r.fwhm_ps, r.x, sim.true_x[-1]], [fwhm, x, met.x], rtol=2e-5)
+        np.testing.assert_allclose(r.frog, frog_noise(k_frog, trace, 1e4), atol=2e-5)
+
+
+def test_the_cameras_faults_are_off_by_default_and_read_when_set(physics):
+    base = P.make_plant(physics.model, LaserParams(), key=1, noise_rel=0.01, peak_counts=100.0)
+    trace = jnp.linspace(0.0, 1.0, 64).reshape(8, 8)
+    k = jax.random.key(9)
+    assert not P.has_faults(base) and P.camera_of(base) is None
+    _, _, clean = P.read(base, k, 1.0, 0.5, trace)
+    np.testing.assert_array_equal(clean, frog_noise(jax.random.split(k)[1], trace, 100.0))
+    sat = base.replace(faults=Camera(full_well=60.0))
+    _, _, clipped = P.read(sat, k, 1.0, 0.5, trace)
+    assert P.has_faults(sat) and float(jnp.max(clipped)) <= (60.0 - 10.0) / 100.0 + 1e-6  # full well less background
+    assert float(jnp.max(clean)) > 0.9
+    still = base.replace(peak_counts=0.0, faults=Camera(full_well=60.0))  # 0 counts: a noiseless camera, faults aside
+    np.testing.assert_array_equal(P.read(still, k, 1.0, 0.5, trace)[2], trace)
+
+
+def _batched(plant, name, starts, key, loaded=None, rows=None):
+    from temporl_jax.controllers.batch import run_batch
+
+    return run_batch(name, {}, plant, starts, key, loaded=loaded, rows=rows)
+
+
+def _loop(controller, laser, path, shots):
+    from temporl_jax.control import GuardSettings, run_control
+    from temporl_jax.control.protocol import to_unit
+
+    # the batched driver has no collapse stop: Nelder-Mead's far vertices would end the loop's run early
+    out = run_control(controller, laser, str(path), shots, settings=GuardSettings(collapse_shots=0))
+    sets = [json.loads(line)["reading"]["knobs_ps"] for line in path.read_text().splitlines() if '"result"' in line]
+    return np.asarray([to_unit(s) for s in sets]), np.asarray(out.xs)
+
+
+def test_a_baseline_on_the_laser_loop_and_the_batched_driver_run_the_same_plant(physics, tmp_path):
+    """One ramping plant (sim_plant of the simulator's settings): Nelder-Mead through run_control on the
+    in-process simulator and through run_batch on the plant go through the same knobs and read the same x
+    per shot (float32 rounding apart: the loop's laser computes from knobs in ps, the batch from the cube)."""
+    from temporl_jax.control.controllers import MethodController
+    from temporl_jax.control.simlaser import SimLaser, SimSettings
+
+    shots = 8
+    settings = SimSettings(seed=11, max_shots=shots, **RAMP)
+    plant = P.sim_plant(physics.model, settings)
+    knobs, xs = _loop(MethodController("nelder_mead", shots, seed=2), SimLaser(settings, physics, plant=plant),
+                      tmp_path / "nm.jsonl", shots)
+    res = _batched(plant, "baseline:nelder_mead", jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(2))
+    np.testing.assert_allclose(knobs, res["points"][0, 0], atol=2e-6)
+    np.testing.assert_allclose(xs, res["x"][0, 0], rtol=2e-5)
+    assert len({tuple(np.round(k, 5)) for k in knobs}) > 3  # it moved
+    still = _batched(P.sim_plant(physics.model, SimSettings(seed=11, max_shots=shots)), "baseline:nelder_mead",
+                     jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(2))
+    assert not np.allclose(still["x"], res["x"])  # the ramp is the plant's, in both drivers
+
+
+@pytest.mark.slow  # the FROG policy export, the FROG physics and two EPICS servers: ~2 min on 2 busy cores
+def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_agree_on_one_plant(physics, tmp_path,
+                                                                                          monkeypatch):
+    """Nelder-Mead on a ramping plant and the committed FROG SAC export on a still FROG plant, three ways each:
+    run_control over the EPICS simulator (control.sim on 127.0.0.1, the plant from its command line), over
+    the in-process SimLaser, and the batched driver: the same knobs and x per shot (equal between the two
+    lasers; float32 rounding between the loop and the batch). The policy's plant is still: drift_rollout
+    fires its reset reading and its first step on the same laser, the loop on shots 0 and 1."""
+    import os
+
+    from test_control_server import Server
+
+    from temporl_jax import controllers as C
+    from temporl_jax.agents import export
+    from temporl_jax.control.controllers import MethodController
+    from temporl_jax.control.epics import EpicsLaser
+    from temporl_jax.control.simlaser import SimLaser, SimSettings
+
+    path = os.path.join(os.path.dirname(__file__), "..", "results", "drift", "policies", "sac_mdp2_c1-1_adaptive-frog")
+    shots, seed, start = 6, 13, jnp.full((1, 3), 0.5, jnp.float32)
+    ramp = SimSettings(seed=seed, max_shots=shots, **RAMP)
+    still = SimSettings(seed=seed, max_shots=shots, frog=True)
+    cases = {"nm": (ramp, lambda: MethodController("nelder_mead", shots, seed=1), ["--drift", "ramp", "--drift-scale",
+                    "0.5", "10", "0", "0"], lambda plant: _batched(plant, "baseline:nelder_mead", start,
+                                                                   jax.random.key(1))),
+             "rl": (still, lambda: C.shot_controller(f"rl:{path}:0", shots, 0), ["--frog"],
+                    lambda plant: _batched(plant, "rl:sac", start, jax.random.key(0), export.load_export_run(path), [0]))}
+    for name, (settings, make, flags, batched) in cases.items():
+        plant = P.sim_plant(physics.model, settings)
+        here = _loop(make(), SimLaser(settings, physics, plant=plant), tmp_path / f"{name}-sim.jsonl", shots)
+        prefix = f"PLANT{name.upper()}:"
+        server = Server(tmp_path, prefix, "--seed", str(seed), "--max-shots", str(shots), *flags)
+        try:
+            server.wait_ready()
+            for k, v in server.env.items():
+                monkeypatch.setenv(k, v)
+            laser = EpicsLaser(prefix, timeout_s=10.0)
+            try:
+                wire = _loop(make(), laser, tmp_path / f"{name}-epics.jsonl", shots)
+            finally:
+                laser.close()
+        finally:
+            server.stop()
+        np.testing.assert_array_equal(here[0], wire[0])
+        np.testing.assert_array_equal(here[1], wire[1])
+        res = batched(plant)
+        pts, x = res["points"][0, 0], res["x"][0, 0]
+        if name == "rl":  # the rollout's points begin at the start, which its loop's shot 1 reads (measure at reset)
+            pts, x = pts[:-1], np.concatenate([here[1][:1], x[:-1]])
+        np.testing.assert_allclose(here[0], pts, atol=2e-6)
+        np.testing.assert_allclose(here[1], x, rtol=2e-5)
