@@ -111,6 +111,7 @@ def calibrate_main(argv=None) -> int:
         ds = load_dataset(args.data)
     except FrogDataError as e:
         raise UsageError(str(e)) from None
+    _check_dataset_window(ds)
     kw = dict(starts=args.starts, loo_starts=args.loo_starts, maxiter=args.maxiter, mcmc_steps=args.mcmc_steps)
     if args.quick:
         kw = dict(starts=2, loo_starts=1, maxiter=40, mcmc_steps=300)
@@ -213,18 +214,32 @@ def _with_values(twin, values):
     return twin.replace(stretcher_scale=tuple(scale), shape=tuple(shape), **direct)
 
 
-def _check_window(time_ps, fwhm_ps, beta, laser):
-    """UsageError naming --beta where the twin's pulse does not fit the model's time window: its FWHM and x
+def _check_window(time_ps, fwhm_ps, beta, twin, what="--beta"):
+    """UsageError naming ``what`` (--beta) where the twin's pulse does not fit the model's time window: its FWHM and x
     there are the window's, not the laser's (--beta 1e300 0 0 printed FWHM 2405 ps, x 0.005, exit 0)."""
     from .cli_common import WINDOW_FRACTION
 
     window = float(time_ps[-1] - time_ps[0])
     if not (math.isfinite(fwhm_ps) and fwhm_ps <= WINDOW_FRACTION * window):
         got = f"FWHM {fwhm_ps:.1f} ps" if math.isfinite(fwhm_ps) else "a non-finite FWHM"
-        raise UsageError(f"--beta {' '.join(f'{b:g}' for b in beta)}: the twin's pulse ({got}) does not fit the "
+        raise UsageError(f"{what} {' '.join(f'{b:g}' for b in beta)}: the twin's pulse ({got}) does not fit the "
                          f"model's time window (it holds pulses up to FWHM {WINDOW_FRACTION * window:.0f} ps of its "
                          f"{window:.0f} ps); give the stretcher near the setting that cancels the compressor "
-                         f"(beta2 ~ {-float(laser.twin.compressor_gdd_ps2):.0f} ps^2)")
+                         f"(beta2 ~ {-float(twin.compressor_gdd_ps2):.0f} ps^2)")
+
+
+def _check_dataset_window(ds):
+    """Every configuration's stretcher setting, on the paper's laser, gives a pulse the model's time window
+    holds; UsageError naming the configuration otherwise (a beta2 of 1e300 ps^2 was calibrated on, exit 0)."""
+    from . import twin as T
+    from .laser_calibration import Predictor
+    from .spectra import default_spectrum
+
+    pred, paper = Predictor(T.twin_model(default_spectrum(parity=True))), T.TwinParams(fifth_order=True)
+    for c in ds.configs:
+        p = pred.pulse(paper, list(c.beta_ps))
+        _check_window(p["time_ps"], p["fwhm_ps"], c.beta_ps, paper,
+                      what=f"{os.path.join(ds.folder, 'configs.json')}: configs.{c.name}.beta")
 
 
 def predict_main(argv=None) -> dict:
@@ -241,7 +256,7 @@ def predict_main(argv=None) -> dict:
     beta = list(args.beta)
     p = pred.pulse(laser.twin, beta)
     t, prof = p["time_ps"], p["intensity"]
-    _check_window(t, p["fwhm_ps"], beta, laser)
+    _check_window(t, p["fwhm_ps"], beta, laser.twin)
     half = max(20.0, 4 * p["fwhm_ps"]) if math.isfinite(p["fwhm_ps"]) else 40.0
     c = t[int(np.argmax(prof))]
     keep = (t >= c - half) & (t <= c + half)

@@ -240,10 +240,15 @@ def save_laser(path, doc: dict) -> None:
     """Write a laser file atomically (a temporary file, then a rename)."""
     path = os.fspath(path)
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(doc, fh, indent=1)
-        fh.write("\n")
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=1)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, a folder named as the file: no partial file left beside it
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def make_arguments(laser, *, spectrum, spectrum_path, gain_path, parity, params: dict):

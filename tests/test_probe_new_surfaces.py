@@ -128,3 +128,27 @@ def test_camera_settings_that_gave_nan_or_zero_readings_are_refused(setting, wor
 
     with pytest.raises(ValueError, match="camera " + words.replace("(", r"\(").replace(")", r"\)")):
         sensors.camera_reading(jax.random.key(0), jnp.linspace(0.0, 1.0, 8), sensors.Camera(**setting))
+
+
+SHARED_DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data",
+                           "L1PumpData")
+
+
+@pytest.mark.skipif(not os.path.isdir(SHARED_DATA), reason="the L1 FROG dataset (../shared/data) is not here")
+def test_calibrate_refuses_a_setting_the_window_cannot_hold_before_fitting(tmp_path, capsys):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(SHARED_DATA, data, ignore=shutil.ignore_patterns("*.png"))
+    meta = json.loads((data / "configs.json").read_text())
+    meta["configs"]["1"]["beta"]["beta2_ps2"] = 1e300  # it calibrated on it, wrote a laser file, exit 0
+    (data / "configs.json").write_text(json.dumps(meta))
+    _one_line(["calibrate", "--data", str(data), "--out", str(tmp_path / "l.json"), "--quick"],
+              "configs.json: configs.1.beta 1e+300 -6.1122 0.233 0.3634: the twin's pulse", capsys, tmp_path)
+
+
+def test_a_laser_file_written_onto_a_folder_leaves_no_partial_file(tmp_path):
+    (tmp_path / "d").mkdir()
+    with pytest.raises(IsADirectoryError):
+        LF.save_laser(tmp_path / "d", LF.laser_document(T.TwinParams()))
+    assert _tree(tmp_path) == ["d"]  # its temporary file was left beside it
