@@ -313,7 +313,7 @@ def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_p
                       "--gdd-grid", "-267.422", "--drift", "none", "--shots", "5", "--seeds", "1", "--starts", "1"]}[study]
     try:
         code = run_command(main, argv)
-    except SystemExit as e:  # argparse's error: usage, then one line
+    except SystemExit as e:  # argparse's error: one line (cli_common.ArgumentParser)
         code = e.code
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "TOP-SECRET" not in err, err
