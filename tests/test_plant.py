@@ -162,7 +162,7 @@ def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_agree_on_
             server.wait_ready()
             for k, v in server.env.items():
                 monkeypatch.setenv(k, v)
-            laser = EpicsLaser(prefix, timeout_s=10.0)
+            laser = EpicsLaser(prefix, frog=settings.frog, timeout_s=10.0)
             try:
                 wire = _loop(make(), laser, tmp_path / f"{name}-epics.jsonl", shots)
             finally:
