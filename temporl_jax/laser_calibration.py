@@ -184,11 +184,11 @@ def twin_optimum(pred: Predictor, twin, *, beta5=0.0, box=((266.0, 277.0), (-12.
         full = jnp.concatenate([b, jnp.asarray([beta5], dtype)])
         return -T.twin_metrics(model, twin, full)[0]
 
-    f = T.safe_jit(neg_x)
+    scan_grid = T.safe_jit(lambda c: jax.lax.map(neg_x, c, batch_size=64))
     vg = T.safe_jit(jax.value_and_grad(neg_x))
     axes = [np.linspace(lo, hi, n) for (lo, hi), n in zip(box, grid)]
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    vals = np.asarray(jax.lax.map(f, jnp.asarray(cells, dtype), batch_size=64))
+    vals = np.asarray(scan_grid(jnp.asarray(cells, dtype)))
     best_x, best_b = -np.inf, None
     for i in np.argsort(vals)[:4]:
         r = minimize(lambda b: tuple(np.asarray(v, np.float64) for v in vg(jnp.asarray(b, dtype))), cells[i],

@@ -177,3 +177,22 @@ def test_phase_curvature_ignores_constant_and_linear_phase():
     nan = np.where(np.abs(w) > 2, np.nan, 1.5 * w**2)
     c, wc = CL._phase_curvature(nan, inten, window)
     assert np.all(wc[np.abs(w) > 1.95] == 0) and np.all(np.isfinite(c))
+
+
+@pytest.mark.slow  # the device-setting search on the full 35000-sample model (a few thousand pulses)
+def test_optimum_of_the_paper_laser_file_is_the_papers_optimum(tmp_path, capsys, x64):
+    from temporl_jax.laser_calibration import Predictor, twin_optimum
+    from temporl_jax.laser_cli import laser_optimum
+
+    p = tmp_path / "laser.json"
+    LF.save_laser(p, LF.laser_document(T.TwinParams()))
+    laser = LF.load_laser(p)
+    # inside the paper's FOD range the paper's optimum: x* = 0.8697 at GDD 268.2 ps^2, TOD -2.97 ps^3
+    # (PHYSICS.md 12, FOD nearly flat)
+    cube = twin_optimum(Predictor(laser.model()), laser.twin, box=((266.0, 270.0), (-6.0, 1.0), (0.0477, 0.1432)))
+    assert cube["x"] == pytest.approx(0.8697, abs=0.01)
+    assert cube["beta_ps"][0] == pytest.approx(268.19, abs=0.3) and cube["beta_ps"][1] == pytest.approx(-2.97, abs=1.0)
+    # the device's own range (FOD +-10 ps^4) reaches further: never below the cube's optimum
+    out = laser_optimum(str(p), beta5=0.0, as_json=True)
+    assert out["x"] >= cube["x"] - 1e-3
+    assert json.loads(capsys.readouterr().out)["results"][0]["x"] == out["x"]
