@@ -90,6 +90,8 @@ CONTROL = [  # (argv given the inputs folder, words of the error)
     (lambda t: _control(t, log=str(t / "list.jsonl")), "line 1 is not a shot log record"),
     (lambda t: _control(t, log=str(t / "junk.jsonl")), "line 1 is not a shot log record"),
     (lambda t: _control(t, "--controller", "policy:" + str(t / "folder")), "--controller policy:"),
+    (lambda t: _control(t, "--controller", "rl:" + str(t / "folder") + ":-1"),
+     "the seed index after ':' must be an integer >= 0, got -1"),
 ]
 
 

@@ -28,6 +28,7 @@ read as their names here (``canonical``).
 from __future__ import annotations
 
 import os
+import re
 from typing import NamedTuple
 
 __all__ = ["KINDS", "Entry", "resolve", "names", "canonical", "kind_of", "shot_controller"]
@@ -102,9 +103,13 @@ def canonical(spec: str) -> str:
 
 
 def _policy_path(ident: str) -> tuple[str, int]:
+    """(folder, seed index) of ``DIR[:SEED]``; a suffix that is a whole number but negative is an error
+    naming it (``rl:DIR:-1`` was read as a folder named ``DIR:-1``)."""
     path, sep, index = ident.rpartition(":")
-    if not sep or not index.isdigit():
-        path, index = ident, "0"
+    if not sep or not re.fullmatch(r"[+-]?[0-9]+", index) or os.path.isdir(ident):
+        return ident, 0
+    if int(index) < 0:
+        raise ValueError(f"rl:{ident}: the seed index after ':' must be an integer >= 0, got {index}")
     return path, int(index)
 
 
