@@ -8,7 +8,8 @@ import math
 import os
 import sys
 
-from .cli_common import ArgumentParser, UsageError, _check_plot_path, _protect_negative_numbers
+from .cli_common import (ArgumentParser, UsageError, _check_plot_path, _protect_negative_numbers, finite_number,
+                         positive_int)
 
 CALIBRATE_HELP = """\
 Fit the twin's unknowns to a FROG dataset (configs.json + the FROG software's
@@ -38,26 +39,6 @@ the measured FWHM and x.
 """
 
 
-def _number(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
-def _positive_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
 def calibrate_parser():
     from .scripts import prog
 
@@ -66,10 +47,10 @@ def calibrate_parser():
     p.add_argument("--data", required=True, metavar="DIR", help="dataset folder (configs.json + FROG exports)")
     p.add_argument("--out", required=True, metavar="LASER.json", help="laser file to write (atomically)")
     p.add_argument("--variants", metavar="A,B,...", help="candidate variants (default: all; see docs/laser.md)")
-    p.add_argument("--starts", type=_positive_int, default=6, help="multi-start fits of the final model (6)")
-    p.add_argument("--loo-starts", type=_positive_int, default=4, help="starts of each leave-one-out fit (4)")
-    p.add_argument("--maxiter", type=_positive_int, default=120, help="L-BFGS iterations per start (120)")
-    p.add_argument("--mcmc-steps", type=_positive_int, default=3000, help="Metropolis steps of the check (3000)")
+    p.add_argument("--starts", type=positive_int, default=6, help="multi-start fits of the final model (6)")
+    p.add_argument("--loo-starts", type=positive_int, default=4, help="starts of each leave-one-out fit (4)")
+    p.add_argument("--maxiter", type=positive_int, default=120, help="L-BFGS iterations per start (120)")
+    p.add_argument("--mcmc-steps", type=positive_int, default=3000, help="Metropolis steps of the check (3000)")
     p.add_argument("--quick", action="store_true", help="2 starts, 40 iterations, 300 Metropolis steps (a smoke run)")
     p.add_argument("--seed", type=int, default=0)
     return p
@@ -130,12 +111,12 @@ def predict_parser():
     p = ArgumentParser(prog=prog("python -m temporl_jax predict"), description=PREDICT_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--laser", required=True, metavar="LASER.json", help="a laser file (calibrate writes one)")
-    p.add_argument("--beta", required=True, nargs="+", type=_number, metavar="B",
+    p.add_argument("--beta", required=True, nargs="+", type=finite_number, metavar="B",
                    help="the stretcher's beta2 ps^2, beta3 ps^3, beta4 ps^4 [, beta5 ps^5]")
     p.add_argument("--measured", metavar="FILE", help="a FROG temporal retrieval export to compare with")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw the predicted profile (and the measured one)")
-    p.add_argument("--draws", type=_positive_int, default=32, help="posterior draws for the intervals (32)")
+    p.add_argument("--draws", type=positive_int, default=32, help="posterior draws for the intervals (32)")
     return p
 
 

@@ -7,7 +7,8 @@ import json
 import math
 import sys
 
-from .cli_common import ArgumentParser, UsageError, _protect_negative_numbers, check_laser, run, window_warnings
+from .cli_common import (ArgumentParser, UsageError, _protect_negative_numbers, check_laser, finite_number, run,
+                         window_warnings)
 
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
@@ -25,16 +26,6 @@ physics, one jit for every setting (temporl_jax.optimum).
 """
 
 
-def _number(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     from .scripts import prog
 
@@ -43,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spectrum", metavar="FILE", help="measured spectrum CSV (wavelength nm, counts)")
     p.add_argument("--gain", metavar="FILE", help="gain file (2 header lines, then nm and gain)")
     p.add_argument("--correct", action="store_true", help="correct conventions instead of the reference's (parity)")
-    p.add_argument("--b-integral", type=_number, metavar="B", help="B-integral in rad (default 2)")
-    p.add_argument("--compressor", type=_number, nargs=3, metavar=("GDD", "TOD", "FOD"),
+    p.add_argument("--b-integral", type=finite_number, metavar="B", help="B-integral in rad (default 2)")
+    p.add_argument("--compressor", type=finite_number, nargs=3, metavar=("GDD", "TOD", "FOD"),
                    help="compressor dispersion in ps^2 ps^3 ps^4 (default -267.422 2.384 -0.0954893)")
     p.add_argument("--xi", metavar="FILE.json",
                    help='a JSON list of laser settings {"b_integral": B, "compressor_gdd_ps2": G, '
@@ -53,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--laser", metavar="LASER.json",
                    help="a calibrated laser file: the best device setting (beta2 ps^2, beta3 ps^3, beta4 ps^4) of "
                         "its twin and the predicted x with its 90 %% interval (the other laser options do not apply)")
-    p.add_argument("--beta5", type=_number, metavar="B5",
+    p.add_argument("--beta5", type=finite_number, metavar="B5",
                    help="with --laser: the device's beta5 (ps^5) held during the search (default: the laser file's)")
     p.add_argument("--x64", action="store_true", help="float64 (default float32)")
     p.add_argument("--json", action="store_true", help="print JSON: {\"results\": [...]}")
