@@ -21,6 +21,7 @@ import sys
 import numpy as np
 
 from temporl_jax.cli_common import ArgumentParser
+from temporl_jax.files import write_atomic
 
 GOAL_TEXT = "FWHM within 10 %, x within 0.05 (absolute), L1 <= 0.2"
 
@@ -297,8 +298,7 @@ def _report(out, res, ds, rec, summary):
               f"FWHM {rec['fwhm_ps']:.3f} ps. At the best measured setting (config {rec['best_measured_config']}) "
               f"the twin predicts x {rec['x_twin_at_best_measured']:.3f} (the project's x, against the input "
               "spectrum's transform limit).", ""]
-    with open(os.path.join(out, "report.md"), "w") as fh:
-        fh.write("\n".join(lines))
+    write_atomic(os.path.join(out, "report.md"), "\n".join(lines))
 
 
 def main(argv=None) -> int:
@@ -308,7 +308,11 @@ def main(argv=None) -> int:
     temporl_jax.configure_cpu()
     import jax
 
-    jax.config.update("jax_enable_x64", True)
+    with jax.enable_x64(True):  # the fits and the posterior's Hessian want float64; scoped to this study
+        return _run(args)
+
+
+def _run(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")

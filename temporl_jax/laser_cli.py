@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -39,6 +40,18 @@ the measured FWHM and x.
 """
 
 
+def _x64(fn):
+    """Run ``fn`` in float64 (the posterior's Hessian and the twin's fits want it), scoped: a caller in the
+    same process (a notebook, a test) keeps its own precision afterwards."""
+    @functools.wraps(fn)
+    def in_x64(*args, **kwargs):
+        import jax
+
+        with jax.enable_x64(True):
+            return fn(*args, **kwargs)
+    return in_x64
+
+
 def calibrate_parser():
     from .scripts import prog
 
@@ -69,6 +82,7 @@ def _variants(text):
     return tuple(known[n] for n in names)
 
 
+@_x64
 def calibrate_main(argv=None) -> int:
     args = calibrate_parser().parse_args(argv)
     variants = _variants(args.variants)
@@ -82,7 +96,6 @@ def calibrate_main(argv=None) -> int:
         raise UsageError(f"--seed must be an integer in [0, 2^32), got {args.seed}")
     import jax
 
-    jax.config.update("jax_enable_x64", True)  # the Hessian of the posterior wants float64
     from .laser_calibration import calibrate
     from .laser_file import save_laser
     from .measured import FrogDataError, load_dataset
@@ -223,11 +236,11 @@ def _check_dataset_window(ds):
                       what=f"{os.path.join(ds.folder, 'configs.json')}: configs.{c.name}.beta")
 
 
+@_x64
 def predict_main(argv=None) -> dict:
     args, laser, measured = predict_inputs(argv)
     import jax
 
-    jax.config.update("jax_enable_x64", True)
     import numpy as np
 
     from .frog_compare import compare_profiles, fwhm_linear, x_ratio
@@ -302,6 +315,7 @@ def run_predict(argv) -> int:
     return 0
 
 
+@_x64
 def laser_optimum(laser_path, *, beta5=None, draws=24, as_json=False) -> dict:
     """``optimum --laser FILE``: where the measured laser's stretcher should be
     set (the device's beta2-beta4, beta5 held) and the twin's x there, with
@@ -314,7 +328,6 @@ def laser_optimum(laser_path, *, beta5=None, draws=24, as_json=False) -> dict:
         raise UsageError(str(e)) from None
     import jax
 
-    jax.config.update("jax_enable_x64", True)
     from .laser_calibration import Predictor, twin_optimum
 
     if beta5 is None:
