@@ -29,7 +29,7 @@ $(STAMP): pyproject.toml constraints.txt constraints-py311.txt
 
 install: $(STAMP)
 
-# The suite CI runs (fresh clones here, 2 cores, 2026-12-22: 363 s and 749 s in two runs; the target is 10 minutes;
+# The suite CI runs (fresh clones here, 2 cores, 2026-12-22: 363 s and 749 s in two runs; 2026-12-25: 562 s, idle; the target is 10 minutes;
 # --dist loadfile builds each module's fixtures once). `test-slow` adds the
 # tests marked slow: each notebook executed in small mode, two-process sweeps
 # killed and resumed, PPO and SAC on gymnax's Pendulum-v1 (about 10 more minutes).
