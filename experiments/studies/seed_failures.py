@@ -149,7 +149,7 @@ def plot(diags: list[dict], out: str) -> list[str]:
     plt.close(fig)
 
     for d in diags:
-        groups = [g["group"] for g in group_table(d)]
+        groups = [g["group"] for g in d["groups"]]
         ncols = min(4, len(groups))
         nrows = -(-len(groups) // ncols)
         fig, axes = plt.subplots(nrows, ncols, figsize=(3.0 * ncols, 2.6 * nrows), sharey=True, squeeze=False)
@@ -189,7 +189,7 @@ def report(diags: list[dict], figures: list[str]) -> str:
                   "| group | fails | succeeds | short of success by a terminated episode | late evaluations with a termination "
                   f"| IQM of {'L1* / L1_T' if d['mdp'] == 1 else 'x_T / x*'} [95 % CI] |",
                   "|---|---|---|---|---|---|"]
-        for g in group_table(d):
+        for g in d["groups"]:
             lines.append(f"| {g['group']} | {g['fails']} of {g['runs']} | {g['succeeds']} | {g['short_by_termination']} "
                          f"| {g['late_evals_with_termination']:.0%} | {g['score_iqm']['iqm']:.3f} "
                          f"[{g['score_iqm']['ci_low']:.3f}, {g['score_iqm']['ci_high']:.3f}] |")
@@ -222,16 +222,17 @@ def main(argv=None) -> dict:
     try:
         os.makedirs(args.out, exist_ok=True)
         diags = [diagnose(s) for s in args.studies]
+        for d in diags:  # the per-group table (its bootstrap intervals) once, for the figures, report and summary
+            d["groups"] = group_table(d)
     except (OSError, ValueError, KeyError) as e:
         print(f"seed_failures: {e}", file=sys.stderr)
         raise SystemExit(2)
     figures = [] if args.no_plots else plot(diags, args.out)
-    summary = {"studies": [{k: v for k, v in d.items() if k != "_curves"} | {"groups": group_table(d)}
-                           for d in diags]}
+    summary = {"studies": [{k: v for k, v in d.items() if k != "_curves"} for d in diags]}
     write_json(os.path.join(args.out, "summary.json"), summary)
     write_atomic(os.path.join(args.out, "report.md"), report(diags, figures))
     for d in diags:
-        for g in group_table(d):
+        for g in d["groups"]:
             print(f"MDP-{d['mdp']} {g['group']}: {g['fails']} of {g['runs']} fail, {g['succeeds']} succeed "
                   f"({g['short_by_termination']} short of success by a terminated episode)")
     return summary
