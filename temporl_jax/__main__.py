@@ -1,11 +1,4 @@
-from .cli import main as _main
-
-
-def main(argv=None) -> int:
-    """``python -m temporl_jax`` and the ``temporl-jax`` script: the expected errors in one line (``exits``)."""
-    from .exits import run_command
-
-    return run_command(_main, argv)
+from .cli import main
 
 
 if __name__ == "__main__":
