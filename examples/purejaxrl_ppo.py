@@ -63,8 +63,8 @@ def import_ppo(checkout: str):
 
 def nominal_x_star(params) -> float:
     """x*, the best x over the knob cube for the env's laser (the packaged table)."""
-    from temporl_jax.gymnasium_env import X_STAR_TABLE
-    from temporl_jax.optimum import x_star_lookup
+    from temporl_jax.adapters.gymnasium_env import X_STAR_TABLE
+    from temporl_jax.physics.optimum import x_star_lookup
 
     with open(X_STAR_TABLE, encoding="utf-8") as f:
         return float(x_star_lookup(params.model, params.laser, table=json.load(f)).x_star)

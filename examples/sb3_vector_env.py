@@ -41,8 +41,8 @@ def make_venv(num_envs, seed):
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
-    import temporl_jax.gymnasium_env  # noqa: F401  (registers the ids)
-    from temporl_jax.sb3_vec_env import SB3VecEnv
+    import temporl_jax.adapters.gymnasium_env  # noqa: F401  (registers the ids)
+    from temporl_jax.adapters.sb3_vec_env import SB3VecEnv
 
     venv = VecMonitor(SB3VecEnv(gym.make_vec("TempoRL-MDP2-v0", num_envs=num_envs)))
     venv.seed(seed)

@@ -3,6 +3,6 @@
 from experiments.studies.baselines import main
 
 if __name__ == "__main__":
-    from temporl_jax.exits import run_command
+    from temporl_jax.runtime.exits import run_command
 
     raise SystemExit(run_command(main, prog="python -m experiments.baselines"))

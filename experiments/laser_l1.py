@@ -20,8 +20,8 @@ import sys
 
 import numpy as np
 
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import write_atomic
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import write_atomic
 
 GOAL_TEXT = "FWHM within 10 %, x within 0.05 (absolute), L1 <= 0.2"
 
@@ -40,7 +40,7 @@ def _args(argv):
 def _fig_profiles(path, res, ds):
     import matplotlib.pyplot as plt
 
-    from temporl_jax.twin import TwinParams
+    from temporl_jax.laser.twin import TwinParams
 
     pred, twin = res["predictor"], res["twin"]
     n = len(ds.configs)
@@ -71,8 +71,8 @@ def _fig_phases(path, res, ds):
     time direction) against the twin's output phase, over the measured band."""
     import matplotlib.pyplot as plt
 
-    from temporl_jax import twin as T
-    from temporl_jax.frog_compare import aligned_phase
+    from temporl_jax.laser import twin as T
+    from temporl_jax.laser.frog_compare import aligned_phase
 
     pred, twin = res["predictor"], res["twin"]
     model = pred.model
@@ -105,7 +105,7 @@ def _fig_phases(path, res, ds):
 def _fig_posterior(path, res):
     import matplotlib.pyplot as plt
 
-    from temporl_jax import calibrate_laser as CL
+    from temporl_jax.laser import calibrate as CL
 
     best, samples, cov = res["best"], res["samples"], res["cov"]
     names = list(CL.XI)
@@ -131,7 +131,7 @@ def _fig_posterior(path, res):
 def _recommend(res, ds, draws=24, seed=0):
     """The twin's best device setting (beta5 held at the measured settings' mean)
     and x there under posterior draws."""
-    from temporl_jax.laser_calibration import posterior_draws, twin_optimum
+    from temporl_jax.laser.calibration import posterior_draws, twin_optimum
 
     pred, twin = res["predictor"], res["twin"]
     beta5 = float(np.mean([c.beta_ps[3] for c in ds.configs]))
@@ -152,7 +152,7 @@ def _recommend(res, ds, draws=24, seed=0):
 
 def _fmt_row(r):
     ok = lambda b: "met" if b else "**not met**"  # noqa: E731
-    from temporl_jax.laser_calibration import verdicts
+    from temporl_jax.laser.calibration import verdicts
 
     v = verdicts(r)
     return (f"| {r['config']} | {r['fwhm_measured_ps']:.3f} | {r['fwhm_ps']:.3f} | {100 * r['fwhm_rel_error']:+.1f} % "
@@ -176,7 +176,7 @@ def _net_gdd(cfg, branch, f0_thz):
 
 def _findings(res, ds):
     """What the data say the nominal model lacks, in numbers."""
-    from temporl_jax import twin as T
+    from temporl_jax.laser import twin as T
 
     f0 = float(res["predictor"].model.f0_thz)
     twin = res["twin"]
@@ -213,7 +213,7 @@ def _compare(scores, with_, without, what):
 
 
 def _posterior_lines(res, best, cal):
-    from temporl_jax import calibrate_laser as CL
+    from temporl_jax.laser import calibrate as CL
 
     lines = []
     lines += ["", "## Posterior", "",
@@ -247,7 +247,7 @@ def _posterior_lines(res, best, cal):
 
 
 def _report(out, res, ds, rec, summary):
-    from temporl_jax.laser_calibration import verdicts
+    from temporl_jax.laser.calibration import verdicts
 
     best = res["best"]
     cal = res["laser"]["calibration"]
@@ -316,11 +316,11 @@ def _run(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from temporl_jax.laser_calibration import calibrate
-    from temporl_jax.laser_cli import _variants
-    from temporl_jax.laser_file import save_laser
-    from temporl_jax.measured import load_dataset
-    from temporl_jax.spectra import default_spectrum
+    from temporl_jax.laser.calibration import calibrate
+    from temporl_jax.cli.laser_cli import _variants
+    from temporl_jax.laser.laser_file import save_laser
+    from temporl_jax.laser.measured import load_dataset
+    from temporl_jax.physics.spectra import default_spectrum
 
     ds = load_dataset(args.data)
     os.makedirs(args.out, exist_ok=True)

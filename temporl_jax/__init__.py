@@ -12,32 +12,14 @@ notebooks do).
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
-
-def configure_cpu() -> dict:
-    """This project's settings for jax on the CPU; call it before jax runs anything.
-
-    - glibc allocator tuning (``_malloc.py``): no per-call mmap and page
-      faults for XLA's temporaries, ~45 % more env steps/s here;
-      ``TEMPORL_MALLOC_TUNING=0`` opts out.
-    - with several forced CPU devices on jaxlib >= 0.11, adds
-      ``--xla_cpu_multi_thread_eigen=false`` to ``XLA_FLAGS`` (``_xla_cpu.py``:
-      otherwise FFTs can deadlock); ``TEMPORL_XLA_GUARD=0`` opts out. XLA
-      reads its flags when jax creates its CPU backend, so this part only
-      takes effect if nothing has run on jax yet.
-
-    Returns what was applied: ``{"malloc": {...}, "xla_flag_added": bool}``.
-    Calling it again does nothing more.
-    """
-    from ._malloc import tune_malloc
-    from ._xla_cpu import guard_multi_device_fft
-
-    return {"malloc": dict(tune_malloc()), "xla_flag_added": guard_multi_device_fft()}
+# one source for the version (pyproject.toml reads it there); configure_cpu lives with the rest of the
+# process plumbing. Both are public names of the package.
+from temporl_jax.runtime.cpu import configure_cpu
+from temporl_jax.runtime.version import __version__
 
 
 # The environment registry lives in envs/ (ids.py, registry.py); these are its public names.
-from .envs.ids import ENV_IDS, MDP_IDS, OBSERVATION_SUFFIX, env_id, env_spec
-from .envs.registry import check_make_args, install_gymnax_hook, make
+from temporl_jax.envs.ids import ENV_IDS, MDP_IDS, OBSERVATION_SUFFIX, env_id, env_spec
+from temporl_jax.envs.registry import check_make_args, install_gymnax_hook, make
 
 install_gymnax_hook()

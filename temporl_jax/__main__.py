@@ -1,4 +1,4 @@
-from .cli import main
+from temporl_jax.cli import main
 
 
 if __name__ == "__main__":

@@ -145,7 +145,7 @@ def test_cli_quick_run_summary_report_resume_and_policy(tmp_path, tiny_policy, m
     import functools
 
     from experiments.studies import baselines as EB
-    from temporl_jax import optimum
+    from temporl_jax.physics import optimum
 
     # a coarser optimum search than the real one (which takes ~20 s here)
     monkeypatch.setattr(optimum, "find_optimum", functools.partial(optimum.find_optimum, grid=5, starts=2, steps=60,
@@ -202,7 +202,7 @@ def _unit_files(out):
 
 def test_policy_rollout_matches_the_env(tiny_policy):
     import temporl_jax
-    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.agents.loading import load_policy
     from temporl_jax.baselines.policy import rollout
 
     env, params = temporl_jax.make("TempoRL-MDP2")
@@ -224,7 +224,7 @@ def test_policy_rollout_reads_an_export_as_the_checkpoint(tiny_policy, tmp_path)
     """A committed policy export (kilobytes, .state only the leaves act reads) rolls out as its checkpoint."""
     import temporl_jax
     from temporl_jax.agents import export
-    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.agents.loading import load_policy
     from temporl_jax.baselines.policy import rollout
 
     _, params = temporl_jax.make("TempoRL-MDP2")

@@ -8,13 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import constants as K
-from temporl_jax import drift as D
-from temporl_jax import physics as P
+from temporl_jax.physics import constants as K
+from temporl_jax.laser import drift as D
+from temporl_jax.physics import pulse as P
 from temporl_jax.baselines import SAFE_STEP
 from temporl_jax.baselines import model_based as MB
-from temporl_jax.optimum import LASER_FIELDS, table_row
-from temporl_jax.spectra import default_spectrum
+from temporl_jax.physics.optimum import LASER_FIELDS, table_row
+from temporl_jax.physics.spectra import default_spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 F32 = jnp.float32

@@ -72,9 +72,9 @@ def test_negative_numbers_in_any_form_are_values(capsys):
 @pytest.mark.parametrize("name, msg", [("missing/p.png", "folder .*missing does not exist"),
                                        ("p.nosuchformat", "unknown image format 'nosuchformat'")])
 def test_bad_plot_path_fails_before_computing(tmp_path, monkeypatch, name, msg):
-    from temporl_jax import physics
+    from temporl_jax.physics import pulse
 
-    monkeypatch.setattr(physics, "build_pulse_model", lambda *a, **k: pytest.fail("computed before checking --plot"))
+    monkeypatch.setattr(pulse, "build_pulse_model", lambda *a, **k: pytest.fail("computed before checking --plot"))
     with pytest.raises(SystemExit, match=msg):
         pulse_main(["--plot", str(tmp_path / name)])
 

@@ -21,7 +21,7 @@ import sys
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from temporl_jax import exits
+from temporl_jax.runtime import exits
 from temporl_jax.control import cli as control_cli
 from temporl_jax.control import sim as control_sim
 
@@ -42,7 +42,7 @@ def _check(main, argv, words, capsys, folder, code=2):
     except SystemExit as e:  # argparse's errors pass through: the process exits with their status
         got = e.code
     out, err = capsys.readouterr()
-    errors = err.splitlines()  # exactly one line on stderr: no usage lines before it (cli_common.ArgumentParser)
+    errors = err.splitlines()  # exactly one line on stderr: no usage lines before it (arguments.ArgumentParser)
     assert got == code and "Traceback" not in err and len(errors) == 1 and "error" in err, (got, err)
     assert words in errors[0], err
     assert _files(folder) == before
@@ -149,7 +149,7 @@ def test_every_other_command_line(case, inputs, capsys):
     _check(main, argv, words, capsys, inputs)
 
 
-ARGPARSE = [  # argparse's own errors, one line each (cli_common.ArgumentParser): (main and argv, words)
+ARGPARSE = [  # argparse's own errors, one line each (arguments.ArgumentParser): (main and argv, words)
     (lambda t: _top("pulse", "--b-integral", "x"), "python -m temporl_jax pulse: error: argument --b-integral"),
     (lambda t: _top("optimum", "--nope"), "python -m temporl_jax optimum: error: unrecognized arguments: --nope"),
     (lambda t: _top("control", "--shots"), "python -m temporl_jax control: error: argument --shots"),

@@ -13,9 +13,9 @@ import pytest
 
 from temporl_jax import baselines as BL
 from temporl_jax.control import GuardSettings, LogError, ShotLog, read_log, run_control
-from temporl_jax.control.controllers import MethodController
+from temporl_jax.controllers.shot import MethodController
 from temporl_jax.control.guard import Guard
-from temporl_jax.control.protocol import HIGH_PS, LOW_PS, RANGE_PS, Reading, from_unit
+from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, RANGE_PS, Reading, from_unit
 from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
 from test_control_server import Server, loopback  # noqa: F401 (loopback: a fixture)
 
@@ -245,10 +245,10 @@ def test_model_based_shot_by_shot_follows_its_scan(physics, tmp_path):
     programs and the scanned batch fuse differently), so those are only held to the same neighbourhood."""
     from temporl_jax.baselines import model_based as MB
     from temporl_jax.control.cli import _model_table
-    from temporl_jax.control.protocol import to_unit
-    from temporl_jax.control.twin import ModelBasedController
-    from temporl_jax.drift import linear_ramp
-    from temporl_jax.physics import LaserParams
+    from temporl_jax.controllers.protocol import to_unit
+    from temporl_jax.controllers.shot_model import ModelBasedController
+    from temporl_jax.laser.drift import linear_ramp
+    from temporl_jax.physics.pulse import LaserParams
 
     table = _model_table(physics.model, os.path.join(os.path.dirname(__file__), "..", "results", "optimum",
                                                      "summary.json"), str(tmp_path / "log"))

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from temporl_jax.control import GuardSettings, read_log, run_control
-from temporl_jax.control.controllers import MethodController
+from temporl_jax.controllers.shot import MethodController
 from temporl_jax.control.sim import loopback_environment
 from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
 
@@ -123,7 +123,7 @@ def test_each_controller_over_epics_and_a_far_ask_clamped(tmp_path, loopback, ti
             assert len(res) == shots and all(r["status"] == "ok" and r["used"] for r in res), spec
             assert all(0 < r["reading"]["x"] <= 1 for r in res)
         from temporl_jax.control.epics import EpicsLaser
-        from temporl_jax.control.protocol import RANGE_PS
+        from temporl_jax.controllers.protocol import RANGE_PS
 
         laser = EpicsLaser("EACH:", timeout_s=5.0)
         try:
@@ -236,12 +236,12 @@ def test_policy_through_the_loop_follows_its_env(tiny_policy, tmp_path):
     import jax
     import jax.numpy as jnp
 
-    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.agents.loading import load_policy
     from temporl_jax.baselines.policy import drift_rollout
-    from temporl_jax.control.controllers import PolicyController
-    from temporl_jax.control.protocol import from_unit, to_unit
-    from temporl_jax.drift import linear_ramp
-    from temporl_jax.physics import LaserParams
+    from temporl_jax.controllers.shot import PolicyController
+    from temporl_jax.controllers.protocol import from_unit, to_unit
+    from temporl_jax.laser.drift import linear_ramp
+    from temporl_jax.physics.pulse import LaserParams
 
     pol = load_policy(tiny_policy, 0)
     start = np.array([0.3, 0.6, 0.5])

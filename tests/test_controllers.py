@@ -42,8 +42,8 @@ def test_the_laser_loops_spellings_are_the_registrys_names():
 
 @pytest.fixture(scope="module")
 def problem():
-    from temporl_jax.physics import build_pulse_model
-    from temporl_jax.spectra import default_spectrum
+    from temporl_jax.physics.pulse import build_pulse_model
+    from temporl_jax.physics.spectra import default_spectrum
 
     return BL.laser_problem(build_pulse_model(default_spectrum()))
 
@@ -71,8 +71,8 @@ def test_facility_nelder_mead_averages_its_readings_over_gdd_and_tod_only(proble
 def test_facility_nelder_mead_told_the_mean_of_noisy_readings(problem):
     """On a noisy laser the simplex is told the mean of its N readings: the start's vertex value is their mean."""
     from temporl_jax.baselines import facility
-    from temporl_jax.drift import linear_ramp
-    from temporl_jax.physics import LaserParams
+    from temporl_jax.laser.drift import linear_ramp
+    from temporl_jax.physics.pulse import LaserParams
 
     n, shots = 5, 12
     method = BL.make_method("facility_nm", shots, True, readings=n)
@@ -94,8 +94,8 @@ def test_facility_on_the_laser_loop_equals_the_batched_driver(problem, tmp_path)
     """The new baseline runs through the control loop (the registry's name, or with its options), shot for shot
     as core.run drives it: the same ask / tell, the same safe step."""
     from temporl_jax.control import run_control
-    from temporl_jax.control.controllers import MethodController
-    from temporl_jax.control.protocol import from_unit
+    from temporl_jax.controllers.shot import MethodController
+    from temporl_jax.controllers.protocol import from_unit
     from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
 
     shots, physics = 14, SimPhysics(problem.model)
@@ -121,13 +121,13 @@ def test_a_policy_on_the_laser_loop_sets_exactly_the_batched_rollouts_knobs(tmp_
     from the knobs in ps on the laser, in the cube by the rollout: equal to float32 rounding, not bit for bit)."""
     import os
 
-    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.agents.loading import load_policy
     from temporl_jax.baselines.policy import drift_rollout
     from temporl_jax.control import run_control
-    from temporl_jax.control.protocol import from_unit, to_unit
+    from temporl_jax.controllers.protocol import from_unit, to_unit
     from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
-    from temporl_jax.drift import linear_ramp
-    from temporl_jax.physics import LaserParams
+    from temporl_jax.laser.drift import linear_ramp
+    from temporl_jax.physics.pulse import LaserParams
 
     path = os.path.join(os.path.dirname(__file__), "..", "results", "drift", "policies", "sac_mdp2_c1-1_adaptive-frog")
     pol = load_policy(path, 0)

@@ -5,11 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import constants as K
-from temporl_jax import drift as D
-from temporl_jax import physics as P
-from temporl_jax.optimum import find_optimum
-from temporl_jax.spectra import default_spectrum
+from temporl_jax.physics import constants as K
+from temporl_jax.laser import drift as D
+from temporl_jax.physics import pulse as P
+from temporl_jax.physics.optimum import find_optimum
+from temporl_jax.physics.spectra import default_spectrum
 
 LASER = P.LaserParams(b_integral=2.0, compressor_gdd_ps2=-267.422)
 WALK = D.Drift(scale=(0.02, 0.2, 0.05, 0.001), kind="random_walk")

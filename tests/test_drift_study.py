@@ -11,7 +11,7 @@ import pytest
 import temporl_jax
 from temporl_jax import baselines as BL
 from temporl_jax.baselines.policy import drift_rollout
-from temporl_jax.physics import LaserParams
+from temporl_jax.physics.pulse import LaserParams
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import temporl_jax
-from temporl_jax import physics as P
+from temporl_jax.physics import pulse as P
 
 
 @pytest.mark.parametrize("lo, hi", [(-np.pi, np.pi), (0.0, 100.0), (-12867.0, 12867.0)])

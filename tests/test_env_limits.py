@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import temporl_jax
-from temporl_jax import constants as K
+from temporl_jax.physics import constants as K
 from temporl_jax.envs import make_params
 
 hypothesis = pytest.importorskip("hypothesis")

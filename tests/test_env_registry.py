@@ -46,7 +46,7 @@ BAD = [
     ("TempoRL-MDP2", {"parity": "yes"}, "parity must be true or false"),
     ("TempoRL-MDP2", {"full_info": 1}, "full_info must be true or false"),
     ("TempoRL-MDP2", {"spectrum_path": "a.csv"}, "give both spectrum_path and gain_path"),
-    ("TempoRL-MDP2", {"spectrum": "default"}, "spectrum must be a temporl_jax.spectra.Spectrum"),
+    ("TempoRL-MDP2", {"spectrum": "default"}, "spectrum must be a temporl_jax.physics.spectra.Spectrum"),
     ("TempoRL-MDP2", {"observation": "pixels"}, "observation must be one of"),
     ("TempoRL-MDP2-Measured", {"history": 0}, "history must be a positive integer"),
     ("TempoRL-MDP2", {"measure_at_reset": 1}, "measure_at_reset must be true or false"),
@@ -89,7 +89,7 @@ def test_check_make_args_accepts_what_make_accepts(env, kw, no_pulse_model):
 
 
 def test_check_make_args_reads_measured_files(measured_paths, tmp_path):
-    from temporl_jax.spectra import SpectrumError
+    from temporl_jax.physics.spectra import SpectrumError
 
     spec, gain = measured_paths
     check_make_args("TempoRL-MDP2", spectrum_path=str(spec), gain_path=str(gain))

@@ -10,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from temporl_jax import files
-from temporl_jax.files import write_atomic
+from temporl_jax.runtime import files
+from temporl_jax.runtime.files import write_atomic
 from experiments.engine import folder
 from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, read_csv
 

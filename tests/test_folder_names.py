@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from experiments.engine import folder, merge
-from temporl_jax.files import inside, plain_name
+from temporl_jax.runtime.files import inside, plain_name
 
 HOSTILE = ["..", ".", "", "../victim", "../../../../victim", "/abs/victim", "a/b", "a\\b", "x\0y", ".hidden",
            " lead", "trail ", "x" * 201, "ok\nnewline"]
@@ -158,7 +158,7 @@ def test_fuzzed_names_in_folder_json_never_touch_a_path_outside(tmp_path, name):
 
     from experiments.reports import report
     from experiments.studies import baselines, robust
-    from temporl_jax.files import read_json
+    from temporl_jax.runtime.files import read_json
 
     sentinel = tmp_path / "sentinel"
     sentinel.mkdir(exist_ok=True)

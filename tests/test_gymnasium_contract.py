@@ -13,8 +13,8 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers.vector import NormalizeObservation
 
 import temporl_jax
-from temporl_jax import gymnasium_env as ge
-from temporl_jax import optimum
+from temporl_jax.adapters import gymnasium_env as ge
+from temporl_jax.physics import optimum
 
 from conftest import ROOT
 

@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import jax
 
 import temporl_jax
-from temporl_jax import gymnasium_env as ge
+from temporl_jax.adapters import gymnasium_env as ge
 
 IDS = ["TempoRL-MDP2-v0", "TempoRL-MDP1-v0"]
 
@@ -30,7 +30,7 @@ def test_check_env_passes(gym_id, recwarn):
 def test_ids_registered_and_module_prefix():
     for gym_id in IDS:
         assert gym_id in gym.registry
-    env = gym.make("temporl_jax.gymnasium_env:TempoRL-MDP2-v0")
+    env = gym.make("temporl_jax.adapters.gymnasium_env:TempoRL-MDP2-v0")
     assert env.unwrapped.env_id == "TempoRL-MDP2"
     ge.register_envs()  # again: a no-op
 

@@ -7,9 +7,7 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # circles not yet broken (issue 35 item 6), each to leave this list when it is
-KNOWN = [
-    {"temporl_jax.agents.export", "temporl_jax.agents.runner"},  # load_policy of an export <-> load_run
-]
+KNOWN: list = []
 
 
 def _modules(package: str) -> dict:
@@ -98,8 +96,8 @@ def test_no_import_circle_in_the_library_but_the_known_ones():
     found = circles(set(mods), edges)
     new = [sorted(c) for c in found if not any(c <= k for k in KNOWN)]
     assert not new, f"import circles (every import counts, lazy ones too): {new}"
-    assert ("temporl_jax.optimum_cli", "temporl_jax.cli") not in edges  # broken: both import cli_common
-    assert ("temporl_jax.cli", "temporl_jax.optimum_cli") in edges  # the dispatcher imports the command
+    assert ("temporl_jax.cli.optimum_cli", "temporl_jax.cli") not in edges  # broken: both import runtime.arguments
+    assert ("temporl_jax.cli", "temporl_jax.cli.optimum_cli") in edges  # the dispatcher imports the command
     assert ("temporl_jax.envs.params", "temporl_jax.envs.laser") not in edges  # both build on envs.laser_params
     # the env registry lives in envs/ (the package re-exports it): no arrow from envs/ up to the package
     assert not [e for e in edges if e[0].startswith("temporl_jax.envs") and e[1] == "temporl_jax"]
@@ -119,3 +117,38 @@ def test_importing_the_package_loads_neither_jax_nor_gymnax():
 def test_the_library_never_imports_the_experiments():
     _, edges = import_edges()
     assert not [e for e in edges if e[1] == "experiments"]
+
+
+# The library's rooms from the bottom up (issue 35 item 6). An import between two rooms goes down this list:
+# the CLI may use everything, the process plumbing nothing of ours. adapters/ (Gymnasium, SB3) is a side
+# tower over the environments that borrows the CLI's pulse figure for rendering.
+ROOMS = ["runtime", "physics", "laser", "envs", "agents", "baselines", "controllers", "control", "cli", "adapters"]
+
+
+def _room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "temporl_jax"
+
+
+def test_the_root_is_a_few_rooms():
+    mods, _ = import_edges()
+    loose = sorted(m for m in mods if m.count(".") == 1 and (ROOT / (m.replace(".", "/") + ".py")).is_file())
+    assert loose == ["temporl_jax.__main__"], f"modules at the package's root, outside every room: {loose}"
+    assert {_room(m) for m in mods} - {"temporl_jax", "__main__"} == set(ROOMS)
+
+
+def arrows_up(edges) -> list:
+    return sorted((a, b) for a, b in edges if b.startswith("temporl_jax.") and _room(a) in ROOMS
+                  and _room(b) in ROOMS and ROOMS.index(_room(b)) > ROOMS.index(_room(a)))
+
+
+def test_every_arrow_between_rooms_goes_down_and_none_to_the_package_root():
+    _, edges = import_edges()
+    assert arrows_up({("temporl_jax.control.loop", "temporl_jax.cli.checks"),
+                      ("temporl_jax.cli", "temporl_jax.control.loop")}) == [("temporl_jax.control.loop",
+                                                                              "temporl_jax.cli.checks")]
+    up = arrows_up(edges)
+    assert not up, f"imports up the rooms' order {ROOMS}: {sorted(up)}"
+    to_root = sorted(a for a, b in edges if b == "temporl_jax" and _room(a) in ROOMS)
+    assert not to_root, f"library modules importing the package root (its names are re-exports): {to_root}"
+

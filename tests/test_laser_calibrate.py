@@ -11,10 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import calibrate_laser as CL
-from temporl_jax import laser_file as LF
-from temporl_jax import twin as T
-from temporl_jax.spectra import default_spectrum
+from temporl_jax.laser import calibrate as CL
+from temporl_jax.laser import laser_file as LF
+from temporl_jax.laser import twin as T
+from temporl_jax.physics.spectra import default_spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TRUE = T.TwinParams(b_integral=3.0, compressor_gdd_ps2=-270.5, compressor_tod_ps3=4.5, compressor_fod_ps4=-1.0)
@@ -131,7 +131,7 @@ def test_make_takes_a_laser_file(tmp_path):
 
 def test_predict_refuses_bad_arguments_in_one_line(tmp_path):
     from temporl_jax.cli import UsageError
-    from temporl_jax.laser_cli import predict_inputs
+    from temporl_jax.cli.laser_cli import predict_inputs
 
     p = tmp_path / "laser.json"
     LF.save_laser(p, _doc())
@@ -181,8 +181,8 @@ def test_phase_curvature_ignores_constant_and_linear_phase():
 
 @pytest.mark.slow  # the device-setting search on the full 35000-sample model (a few thousand pulses)
 def test_optimum_of_the_paper_laser_file_is_the_papers_optimum(tmp_path, capsys, x64):
-    from temporl_jax.laser_calibration import Predictor, twin_optimum
-    from temporl_jax.laser_cli import laser_optimum
+    from temporl_jax.laser.calibration import Predictor, twin_optimum
+    from temporl_jax.cli.laser_cli import laser_optimum
 
     p = tmp_path / "laser.json"
     LF.save_laser(p, LF.laser_document(T.TwinParams()))

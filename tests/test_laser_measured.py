@@ -7,7 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
-from temporl_jax import measured as M
+from temporl_jax.laser import measured as M
 
 DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "L1PumpData"
 needs_data = pytest.mark.skipif(not (DATA / "configs.json").is_file(), reason="../shared/data/L1PumpData absent")
@@ -45,7 +45,7 @@ def test_shared_dataset_loads_with_its_metrics():
     assert np.isnan(c1.spectral.phase_rad[0]) and np.isfinite(c1.spectral.phase_rad).sum() > 20
     assert c1.temporal.intensity.max() == 1.0
     # the table, from the loaded files
-    from temporl_jax.frog_compare import fwhm_linear, x_ratio
+    from temporl_jax.laser.frog_compare import fwhm_linear, x_ratio
 
     xs = [x_ratio(c.temporal.intensity, c.temporal.tl_intensity) for c in ds.configs]
     fw = [fwhm_linear(c.temporal.time_ps, c.temporal.intensity) for c in ds.configs]

@@ -5,8 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import frog, frog_compare as FC, physics as P, twin as T
-from temporl_jax.spectra import default_spectrum
+from temporl_jax.physics import frog
+
+from temporl_jax.laser import frog_compare as FC
+
+from temporl_jax.physics import pulse as P
+
+from temporl_jax.laser import twin as T
+from temporl_jax.physics.spectra import default_spectrum
 
 
 @pytest.fixture(scope="module")

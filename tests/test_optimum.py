@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import constants as K
-from temporl_jax import optimum as O
-from temporl_jax import physics as P
-from temporl_jax.spectra import default_spectrum, load_spectrum
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import optimum as O
+from temporl_jax.physics import pulse as P
+from temporl_jax.physics.spectra import default_spectrum, load_spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FAST = dict(grid=7, starts=4, steps=80)
@@ -76,7 +76,7 @@ def test_measured_spectrum_reaches_the_published_optimum(measured_paths):
 
 
 def test_cli_json_schema(capsys, tmp_path):
-    from temporl_jax.optimum_cli import main
+    from temporl_jax.cli.optimum_cli import main
 
     xi = tmp_path / "xi.json"
     xi.write_text(json.dumps([{"b_integral": 1.5}, {"compressor_gdd_ps2": -277}]))

@@ -1,4 +1,4 @@
-"""Packaging: what the wheel installs, and the console scripts that run the checkout's study code."""
+"""Packaging: what the wheel installs (the library's rooms, not the checkout's study code) and its one console script."""
 
 import email
 import importlib.util
@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from temporl_jax import scripts
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,7 +46,8 @@ def test_wheel_installs_no_top_level_experiments(wheel):
     top = {n.split("/")[0] for n in names}
     assert "experiments" not in top, sorted(top)
     assert not any(n.startswith("experiments") for n in names)
-    for module in ("__init__.py", "gymnasium_env.py", "scripts.py", "agents/ppo.py", "envs/laser.py"):
+    for module in ("__init__.py", "adapters/gymnasium_env.py", "physics/pulse.py", "laser/plant.py", "runtime/arguments.py",
+                   "cli/__init__.py", "agents/ppo.py", "envs/laser.py"):
         assert f"temporl_jax/{module}" in names
     assert {t for t in top if not t.endswith(".dist-info")} == {"temporl_jax"}
 
@@ -64,35 +64,5 @@ def test_wheel_metadata(wheel):
     assert any(r.startswith("stable-baselines3") and 'extra == "sb3"' in r for r in requires)
     assert any(r.startswith("ipywidgets") and 'extra == "notebooks"' in r for r in requires)
     entry_points = zf.read(next(n for n in zf.namelist() if n.endswith("entry_points.txt"))).decode()
-    assert "temporl-sweep = temporl_jax.scripts:sweep" in entry_points
-    assert "temporl-report = temporl_jax.scripts:report" in entry_points
     assert "temporl-jax = temporl_jax.__main__:main" in entry_points
-
-
-def test_find_checkout(tmp_path, monkeypatch):
-    monkeypatch.delenv("TEMPORL_CHECKOUT", raising=False)
-    assert scripts.find_checkout(cwd=ROOT / "temporl_jax") == ROOT  # a parent of the cwd
-    assert scripts.find_checkout(cwd=tmp_path) == ROOT  # the package's parent (editable install)
-    assert scripts.find_checkout(cwd=tmp_path, package_dir=tmp_path / "site-packages" / "temporl_jax") is None
-    monkeypatch.setenv("TEMPORL_CHECKOUT", str(tmp_path))
-    with pytest.raises(SystemExit, match="not a temporl-jax checkout"):
-        scripts.find_checkout()
-    monkeypatch.setenv("TEMPORL_CHECKOUT", str(ROOT))
-    assert scripts.find_checkout(cwd=tmp_path, package_dir=tmp_path) == ROOT
-
-
-def test_scripts_run_the_checkout_modules(capsys):
-    for module in ("sweep", "report"):
-        with pytest.raises(SystemExit) as e:
-            scripts.run(module, ["--help"])
-        assert e.value.code == 0
-        assert f"experiments.{module}" in capsys.readouterr().out
-
-
-def test_scripts_outside_a_checkout(tmp_path, monkeypatch, capsys):
-    monkeypatch.delenv("TEMPORL_CHECKOUT", raising=False)
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(scripts, "PACKAGE_DIR", tmp_path / "site-packages" / "temporl_jax")
-    monkeypatch.setattr(scripts.find_checkout, "__defaults__", (None, scripts.PACKAGE_DIR))
-    assert scripts.sweep() == 2
-    assert "repository checkout" in capsys.readouterr().err
+    assert "experiments" not in entry_points and "temporl-sweep" not in entry_points

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import temporl_jax
-from temporl_jax import constants as K
-from temporl_jax import physics as P
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import pulse as P
 from temporl_jax.envs import LaserEnvState
-from temporl_jax.spectra import load_spectrum
+from temporl_jax.physics.spectra import load_spectrum
 
 
 def _model(paths):
@@ -139,7 +139,7 @@ def test_dispersion_conversion_matches_reference(ref, x64):
 
 
 def test_embedded_default_spectrum_tl_close_to_measured(ref):
-    from temporl_jax.spectra import default_spectrum
+    from temporl_jax.physics.spectra import default_spectrum
 
     m = P.build_pulse_model(default_spectrum())
     measured = float(ref["grid"]["tl_fwhm_ps"])

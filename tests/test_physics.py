@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import constants as K
-from temporl_jax import physics as P
-from temporl_jax.spectra import default_spectrum
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import pulse as P
+from temporl_jax.physics.spectra import default_spectrum
 
 
 @pytest.fixture(scope="module")

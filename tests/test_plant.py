@@ -1,4 +1,4 @@
-"""temporl_jax.plant: one laser for the studies, the batched driver and the simulated laser (in-process, EPICS)."""
+"""temporl_jax.laser.plant: one laser for the studies, the batched driver and the simulated laser (in-process, EPICS)."""
 
 import json
 
@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import plant as P
-from temporl_jax.drift import Drift, drift_schedule, laser_vector
-from temporl_jax.physics import LaserParams
-from temporl_jax.sensors import Camera, frog_noise, scalar_noise
+from temporl_jax.laser import plant as P
+from temporl_jax.laser.drift import Drift, drift_schedule, laser_vector
+from temporl_jax.physics.pulse import LaserParams
+from temporl_jax.laser.sensors import Camera, frog_noise, scalar_noise
 
 RAMP = dict(drift="ramp", drift_scale=(0.5, 10.0, 0.0, 0.0))
 
@@ -50,7 +50,7 @@ def test_the_simulated_laser_reads_its_plant_as_it_always_has(physics):
     """SimLaser's shots are the documented draw (xi from fold_in(key(seed), 1), the noise of shot t from
     fold_in(fold_in(key(seed), 2), t), split into the scalar and the camera's), recomputed here from drift and
     sensors alone; and a SimLaser given the plant reads exactly what the one built from its settings reads."""
-    from temporl_jax import frog as F
+    from temporl_jax.physics import frog as F
     from temporl_jax.control.simlaser import SimLaser, SimSettings
 
     settings = SimSettings(seed=5, noise_rel=0.02, frog=True, peak_counts=1e4, max_shots=4, **RAMP)
@@ -97,7 +97,7 @@ def _batched(plant, name, starts, key, loaded=None, rows=None):
 
 def _loop(controller, laser, path, shots):
     from temporl_jax.control import GuardSettings, run_control
-    from temporl_jax.control.protocol import to_unit
+    from temporl_jax.controllers.protocol import to_unit
 
     # the batched driver has no collapse stop: Nelder-Mead's far vertices would end the loop's run early
     out = run_control(controller, laser, str(path), shots, settings=GuardSettings(collapse_shots=0))
@@ -109,7 +109,7 @@ def test_a_baseline_on_the_laser_loop_and_the_batched_driver_run_the_same_plant(
     """One ramping plant (sim_plant of the simulator's settings): Nelder-Mead through run_control on the
     in-process simulator and through run_batch on the plant go through the same knobs and read the same x
     per shot (float32 rounding apart: the loop's laser computes from knobs in ps, the batch from the cube)."""
-    from temporl_jax.control.controllers import MethodController
+    from temporl_jax.controllers.shot import MethodController
     from temporl_jax.control.simlaser import SimLaser, SimSettings
 
     shots = 8
@@ -140,7 +140,7 @@ def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_agree_on_
 
     from temporl_jax import controllers as C
     from temporl_jax.agents import export
-    from temporl_jax.control.controllers import MethodController
+    from temporl_jax.controllers.shot import MethodController
     from temporl_jax.control.epics import EpicsLaser
     from temporl_jax.control.simlaser import SimLaser, SimSettings
 

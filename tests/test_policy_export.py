@@ -12,6 +12,7 @@ import pytest
 
 import _toy_algo as toy
 from temporl_jax.agents import UnknownAlgorithmError, checkpoint, export, ppo, runner, sac
+from temporl_jax.agents.loading import load_policy
 
 SEEDS = [0, 1]
 OBS = np.random.default_rng(0).uniform(size=(5, 3)).astype(np.float32)
@@ -27,7 +28,7 @@ def toy_run(tmp_path_factory):
 
 def _same_actions(ckpt, out, n_seeds):
     for i in range(n_seeds):
-        from_ckpt, from_export = runner.load_policy(ckpt, seed_index=i), runner.load_policy(out, seed_index=i)
+        from_ckpt, from_export = load_policy(ckpt, seed_index=i), load_policy(out, seed_index=i)
         np.testing.assert_array_equal(np.asarray(from_export(OBS)), np.asarray(from_ckpt(OBS)))
         np.testing.assert_array_equal(np.asarray(from_export(OBS[0])), np.asarray(from_ckpt(OBS[0])))
     return from_export
@@ -45,9 +46,9 @@ def test_round_trip_acts_as_the_checkpoint(toy_run):
     assert paths and not any(p.startswith(("buffer", "opt_state", "key")) for p in paths), paths
     assert len(paths) < policy.meta["num_leaves"]
     with pytest.raises(IndexError, match="seed_index"):
-        runner.load_policy(out, seed_index=2)
+        load_policy(out, seed_index=2)
     with pytest.raises(FileNotFoundError, match="export of step 4, not 3"):
-        runner.load_policy(out, step=3)
+        load_policy(out, step=3)
 
 
 def _tampered(toy_run, tmp_path, edit=None, arrays=None):
@@ -70,7 +71,7 @@ def test_a_changed_array_file_is_named(toy_run, tmp_path):
         open(path, "wb").write(bytes(data))
 
     with pytest.raises(export.ExportError, match="arrays.npz does not match its checksum"):
-        runner.load_policy(_tampered(toy_run, tmp_path, arrays=flip))
+        load_policy(_tampered(toy_run, tmp_path, arrays=flip))
 
 
 @pytest.mark.parametrize("edit, error, words", [
@@ -86,7 +87,7 @@ def test_a_changed_array_file_is_named(toy_run, tmp_path):
 def test_what_policy_json_says_is_checked(toy_run, tmp_path, edit, error, words):
     out = _tampered(toy_run, tmp_path, edit=edit)
     with pytest.raises(error, match=words):
-        runner.load_policy(out)
+        load_policy(out)
 
 
 def test_leaf_shapes_are_checked_against_the_arrays(toy_run, tmp_path):
@@ -103,7 +104,7 @@ def test_leaf_shapes_are_checked_against_the_arrays(toy_run, tmp_path):
     doc["files"][export.ARRAYS] = export._sha256(os.path.join(out, export.ARRAYS))  # a consistent checksum
     json.dump(doc, open(doc_path, "w"))
     with pytest.raises(export.ExportError, match="does not fit this version's state"):
-        runner.load_policy(out)
+        load_policy(out)
 
 
 @pytest.mark.slow
@@ -138,7 +139,7 @@ def test_the_sweep_writes_each_groups_export(tmp_path):
     gdir = out / "groups" / "ppo_mdp2_c1-1"
     assert export.is_export(str(gdir / "policy"))
     _same_actions(str(gdir / "ckpt"), str(gdir / "policy"), 2)
-    assert jax.tree.leaves(runner.load_policy(str(gdir / "policy")).state)
+    assert jax.tree.leaves(load_policy(str(gdir / "policy")).state)
 
 
 @pytest.mark.slow
@@ -153,8 +154,8 @@ def test_measured_spectrum_files_travel_with_the_export(measured_paths, tmp_path
     assert open(os.path.join(out, "spectrum.csv"), "rb").read() == open(spectrum, "rb").read()
     moved = str(tmp_path / "elsewhere")
     shutil.move(out, moved)  # the export stands alone: its own copies are read
-    policy = runner.load_policy(moved)
-    np.testing.assert_array_equal(np.asarray(policy(OBS)), np.asarray(runner.load_policy(ckpt)(OBS)))
+    policy = load_policy(moved)
+    np.testing.assert_array_equal(np.asarray(policy(OBS)), np.asarray(load_policy(ckpt)(OBS)))
     assert policy.meta["env_kwargs"]["spectrum_path"] == os.path.join(moved, "spectrum.csv")
 
 
@@ -176,7 +177,7 @@ def test_image_sac_exports_the_shared_encoder_it_reads(tmp_path):
     assert all(p.startswith(("learner/actor_params/", "learner/critic_params/encoder/")) for p in paths), paths
     obs = np.random.default_rng(0).uniform(size=(2, 64, 64)).astype(np.float32)
     state1 = jax.tree.map(lambda x: x[1], states)
-    np.testing.assert_array_equal(np.asarray(runner.load_policy(out, 1)(obs)),
+    np.testing.assert_array_equal(np.asarray(load_policy(out, 1)(obs)),
                                   np.asarray(jax.jit(jax.vmap(trainer.act, in_axes=(None, 0)))(state1, obs)))
 
 
@@ -213,7 +214,7 @@ def _craft_meta(ckpt, edit):
 def test_metadata_naming_a_file_outside_is_refused_unread(toy_run, tmp_path, secret):
     ckpt = _copy_folder(toy_run[0], tmp_path, "ckpt")
     _craft_meta(ckpt, lambda m: m.update(env_kwargs={"spectrum_path": secret, "gain_path": "/etc/passwd"}))
-    for load in (runner.load_run, runner.load_policy, lambda p: export.export_policy(p, str(tmp_path / "e"))):
+    for load in (runner.load_run, load_policy, lambda p: export.export_policy(p, str(tmp_path / "e"))):
         with pytest.raises(checkpoint.UnsafePathError) as e:
             load(ckpt)
         msg = str(e.value)
@@ -266,7 +267,7 @@ def test_an_export_file_linked_out_of_its_folder_is_refused(toy_run, tmp_path, n
     os.replace(os.path.join(out, name), outside)
     os.symlink(outside, os.path.join(out, name))  # the same bytes, so every checksum matches
     with pytest.raises(export.ExportError, match=f"{name}' leads outside"):
-        runner.load_policy(out)
+        load_policy(out)
 
 
 def test_a_truncated_array_file_with_a_matching_checksum_is_named(toy_run, tmp_path):
@@ -278,7 +279,7 @@ def test_a_truncated_array_file_with_a_matching_checksum_is_named(toy_run, tmp_p
     doc["files"][export.ARRAYS] = export._sha256(arrays)
     json.dump(doc, open(os.path.join(out, export.POLICY_JSON), "w"))
     with pytest.raises(export.ExportError, match="arrays.npz is not readable \\(BadZipFile"):
-        runner.load_policy(out)
+        load_policy(out)
 
 
 def test_control_names_a_crafted_policy_in_one_line(toy_run, tmp_path, secret, capsys):
@@ -302,7 +303,7 @@ def test_control_names_a_crafted_policy_in_one_line(toy_run, tmp_path, secret, c
 def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_path, secret, capsys):
     import importlib
 
-    from temporl_jax.exits import run_command
+    from temporl_jax.runtime.exits import run_command
 
     ckpt = _copy_folder(toy_run[0], tmp_path, "ckpt")
     _craft_meta(ckpt, lambda m: m.update(env_kwargs={"spectrum_path": secret, "gain_path": secret}))
@@ -313,7 +314,7 @@ def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_p
                       "--gdd-grid", "-267.422", "--drift", "none", "--shots", "5", "--seeds", "1", "--starts", "1"]}[study]
     try:
         code = run_command(main, argv)
-    except SystemExit as e:  # argparse's error: one line (cli_common.ArgumentParser)
+    except SystemExit as e:  # argparse's error: one line (arguments.ArgumentParser)
         code = e.code
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "TOP-SECRET" not in err, err
@@ -330,4 +331,4 @@ def test_the_studies_name_a_crafted_checkpoint_in_one_line(study, toy_run, tmp_p
 ])
 def test_whatever_a_crafted_policy_json_holds_is_an_export_error(edit, toy_run, tmp_path):
     with pytest.raises((export.ExportError, UnknownAlgorithmError)):
-        runner.load_policy(_tampered(toy_run, tmp_path, edit=edit))
+        load_policy(_tampered(toy_run, tmp_path, edit=edit))

@@ -15,8 +15,8 @@ import os
 
 import pytest
 
-from temporl_jax import laser_file as LF
-from temporl_jax import twin as T
+from temporl_jax.laser import laser_file as LF
+from temporl_jax.laser import twin as T
 from temporl_jax.cli import main
 
 SECRET = "TOP-SECRET-LINE 1 2 3"
@@ -124,7 +124,7 @@ def test_camera_settings_that_gave_nan_or_zero_readings_are_refused(setting, wor
     import jax
     import jax.numpy as jnp
 
-    from temporl_jax import sensors
+    from temporl_jax.laser import sensors
 
     with pytest.raises(ValueError, match="camera " + words.replace("(", r"\(").replace(")", r"\)")):
         sensors.camera_reading(jax.random.key(0), jnp.linspace(0.0, 1.0, 8), sensors.Camera(**setting))

@@ -17,7 +17,7 @@ from hypothesis import strategies as st  # noqa: E402
 
 from temporl_jax.envs import LaserEnvParams, make_params, ood_params  # noqa: E402
 from temporl_jax.envs.params import PARAM_LIMITS  # noqa: E402
-from temporl_jax.spectra import SpectrumError, preprocess, read_gain_file, read_spectrum_file  # noqa: E402
+from temporl_jax.physics.spectra import SpectrumError, preprocess, read_gain_file, read_spectrum_file  # noqa: E402
 
 # Reproducible in CI (the same examples every run) and no .hypothesis/ folder in the checkout.
 settings.register_profile("temporl", derandomize=True, database=None, deadline=None)

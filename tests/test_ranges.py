@@ -1,4 +1,4 @@
-"""One table of the lasers supported (temporl_jax.ranges), and the drift study that runs only what it can honour
+"""One table of the lasers supported (temporl_jax.physics.ranges), and the drift study that runs only what it can honour
 (issue 35 item 4, issue 34 item 5: units at B 6.5, --tod 50 or --fod -1 ran another laser under their name)."""
 
 import json
@@ -8,8 +8,8 @@ import jax
 import numpy as np
 import pytest
 
-from temporl_jax import constants as K
-from temporl_jax import ranges as R
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import ranges as R
 
 RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results"
 
@@ -19,7 +19,7 @@ def test_every_reader_reads_the_one_table():
     from experiments.studies import drift as study
     from experiments.studies import optimum_table
     from experiments.tools import bench_physics
-    from temporl_jax import drift
+    from temporl_jax.laser import drift
 
     assert (limits.B_RANGE_RAD, limits.COMPRESSOR_GDD_RANGE_PS2) == (R.B_RANGE_RAD, R.COMPRESSOR_GDD_RANGE_PS2)
     assert (drift.XI_LOW, drift.XI_HIGH) == (R.DRIFT_XI_LOW, R.DRIFT_XI_HIGH) == (drift.Drift().low, drift.Drift().high)
@@ -73,7 +73,7 @@ def test_every_cell_accepted_runs_the_laser_of_its_name(b, drift_kind):
     """At the accepted corners (B, GDD and the TOD / FOD offsets at their ends) shot 0 is the cell's laser
     (B 6.5 ramped from B 6.0 before), and every shot's B lies inside the x* table it is scored against."""
     from experiments.studies import drift
-    from temporl_jax.drift import laser_vector
+    from temporl_jax.laser.drift import laser_vector
 
     lo_tod, hi_tod = (R.COMPRESSOR_TOD_RANGE_PS3[i] - K.COMPRESSOR_PS[1] for i in (0, 1))
     lo_fod, hi_fod = (R.COMPRESSOR_FOD_RANGE_PS4[i] - K.COMPRESSOR_PS[2] for i in (0, 1))
@@ -94,7 +94,7 @@ def test_every_cell_accepted_runs_the_laser_of_its_name(b, drift_kind):
 def test_a_drift_schedule_keeps_its_laser_inside_the_table_of_ranges():
     """Walks and ramps from the ranges' edges stay inside DRIFT_XI_LOW/HIGH (the clip), and a ramp
     from inside them is the straight line it names, unclipped."""
-    from temporl_jax.drift import Drift, drift_schedule, laser_vector, vector_laser
+    from temporl_jax.laser.drift import Drift, drift_schedule, laser_vector, vector_laser
 
     lo, hi = np.asarray(R.DRIFT_XI_LOW, np.float32), np.asarray(R.DRIFT_XI_HIGH, np.float32)
     walk = Drift(scale=(0.5, 5.0, 5.0, 0.1), kind="random_walk")

@@ -53,7 +53,7 @@ def test_pulse_refuses_lasers_the_model_cannot_hold_and_warns_where_the_window_c
 
 
 def test_optimum_refuses_bad_lasers_and_xi_files_with_exit_2_before_computing(tmp_path, capsys, monkeypatch):
-    from temporl_jax import optimum
+    from temporl_jax.physics import optimum
 
     monkeypatch.setattr(optimum, "find_optimum", lambda *a, **k: pytest.fail("computed before checking"))
     code, err = _exit(cli.main, ["optimum", "--compressor", "1e30", "0", "0"], capsys)
@@ -72,7 +72,7 @@ def test_optimum_refuses_bad_lasers_and_xi_files_with_exit_2_before_computing(tm
 def test_optimum_warns_where_the_window_caps_the_optimum_pulse(capsys, monkeypatch):
     import functools
 
-    from temporl_jax import optimum
+    from temporl_jax.physics import optimum
 
     monkeypatch.setattr(optimum, "find_optimum", functools.partial(optimum.find_optimum, grid=2, starts=1, steps=1))
     code, err = _exit(cli.main, ["optimum", "--json", "--compressor", "1000", "0", "0"], capsys)

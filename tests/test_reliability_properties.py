@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 from experiments.engine import sweep
 from experiments.studies import baselines as EB
 from experiments.studies import drift, robust
-from temporl_jax import cli, optimum_cli
+from temporl_jax import cli
+from temporl_jax.cli import optimum_cli
 
 NUMBER = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True).map(repr),  # 'nan', 'inf', '-0.0', '1.7976931348623157e+308'
@@ -39,9 +40,9 @@ def pulse_at():
     import jax
     import jax.numpy as jnp
 
-    from temporl_jax import constants as K
-    from temporl_jax import physics as P
-    from temporl_jax.spectra import default_spectrum
+    from temporl_jax.physics import constants as K
+    from temporl_jax.physics import pulse as P
+    from temporl_jax.physics.spectra import default_spectrum
 
     model = P.build_pulse_model(default_spectrum())
     centre = P.denormalise(jnp.full((3,), 0.5, jnp.float32), K.BOUNDS_LOW_PS, K.BOUNDS_HIGH_PS)
@@ -149,7 +150,7 @@ def test_drift_refuses_by_name_or_runs_finite_physics(capsys, pulse_at, option, 
 @given(option=st.sampled_from(["--b-integral", "--compressor-gdd", "--compressor-tod", "--compressor-fod"]),
        value=NUMBER)
 def test_pulse_and_optimum_refuse_by_name_or_compute_finite_physics(capsys, pulse_at, option, value):
-    from temporl_jax import constants as K
+    from temporl_jax.physics import constants as K
 
     if option == "--b-integral":
         argv = [option, value]

@@ -121,10 +121,10 @@ def test_a_committed_policy_export_loads_and_corrects_the_pulse(path):
 
     import jax
 
-    from temporl_jax.agents import runner
-    from temporl_jax.optimum import x_star_lookup
+    from temporl_jax.agents.loading import load_policy
+    from temporl_jax.physics.optimum import x_star_lookup
 
-    policy = runner.load_policy(os.path.dirname(path), 0)
+    policy = load_policy(os.path.dirname(path), 0)
     env, params = policy.env, policy.env_params
     nominal = params.replace(xi_low=None, xi_high=None)
     obs, state = env.reset(jax.random.key(0), nominal)

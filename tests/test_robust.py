@@ -23,7 +23,7 @@ from experiments.studies import robust
 from experiments.studies.optimum_table import lookup
 from temporl_jax import env_spec
 from temporl_jax.agents import evaluate
-from temporl_jax.files import read_json
+from temporl_jax.runtime.files import read_json
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OPTIMUM = ROOT / "results" / "optimum" / "summary.json"
@@ -114,7 +114,7 @@ def test_policies_are_found_per_group_and_gamma(tmp_path):
 
 def _fake_optimum(calls):
     """find_optimum's stand-in: x* = 0.5 + B / 10, recording the B of every batch it is given."""
-    from temporl_jax import optimum as O
+    from temporl_jax.physics import optimum as O
 
     def fake(model, laser, **kw):
         b = np.asarray(laser.b_integral, np.float64)
@@ -126,10 +126,10 @@ def _fake_optimum(calls):
 
 
 def test_x_star_of_the_grid_from_the_table_then_the_cache(tmp_path, monkeypatch):
-    """optimum_on_grid (temporl_jax.optimum.x_star_lookup): the committed table
+    """optimum_on_grid (temporl_jax.physics.optimum.x_star_lookup): the committed table
     itself where it has every cell; the cells it lacks computed in one call and
     kept in the cache, which answers the next call."""
-    from temporl_jax import optimum as O
+    from temporl_jax.physics import optimum as O
 
     table = read_json(str(OPTIMUM))
     assert robust.optimum_on_grid(B, GDD, committed=str(OPTIMUM)) == dict(table, source=str(OPTIMUM))

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import temporl_jax
-from temporl_jax import constants as K
-from temporl_jax import frog as F
-from temporl_jax import physics as P
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import frog as F
+from temporl_jax.physics import pulse as P
 from temporl_jax.envs import LaserEnvState, make_params, privileged_xi, xi_bounds
 
 TRAIN_RANGES = dict(b_integral_range=(1.0, 3.5), compressor_gdd_range_ps2=(-287.0, -247.0))

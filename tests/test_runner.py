@@ -15,6 +15,7 @@ import pytest
 
 import _toy_algo as toy
 from temporl_jax.agents import checkpoint, runner
+from temporl_jax.agents.loading import load_policy
 from temporl_jax.agents import hparams as hparams_lib
 from temporl_jax.agents.evaluate import EVAL_KEYS
 
@@ -169,7 +170,7 @@ def test_load_policy_matches_trainer_act(full, tmp_path):
     act = jax.jit(full.trainer.act)
     batched = jax.jit(jax.vmap(full.trainer.act, in_axes=(None, 0)))
     for i in range(len(SEEDS)):
-        policy = runner.load_policy(d, seed_index=i)
+        policy = load_policy(d, seed_index=i)
         state_i = jax.tree.map(lambda x: x[i], full.states)
         # Same program, same bits: one observation, then a batch.
         np.testing.assert_array_equal(np.asarray(policy(obs[0])), np.asarray(act(state_i, obs[0])))
@@ -179,7 +180,7 @@ def test_load_policy_matches_trainer_act(full, tmp_path):
         np.testing.assert_allclose(np.asarray(policy(obs)), singles, rtol=0, atol=1e-6)
     assert policy(obs).shape == (5, 3)
     with pytest.raises(IndexError, match="seed_index"):
-        runner.load_policy(d, seed_index=2)
+        load_policy(d, seed_index=2)
 
 
 def test_hparams_grid(full):
@@ -247,7 +248,7 @@ def test_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown algorithm 'ddpg'"):
         runner.run("ddpg", None, "PointProbe", SEEDS, progress=False)
     with pytest.raises(FileNotFoundError, match="no checkpoint directory"):
-        runner.load_policy(str(tmp_path / "missing"))
+        load_policy(str(tmp_path / "missing"))
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="holds no checkpoint"):
         runner.load_run(str(tmp_path / "empty"))
@@ -411,7 +412,7 @@ def test_flipped_bytes_fall_back_to_the_newest_intact_checkpoint(full, two_steps
     with pytest.warns(checkpoint.CheckpointWarning, match=broken):
         assert runner.load_run(d).step == 3
     with pytest.warns(checkpoint.CheckpointWarning, match=broken):
-        assert runner.load_policy(d).meta["chunk"] == 3
+        assert load_policy(d).meta["chunk"] == 3
     with pytest.warns(checkpoint.CheckpointWarning, match=broken):
         rest = runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
     # chunk 4 trained again from 3: the same run; the broken step kept aside for inspection
@@ -448,7 +449,7 @@ def test_no_intact_checkpoint_is_a_clear_error(two_steps):
         _flip(_largest_file(os.path.join(d, str(step), "state")))
     msg = r"no intact checkpoint in .*ckpt: .*ckpt/4: checksum mismatch: .*ckpt/3: checksum mismatch"
     with pytest.raises(checkpoint.CheckpointError, match=msg):
-        runner.load_policy(d)
+        load_policy(d)
     with pytest.raises(checkpoint.CheckpointError, match=msg):
         runner.run(toy, CFG, "PointProbe", SEEDS, progress=False, checkpoint_dir=d)
     with pytest.raises(checkpoint.CheckpointError, match=r"no intact checkpoint .*ckpt/4: checksum mismatch"):
@@ -470,7 +471,7 @@ def test_checkpoint_metadata_never_imports_a_module(two_steps, tmp_path, monkeyp
         assert checkpoint.verify_checksums(two_steps, step) is None
     from temporl_jax.agents import UnknownAlgorithmError
 
-    for load in (runner.load_run, runner.load_policy):
+    for load in (runner.load_run, load_policy):
         with pytest.raises(UnknownAlgorithmError, match=r"'evil_algo'.*never imported.*register_algorithm"):
             load(two_steps)
     assert not marker.exists()

@@ -1,16 +1,16 @@
-"""temporl_jax.sb3_vec_env: the Gymnasium vector env behind SB3's VecEnv interface."""
+"""temporl_jax.adapters.sb3_vec_env: the Gymnasium vector env behind SB3's VecEnv interface."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from temporl_jax import gymnasium_env as ge
+from temporl_jax.adapters import gymnasium_env as ge
 
 SKIP = ("stable-baselines3 not installed: install a CPU torch first (`pip install torch --index-url "
         "https://download.pytorch.org/whl/cpu`), then `pip install -e .[sb3]`")
 pytest.importorskip("stable_baselines3", reason=SKIP)
 
-from temporl_jax.sb3_vec_env import SB3VecEnv  # noqa: E402
+from temporl_jax.adapters.sb3_vec_env import SB3VecEnv  # noqa: E402
 
 
 def _venv(num_envs=3, **kw):

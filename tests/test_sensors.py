@@ -1,4 +1,4 @@
-"""temporl_jax.sensors: the readings' noise and the FROG camera's faults (each off by default)."""
+"""temporl_jax.laser.sensors: the readings' noise and the FROG camera's faults (each off by default)."""
 
 import math
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from temporl_jax import sensors as S
+from temporl_jax.laser import sensors as S
 
 TRACE = jnp.asarray(np.linspace(0.0, 1.0, 64, dtype=np.float32).reshape(8, 8))
 

@@ -69,7 +69,7 @@ def test_a_port_in_use_is_refused_before_anything_is_bound(kind, capsys):
 
 def test_the_settings_take_what_the_environments_take():
     SimSettings(b_integral=0.0)
-    from temporl_jax import constants as K
+    from temporl_jax.physics import constants as K
 
     gdd, tod, fod = (float(v) for v in K.COMPRESSOR_MAX_PS)
     SimSettings(b_integral=K.B_INTEGRAL_MAX_RAD, compressor_ps=(-gdd, tod, -fod))  # the environments' bounds

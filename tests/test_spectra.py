@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from temporl_jax import physics as P
-from temporl_jax.spectra import SpectrumError, default_spectrum, load_spectrum, preprocess
+from temporl_jax.physics import pulse as P
+from temporl_jax.physics.spectra import SpectrumError, default_spectrum, load_spectrum, preprocess
 
 
 def _write(tmp_path, name, text):

@@ -20,7 +20,7 @@ import pytest
 from experiments.engine import live_log, summary, sweep
 from experiments.reports import report
 from temporl_jax.agents import runner
-from temporl_jax.files import write_json
+from temporl_jax.runtime.files import write_json
 from experiments.engine.folder import read_csv
 
 TINY_PPO = [

@@ -1,5 +1,5 @@
 """A wheel that stands alone (issue 29): what it ships (LICENSE, py.typed, the x* table,
-classifiers, one version), the console scripts' --help / --version / usage lines,
+classifiers, one version), the console script's --help / --version / usage lines,
 and (slow tier) the wheel installed into a fresh venv and used from outside any checkout."""
 
 import email
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 import temporl_jax
-from temporl_jax import cli, scripts
+from temporl_jax import cli
+from temporl_jax.runtime import arguments
 from test_packaging import wheel  # noqa: F401  (the module-scoped wheel fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,9 +57,6 @@ def test_license_and_citation_files():
 def test_version(capsys):
     assert cli.main(["--version"]) == 0
     assert capsys.readouterr().out.strip() == f"temporl-jax {temporl_jax.__version__}"
-    for module in ("sweep", "report"):
-        assert scripts.run(module, ["--version"]) == 0
-        assert capsys.readouterr().out.strip() == f"temporl-{module} (temporl-jax {temporl_jax.__version__})"
 
 
 def test_usage_lines_name_the_program_as_invoked(monkeypatch, capsys):
@@ -81,29 +79,14 @@ def test_usage_lines_name_the_program_as_invoked(monkeypatch, capsys):
     with pytest.raises(SystemExit) as stop:
         cli.main(["control", "--help"])
     assert stop.value.code == 0 and capsys.readouterr().out.startswith("usage: temporl-jax control ")
-    monkeypatch.setattr(sys, "argv", ["/venv/bin/temporl-sweep"])
-    assert sweep.build_parser().prog == "temporl-sweep"
-    assert cli._pulse_parser().prog == "python -m temporl_jax pulse"  # another script's name changes nothing
-    assert scripts.prog("python -m temporl_jaxx") == "python -m temporl_jaxx"
-
-
-def test_scripts_answer_help_and_version_outside_a_checkout(tmp_path, monkeypatch, capsys):
-    monkeypatch.delenv("TEMPORL_CHECKOUT", raising=False)
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(scripts.find_checkout, "__defaults__", (None, tmp_path / "site-packages" / "temporl_jax"))
-    for module in ("sweep", "report"):
-        assert scripts.run(module, ["--help"]) == 0
-        out = capsys.readouterr().out
-        assert out.startswith(f"usage: temporl-{module} [options]") and "repository checkout" in out
-        assert scripts.run(module, ["--version"]) == 0
-        assert temporl_jax.__version__ in capsys.readouterr().out
-        assert scripts.run(module, ["--preset", "quick"]) == 2  # real work needs the checkout's experiments/
-        err = capsys.readouterr().err
-        assert "none was found" in err and "TEMPORL_CHECKOUT" in err and len(err.strip().splitlines()) == 1
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/temporl-sweep"])  # not a script of ours (issue 35: none loads experiments/)
+    assert sweep.build_parser().prog == "python -m experiments.sweep"
+    assert cli._pulse_parser().prog == "python -m temporl_jax pulse"  # another program's name changes nothing
+    assert arguments.prog("python -m temporl_jaxx") == "python -m temporl_jaxx"
 
 
 ROLLOUT = """
-import gymnasium as gym, numpy as np, temporl_jax, temporl_jax.gymnasium_env
+import gymnasium as gym, numpy as np, temporl_jax, temporl_jax.adapters.gymnasium_env
 print(temporl_jax.__file__)
 env = gym.make("TempoRL-MDP2-v0", render_mode="rgb_array")
 obs, _ = env.reset(seed=0)
@@ -148,10 +131,7 @@ def test_the_wheel_installed_in_a_fresh_venv_works_outside_a_checkout(wheel, tmp
     assert run(bin_ / "temporl-jax", "--help").startswith("usage: temporl-jax {pulse")
     assert run(bin_ / "temporl-jax", "pulse", "--help").startswith("usage: temporl-jax pulse")
     assert run(py, "-m", "temporl_jax", "--help").startswith("usage: python -m temporl_jax {pulse")
-    for script in ("temporl-sweep", "temporl-report"):
-        assert run(bin_ / script, "--help").startswith(f"usage: {script} [options]")
-        assert version in run(bin_ / script, "--version")
-        assert "none was found" in run(bin_ / script, "runs/quick", rc=2)
+    assert sorted(p.name for p in bin_.glob("temporl-*")) == ["temporl-jax"]  # no script runs a checkout's experiments/
     out = run(py, "-c", ROLLOUT)
     assert out.splitlines()[0].startswith(site), out  # the wheel's package, not the checkout's
     assert "rollout ok" in out
@@ -165,14 +145,15 @@ def test_the_wheel_installed_in_a_fresh_venv_works_outside_a_checkout(wheel, tmp
     committed = Path(__file__).resolve().parents[1] / "results" / "paper-mdp2" / "policies" / "sac_mdp2_c1-1_gamma0.7"
     loaded = run(py, "-c", LOAD_POLICY.format(path=str(committed)).replace("seed_index=1", "seed_index=0"))
     obs = np.linspace(0, 1, 6, dtype=np.float32).reshape(2, 3)
-    here = np.asarray(runner.load_policy(str(committed), seed_index=0)(obs))
+    here = np.asarray(load_policy(str(committed), seed_index=0)(obs))
     np.testing.assert_array_equal(np.array(json.loads(loaded.splitlines()[-1]), np.float32), here)
 
 
 LOAD_POLICY = """
 import json, numpy as np
 from temporl_jax.agents import runner
-policy = runner.load_policy({path!r}, seed_index=1)
+from temporl_jax.agents.loading import load_policy
+policy = load_policy({path!r}, seed_index=1)
 obs = np.linspace(0, 1, 6, dtype=np.float32).reshape(2, 3)
 print(json.dumps(np.asarray(policy(obs)).tolist()))
 """
@@ -195,7 +176,7 @@ def _a_policy_export(out):
     export.write_export(str(out), states=states, meta=meta, trainer=trainer, env=env, env_params=params, step=0)
     obs = np.linspace(0, 1, 6, dtype=np.float32).reshape(2, 3)
     state1 = jax.tree.map(lambda x: x[1], states)
-    here = np.asarray(runner.load_policy(str(out), seed_index=1)(obs))
+    here = np.asarray(load_policy(str(out), seed_index=1)(obs))
     # eager trainer.act against the jitted policy: XLA may round 1 ulp apart
     np.testing.assert_allclose(here, np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(state1, obs)),
                                rtol=0, atol=1e-6)

@@ -5,7 +5,7 @@ import warnings
 
 import pytest
 
-from temporl_jax import _xla_cpu
+from temporl_jax.runtime import _xla_cpu
 
 
 def test_forced_cpu_devices_reads_both_spellings():

@@ -29,7 +29,7 @@ import os
 
 import numpy as np
 
-from temporl_jax.files import fmt_number, inside, read_json, write_json
+from temporl_jax.runtime.files import fmt_number, inside, read_json, write_json
 
 # 1: before the version was read; 2: the compatibility branches gone (folders migrated); 3: a group's stored
 # config says the gamma it trained with (``trained_gamma``; 2 kept its Config's default there, 0.99, and the
@@ -254,9 +254,9 @@ def read_csv(path: str) -> dict:
 # --------------------------------------------------------------------------
 
 
-# FolderLock lives in temporl_jax.files since the control loop locks its shot
+# FolderLock lives in temporl_jax.runtime.files since the control loop locks its shot
 # log with it too (issue 34); these names stay importable from here
-from temporl_jax.files import _NO_LINKS, FolderLock, FolderLocked, _process_start  # noqa: E402,F401
+from temporl_jax.runtime.files import _NO_LINKS, FolderLock, FolderLocked, _process_start  # noqa: E402,F401
 
 
 # --------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import itertools
 from typing import Any
 
 from experiments.engine.presets import Spec, agent_config, blocks, env_id_of
-from temporl_jax.files import fmt_number
+from temporl_jax.runtime.files import fmt_number
 
 __all__ = ["Group", "group_name", "make_groups", "describe"]
 

@@ -2,7 +2,7 @@
 much a sweep or a study may ask to compute side by side.
 
 Lasers: ``B_RANGE_RAD`` x ``COMPRESSOR_GDD_RANGE_PS2``, from the one table of
-the lasers supported (``temporl_jax.ranges``: why these, and the narrower
+the lasers supported (``temporl_jax.physics.ranges``: why these, and the narrower
 ranges of schedules, training and x* tables); ``robust --gdd 1e30`` ran, on
 pulses capped by the window, before they were checked.
 
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import argparse
 
-from temporl_jax.ranges import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2
+from temporl_jax.physics.ranges import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2
 
 __all__ = ["INT32_MAX", "B_RANGE_RAD", "COMPRESSOR_GDD_RANGE_PS2", "memory_limit", "grid_value", "bounded_int",
            "memory_needed", "check_memory"]

@@ -36,7 +36,7 @@ import os
 
 import numpy as np
 
-from temporl_jax.files import write_atomic
+from temporl_jax.runtime.files import write_atomic
 from experiments.engine.folder import metrics_csv, run_csv_name
 
 BACKENDS = ("csv", "tensorboard", "wandb")

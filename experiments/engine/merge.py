@@ -29,8 +29,8 @@ from types import SimpleNamespace
 
 from experiments.engine import folder, summary
 from experiments.engine.folder import FolderLock
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import remove_temporaries
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import remove_temporaries
 
 
 def _group_entries(out: str) -> dict:

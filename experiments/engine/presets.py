@@ -18,7 +18,7 @@ from temporl_jax.agents import ALGORITHMS as ALGOS  # the one table of algorithm
 # The registry's tables: what the agent observes -> the env id's suffix, MDP -> id.
 from temporl_jax import MDP_IDS, OBSERVATION_SUFFIX as OBS_SUFFIX
 from temporl_jax import env_id as env_id_of
-from temporl_jax.ranges import TRAINING_B_RANGE_RAD, TRAINING_COMPRESSOR_GDD_RANGE_PS2, TRAINING_RANGES
+from temporl_jax.physics.ranges import TRAINING_B_RANGE_RAD, TRAINING_COMPRESSOR_GDD_RANGE_PS2, TRAINING_RANGES
 
 # Per-algorithm Config overrides of the paper presets (the Config defaults
 # are SB3's; --set restores any of them).
@@ -38,7 +38,7 @@ PAPER_AGENTS: dict[str, dict] = {
 }
 
 # The drifting laser of issue #13: B-integral and compressor GDD uniform in the
-# training ranges (temporl_jax.ranges), drawn per episode (envs.make_params).
+# training ranges (temporl_jax.physics.ranges), drawn per episode (envs.make_params).
 RANDOMISED_LASER = dict(TRAINING_RANGES)
 # how the presets' docs name it: "B in [1, 3.5] rad and compressor GDD in [-287, -247] ps^2"
 _TRAINING_TEXT = (f"B in [{TRAINING_B_RANGE_RAD[0]:g}, {TRAINING_B_RANGE_RAD[1]:g}] rad and compressor GDD in "

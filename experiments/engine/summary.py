@@ -22,8 +22,8 @@ import numpy as np
 
 from experiments.engine import folder, paper
 from experiments.engine.folder import read_csv, run_csv_name
-from temporl_jax.files import fmt_number, read_json, write_json
-from temporl_jax.optimum import LASER_FIELDS
+from temporl_jax.runtime.files import fmt_number, read_json, write_json
+from temporl_jax.physics.optimum import LASER_FIELDS
 
 SUMMARY_METRICS = ("fwhm_T", "x_T", "l1_T", "return", "length", "terminated")
 
@@ -45,12 +45,12 @@ X_STAR_TABLE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.p
 def env_x_star(env_id: str, env_kwargs: dict | None = None, *, table: str | None = X_STAR_TABLE,
                cache: str | None = None, log=print) -> dict:
     """x* for an environment's laser, spectrum and knob bounds, for quoting
-    x_T / x* (``temporl_jax.optimum.x_star_lookup``: the ``table`` file where
+    x_T / x* (``temporl_jax.physics.optimum.x_star_lookup``: the ``table`` file where
     it holds the laser, else ``cache``, else computed and added to it).
     ``x_star`` is None, and ``source`` says why, for environments without a
     laser (probes) or whose laser is drawn per episode (no single optimum)."""
     import temporl_jax
-    from temporl_jax.optimum import x_star_lookup
+    from temporl_jax.physics.optimum import x_star_lookup
 
     _, params = temporl_jax.make(env_id, **(env_kwargs or {}))
     if getattr(params, "laser", None) is None or getattr(params, "model", None) is None:
@@ -64,7 +64,7 @@ def env_x_star(env_id: str, env_kwargs: dict | None = None, *, table: str | None
                           log=lambda m: log(f"{m} for {env_id} {env_kwargs or {}}"))
     source = str(found.source)
     where = {"table": "results/optimum/summary.json" if table == X_STAR_TABLE else table,
-             "cache": cache}.get(source, cache or "temporl_jax.optimum.find_optimum")
+             "cache": cache}.get(source, cache or "temporl_jax.physics.optimum.find_optimum")
     return {"x_star": float(found.x_star), "source": where, "laser": laser,
             "state": [float(v) for v in found.state], "fwhm_ps": float(found.fwhm_ps)}
 

@@ -15,7 +15,7 @@ over processes: ``--coordinator HOST:PORT --num-processes N --process-id I``, se
 ``experiments/engine/multiprocess.py``); the host loop, checkpoints and resume are the runner's.
 
 Results folder (``--out``, default ``results/<preset>``, ``runs/quick`` for
-the quick preset), every file written atomically (``temporl_jax.files``)::
+the quick preset), every file written atomically (``temporl_jax.runtime.files``)::
 
     sweep.lock, config.json       the running sweep's pid and host; the resolved sweep and versions
     summary.json, report.md       one row per (algo, mdp, c, gamma): median / IQR over seeds; tables
@@ -51,9 +51,9 @@ from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, met
 from experiments.engine.limits import INT32_MAX, check_memory
 from experiments.engine.overrides import parse_pair, parse_seeds, text_overrides
 from experiments.engine.presets import ALGOS, MDP_IDS, PRESETS, Spec, default_out, resolve
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import json_default, read_json, remove_temporaries, write_atomic, write_json
-from temporl_jax.scripts import prog
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import json_default, read_json, remove_temporaries, write_atomic, write_json
+from temporl_jax.runtime.arguments import prog
 
 __all__ = ["Group", "Spec", "make_groups", "resolve", "run_sweep", "train_group", "main"]
 

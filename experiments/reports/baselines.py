@@ -354,7 +354,7 @@ def figure_paths(summary: dict, out: str) -> list[str]:
 
 
 def _plain(name: str) -> bool:
-    from temporl_jax.files import plain_name
+    from temporl_jax.runtime.files import plain_name
 
     try:
         plain_name(name)

@@ -29,7 +29,7 @@ import itertools
 import math
 
 from experiments.engine import paper
-from temporl_jax.files import fmt_number as _fmt
+from temporl_jax.runtime.files import fmt_number as _fmt
 
 
 

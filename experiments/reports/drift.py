@@ -16,8 +16,8 @@ import os
 import numpy as np
 
 from experiments.reports import figures
-from temporl_jax.files import write_atomic
-from temporl_jax.ranges import TRAINING_B_RANGE_RAD, inside
+from temporl_jax.runtime.files import write_atomic
+from temporl_jax.physics.ranges import TRAINING_B_RANGE_RAD, inside
 
 LASER_KEYS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 
@@ -62,7 +62,7 @@ def _cell_label(r) -> str:
 
 
 def _nominal(i: int) -> float:
-    from temporl_jax import constants as K
+    from temporl_jax.physics import constants as K
 
     return float(K.COMPRESSOR_PS[i - 1])
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from temporl_jax.files import write_png
+from temporl_jax.runtime.files import write_png
 
 
 def pyplot():

@@ -20,7 +20,7 @@ Writes into the folder:
   MDP-2, return and terminal L1 on MDP-1), once it has two.
 - ``figures/test_time_mdp<m>.png``: the best agent of each MDP (best median
   x_T on MDP-2, lowest median L1_T on MDP-1; its best seed), loaded from its
-  checkpoint with ``runner.load_policy`` and rolled out in many episodes at
+  checkpoint with ``load_policy`` and rolled out in many episodes at
   once (vmap): the mean temporal profile +- one standard deviation after 0,
   5, 10 and 50 steps, from rho_0 = N(mu, Sigma) and from Sigma_test = 50
   Sigma, with the transform-limited pulse for reference. Without the
@@ -39,10 +39,10 @@ from experiments.reports import claims, figures
 from experiments.engine import paper
 from experiments.reports.claims import QUASI_TL
 from experiments.engine.summary import diverged_runs
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import fmt_number as _fmt
-from temporl_jax.files import inside, read_json, write_atomic, write_json
-from temporl_jax.scripts import prog
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import fmt_number as _fmt
+from temporl_jax.runtime.files import inside, read_json, write_atomic, write_json
+from temporl_jax.runtime.arguments import prog
 from experiments.engine import folder
 from experiments.engine.folder import read_csv, run_csv_name
 
@@ -301,7 +301,7 @@ def profile_rollouts(env, params_list, act, state, key, episodes: int, steps=PRO
 
     from temporl_jax.agents import evaluate
     from temporl_jax.envs import episode_laser
-    from temporl_jax.physics import profile_metrics, temporal_profile
+    from temporl_jax.physics.pulse import profile_metrics, temporal_profile
 
     model = params_list[0].model
     t = np.asarray(model.time_ps)
@@ -350,7 +350,7 @@ def _kept_test_time(out: str, mdp: int, row: dict):
 
 def _test_time_figure(plt, model, t, res, res_ood, row: dict, mdp: int, seed: int, episodes: int):
     """Mean +- sigma temporal profiles at PROFILE_STEPS from both start distributions, beside the TL pulse."""
-    from temporl_jax.physics import transform_limited_profile
+    from temporl_jax.physics.pulse import transform_limited_profile
 
     tl = np.asarray(transform_limited_profile(model))
     tt = np.asarray(model.time_ps)
@@ -382,7 +382,7 @@ def _test_time_figure(plt, model, t, res, res_ood, row: dict, mdp: int, seed: in
 def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, log=print) -> list[str]:
     import jax
 
-    from temporl_jax.agents import runner
+    from temporl_jax.agents.loading import load_policy
     from temporl_jax.envs import ood_params
 
     plt = figures.pyplot()
@@ -408,7 +408,7 @@ def plot_test_time(out: str, cfg: dict, rows: list[dict], episodes: int = 64, lo
             if old and (old["group"], old["gamma"]) == (row["group"], row["gamma"]):
                 quasi[mdp] = old
             continue
-        policy = runner.load_policy(ckpt, seed_index=index)
+        policy = load_policy(ckpt, seed_index=index)
         env, params = policy.env, policy.env_params  # the evaluation env of the run
         params_ood = ood_params(params)
         # Every step of the episode (the quasi-TL claim); the figure shows PROFILE_STEPS of them.

@@ -16,8 +16,8 @@ import numpy as np
 
 from experiments.reports import figures
 from temporl_jax import OBSERVATION_SUFFIX as OBS_SUFFIX
-from temporl_jax import constants as K
-from temporl_jax.optimum import LASER_FIELDS, table_row
+from temporl_jax.physics import constants as K
+from temporl_jax.physics.optimum import LASER_FIELDS, table_row
 
 GOAL = 0.98  # best randomised-trained policy: x_T >= 0.98 x*(xi) in every cell (median over seeds)
 NOMINAL_CELL = (2.0, -267.422)  # (B rad, compressor GDD ps^2) of the nominal laser

@@ -27,8 +27,8 @@ import sys
 import numpy as np
 
 import temporl_jax
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import write_json
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import write_json
 
 
 def _parse(argv):
@@ -106,9 +106,10 @@ def main(argv=None) -> dict:
     }
 
     if args.checkpoint:
-        from temporl_jax.agents import evaluate, runner
+        from temporl_jax.agents import evaluate
+        from temporl_jax.agents.loading import load_policy
 
-        policy = runner.load_policy(args.checkpoint, args.seed_index)
+        policy = load_policy(args.checkpoint, args.seed_index)
         a0 = policy(s_bad)
         first_ok = np.asarray(jax.jit(jax.vmap(fwhm_after))(s_bad, a0)) < limit
 

@@ -10,7 +10,7 @@ search, finite-difference and exact gradient ascent), unconstrained and safe
 for each budget from the same starts as the agents' episodes: rho_0 = N(0.5,
 0.1 I) clipped (``rho0``) and Sigma_test = 50 Sigma (``ood``), drawn with the
 MDP-2 env's own ``reset_env`` from explicit keys (``--seed``). x is measured
-against x* at the env's laser (``temporl_jax.optimum.x_star_lookup``,
+against x* at the env's laser (``temporl_jax.physics.optimum.x_star_lookup``,
 computed with ``find_optimum``).
 RL policies (``--policies DIR[:SEED]``: a sweep folder, a group folder or a
 checkpoint folder, ``experiments.engine.folder.checkpoints_in``; default:
@@ -46,7 +46,7 @@ import time
 import zlib
 from typing import NamedTuple
 
-from temporl_jax.cli_common import ArgumentParser
+from temporl_jax.runtime.arguments import ArgumentParser
 
 from experiments.engine import folder
 from experiments.engine.folder import FORMAT_VERSION, READ_VERSIONS
@@ -230,8 +230,8 @@ def optimum(out: str, model, params, spectrum_name: str, log) -> dict:
     results/optimum/summary.json has the cell)."""
     import numpy as np
 
-    from temporl_jax.files import read_json, write_json
-    from temporl_jax.optimum import table_row, x_star_lookup
+    from temporl_jax.runtime.files import read_json, write_json
+    from temporl_jax.physics.optimum import table_row, x_star_lookup
 
     spec = {"spectrum": spectrum_name, "laser": _laser_dict(params.laser),
             "bounds_low_ps": [float(v) for v in np.asarray(params.bounds_low_ps)],
@@ -249,7 +249,7 @@ def optimum(out: str, model, params, spectrum_name: str, log) -> dict:
     xs = x_star_lookup(model, params.laser, bounds_low_ps=params.bounds_low_ps, bounds_high_ps=params.bounds_high_ps)
     res = {"spec": spec, "x_star": float(xs.x_star), "state": xs.state.tolist(), "knobs_ps": xs.knobs_ps.tolist(),
            "fwhm_ps": float(xs.fwhm_ps), "l1": float(xs.l1), "wall_s": time.perf_counter() - t0,
-           "source": "temporl_jax.optimum.find_optimum"}
+           "source": "temporl_jax.physics.optimum.find_optimum"}
     if os.path.exists(X_STAR_TABLE):
         try:
             table = read_json(X_STAR_TABLE)
@@ -271,7 +271,7 @@ def unit_path(out, start_set, name):
 
 
 def _stored(path, spec):
-    from temporl_jax.files import read_json
+    from temporl_jax.runtime.files import read_json
 
     if not os.path.exists(path):
         return None
@@ -306,7 +306,7 @@ def run_policy_unit(path, seeds, budgets, starts, *, problem, x_star, low, high)
     import jax
     import numpy as np
 
-    from temporl_jax.agents.runner import load_policy
+    from temporl_jax.agents.loading import load_policy
     from temporl_jax.baselines import metrics as M
     from temporl_jax.baselines.policy import rollout
 
@@ -370,7 +370,7 @@ def method_unit(args, st: Setting, start_set, method, variant, budget, bar) -> d
     """One method's unit: the stored one where its spec matches, else run and stored."""
     from temporl_jax.baselines import LABELS
     from temporl_jax.baselines import metrics as M
-    from temporl_jax.files import write_json
+    from temporl_jax.runtime.files import write_json
 
     name = f"{method}_{variant}_b{budget}"
     spec = dict(st.base_spec, method=method, variant=variant, budget=budget, start_set=start_set)
@@ -388,7 +388,7 @@ def method_unit(args, st: Setting, start_set, method, variant, budget, bar) -> d
 def policy_unit(args, st: Setting, path, seed, start_set, bar) -> dict:
     """One policy folder's unit (its seeds pooled, or seed index ``seed``): stored, or rolled out and stored."""
     from temporl_jax.baselines import metrics as M
-    from temporl_jax.files import write_json
+    from temporl_jax.runtime.files import write_json
 
     label = policy_label(path)
     spec = dict(st.base_spec, policy=path, seed_index=seed, budgets=args.budgets, start_set=start_set)
@@ -444,7 +444,7 @@ def study(argv=None) -> dict:
     import temporl_jax
 
     temporl_jax.configure_cpu()
-    from temporl_jax.files import write_atomic, write_json
+    from temporl_jax.runtime.files import write_atomic, write_json
 
     log = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
     policies, policy_note = choose_policies(args.policies)  # a bad folder is refused before anything runs
@@ -509,7 +509,7 @@ def rl_reference(path=RL_REFERENCE):
     """The committed sweep's final evaluations (x_T after a 50-step episode from
     rho_0, median and IQR over seeds), quoted where no checkpoint is at hand;
     with the sweep's x* and x_T / x* where its summary has them."""
-    from temporl_jax.files import read_json
+    from temporl_jax.runtime.files import read_json
 
     if not os.path.exists(path):
         return None
@@ -526,7 +526,7 @@ def rl_reference(path=RL_REFERENCE):
 
 def rebuild_report(out: str) -> dict:
     """``--report-only``: the stored summary with a fresh ``rl_reference``, and its report."""
-    from temporl_jax.files import read_json, write_atomic, write_json
+    from temporl_jax.runtime.files import read_json, write_atomic, write_json
 
     path = os.path.join(out, "summary.json")
     if not os.path.exists(path):

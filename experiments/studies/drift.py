@@ -50,9 +50,9 @@ from experiments.engine import folder
 from experiments.engine.overrides import positive_int
 from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
                                       grid_value)
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import inside, read_json, write_json
-from temporl_jax.ranges import (COMPRESSOR_FOD_RANGE_PS4, COMPRESSOR_TOD_RANGE_PS3, DRIFT_X_STAR_B_GRID_RAD,
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import inside, read_json, write_json
+from temporl_jax.physics.ranges import (COMPRESSOR_FOD_RANGE_PS4, COMPRESSOR_TOD_RANGE_PS3, DRIFT_X_STAR_B_GRID_RAD,
                                 DRIFT_XI_HIGH, DRIFT_XI_LOW)
 
 VERSION = 1  # of a unit's computation: a change here recomputes every unit
@@ -73,7 +73,7 @@ CONTROLLERS = tuple(f"baseline:{m}" for m in ("nelder_mead", "bo", "cmaes", "ran
 
 def laser_cells(b_grid, gdd_grid, tods, fods, b_out) -> list[dict]:
     """The lasers of the study (``grid`` True for the B x GDD grid's cells, which also drift)."""
-    from temporl_jax import constants as K
+    from temporl_jax.physics import constants as K
 
     nominal = dict(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), K.COMPRESSOR_PS))
     cells = [{"b_integral": float(b), "compressor_gdd_ps2": float(g),
@@ -90,21 +90,21 @@ def unhonoured(cell: dict, drift: str) -> str | None:
     """Why the study cannot run ``cell`` under ``drift`` as its name says, in one line (None where it can).
     Every shot is scored against x* from a table interpolated in B and clamped to its grid's ends, so B
     must lie in the grid's span, and a ramp's reach too (``DRIFT_SCALE``); a drifting laser starts where
-    its schedule keeps it (``temporl_jax.ranges.DRIFT_XI_*``: the schedule clips into them). A random
+    its schedule keeps it (``temporl_jax.physics.ranges.DRIFT_XI_*``: the schedule clips into them). A random
     walk may still wander below the table's first B (0.25 rad) down to the schedule's 0.1 rad."""
     b, (t0, t1) = cell["b_integral"], (float(X_STAR_B_GRID[0]), float(X_STAR_B_GRID[-1]))
     flag = "--b-grid" if cell.get("grid", True) else "--b-out"
     if not t0 <= b <= t1:
         return (f"{flag} {b:g}: B {b:g} rad is outside the x* table's span [{t0:g}, {t1:g}] rad "
-                "(temporl_jax.ranges.DRIFT_X_STAR_B_GRID_RAD), against which every shot is scored")
+                "(temporl_jax.physics.ranges.DRIFT_X_STAR_B_GRID_RAD), against which every shot is scored")
     if drift == "none":
         return None
-    from temporl_jax.optimum import LASER_FIELDS
+    from temporl_jax.physics.optimum import LASER_FIELDS
 
     for key, low, high in zip(LASER_FIELDS, DRIFT_XI_LOW, DRIFT_XI_HIGH):
         if not low <= cell[key] <= high:
             return (f"{key} {cell[key]:g} drifting ({drift}): outside [{low:g}, {high:g}], where a drifting "
-                    "laser is kept (temporl_jax.ranges.DRIFT_XI_LOW/HIGH; the schedule would clip it)")
+                    "laser is kept (temporl_jax.physics.ranges.DRIFT_XI_LOW/HIGH; the schedule would clip it)")
     reach = DRIFT_SCALE[drift][0] if drift == "ramp" else 0.0
     lo, hi = max(b - reach, DRIFT_XI_LOW[0]), min(b + reach, DRIFT_XI_HIGH[0])
     if lo < t0 or hi > t1:  # (a ramp stopped at the schedule's bound is kept where the table reaches it)
@@ -120,12 +120,12 @@ def cell_name(cell: dict) -> str:
 
 
 def plant_of(cell: dict, drift: str, seeds: int, shots: int, seed: int, noise: float = 0.0, setup=None):
-    """The unit's plant (``temporl_jax.plant.study_plant``): the cell's laser drifting by ``drift``, one run
+    """The unit's plant (``temporl_jax.laser.plant.study_plant``): the cell's laser drifting by ``drift``, one run
     per seed (seed s's path a pure function of (``seed``, cell, drift, s)), ``shots`` shots, readings with
     relative ``noise``; its physics and knob bounds ``setup``'s env params (default: TempoRL-MDP2's)."""
     import jax
 
-    from temporl_jax.plant import study_plant
+    from temporl_jax.laser.plant import study_plant
 
     params = _params() if setup is None else setup["params"]
     keys = jax.random.split(_key(seed, f"drift/{cell_name(cell)}/{drift}"), seeds)
@@ -135,7 +135,7 @@ def plant_of(cell: dict, drift: str, seeds: int, shots: int, seed: int, noise: f
 
 def schedules(cell: dict, drift: str, seeds: int, shots: int, seed: int):
     """xi of every shot of every seed's run: LaserParams with leaves (seeds, shots) (``plant_of``'s schedule)."""
-    from temporl_jax.plant import schedule
+    from temporl_jax.laser.plant import schedule
 
     return schedule(plant_of(cell, drift, seeds, shots, seed))
 
@@ -208,7 +208,7 @@ def stored_unit(path: str, spec: dict) -> dict | None:
 
 def build_setup(out: str, log) -> dict:
     """The controllers' twin (``model``, the x* ``table``) and the env params the plants are built from."""
-    from temporl_jax.drift import build_optimum_table
+    from temporl_jax.laser.drift import build_optimum_table
 
     params = _params()
     table = build_optimum_table(params.model, X_STAR_B_GRID, cache=os.path.join(out, "x_star_cache.json"), log=log)
@@ -230,7 +230,7 @@ def units_of(args) -> list[tuple[dict, str, float]]:
 
 def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=None) -> dict:
     from temporl_jax.controllers.batch import plant_paths, policy_paths, run_batch
-    from temporl_jax.drift import table_x_star
+    from temporl_jax.laser.drift import table_x_star
 
     plant = plant_of(cell, drift, args.seeds, args.shots, args.seed, noise, setup)
     key = _key(args.seed, f"{controller}/{cell_name(cell)}/{drift}/{noise:g}")
@@ -319,7 +319,7 @@ def _obs_of(loaded) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from temporl_jax import constants as K
+    from temporl_jax.physics import constants as K
 
     p = ArgumentParser(prog="python -m experiments.drift", description=__doc__.split("\n\n")[0],
                        epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -5,14 +5,14 @@
 
 The grid is the one the robust-control study evaluates on: B in {1, 1.5, 2, 2.5,
 3, 3.5} rad x compressor GDD in {-287, -277, -267.422, -257, -247} ps^2
-(compressor TOD and FOD nominal), ``temporl_jax.ranges.OPTIMUM_*``: the
+(compressor TOD and FOD nominal), ``temporl_jax.physics.ranges.OPTIMUM_*``: the
 training range's corners and inner points. Every cell's x*, the state reaching it, its
-FWHM and L1, and L1* (``temporl_jax.optimum.find_optimum``, one jit for all
+FWHM and L1, and L1* (``temporl_jax.physics.optimum.find_optimum``, one jit for all
 30 cells) go to ``summary.json`` with the call's wall time, split into
 compile and run, its CPU time and the machine's load average (``--note``:
 what else ran); ``table.md`` and ``figures/x_star.png`` show them. Agents'
 results are quoted as x_T / x*(xi) against this file:
-``temporl_jax.optimum.x_star_lookup`` reads it (the sweep's summary through
+``temporl_jax.physics.optimum.x_star_lookup`` reads it (the sweep's summary through
 ``experiments.engine.summary.env_x_star``, the robust study per cell), and
 ``figures/x_star.png`` is ``experiments.reports.robust.x_star_figure``.
 """
@@ -25,9 +25,9 @@ import platform
 import time
 
 from experiments.reports.robust import cell_row, x_star_figure
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.ranges import OPTIMUM_B_GRID_RAD as B_GRID
-from temporl_jax.ranges import OPTIMUM_COMPRESSOR_GDD_GRID_PS2 as COMPRESSOR_GDD_GRID
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.physics.ranges import OPTIMUM_B_GRID_RAD as B_GRID
+from temporl_jax.physics.ranges import OPTIMUM_COMPRESSOR_GDD_GRID_PS2 as COMPRESSOR_GDD_GRID
 _ROW_NUMBERS = ("b_integral", "compressor_gdd_ps2", "x_star", "fwhm_ps")
 
 
@@ -38,7 +38,7 @@ def read_table(path: str) -> dict:
     import math
 
     from experiments.engine.folder import FormatError
-    from temporl_jax.files import read_json
+    from temporl_jax.runtime.files import read_json
 
     try:
         table = read_json(path)
@@ -63,9 +63,9 @@ def read_table(path: str) -> dict:
 def compute(spectrum_path=None, gain_path=None) -> dict:
     import jax
 
-    from temporl_jax import physics as P
-    from temporl_jax.optimum import laser_grid, timed_find_optimum
-    from temporl_jax.spectra import default_spectrum, load_spectrum
+    from temporl_jax.physics import pulse as P
+    from temporl_jax.physics.optimum import laser_grid, timed_find_optimum
+    from temporl_jax.physics.spectra import default_spectrum, load_spectrum
 
     spectrum = load_spectrum(spectrum_path, gain_path) if spectrum_path else default_spectrum()
     model = P.build_pulse_model(spectrum)
@@ -109,7 +109,7 @@ def lookup(summary: dict, b_integral: float, compressor_gdd_ps2: float) -> dict 
 
 def env_x_star(env_id: str, env_kwargs: dict | None = None, **kw) -> dict:
     """x* for an environment's laser (``experiments.engine.summary.env_x_star``,
-    on ``temporl_jax.optimum.x_star_lookup``): the sweep summary's quote."""
+    on ``temporl_jax.physics.optimum.x_star_lookup``): the sweep summary's quote."""
     from experiments.engine.summary import env_x_star as summary_x_star
 
     return summary_x_star(env_id, env_kwargs, **kw)
@@ -168,7 +168,7 @@ def main(argv=None) -> int:
     import temporl_jax
 
     temporl_jax.configure_cpu()
-    from temporl_jax.files import write_atomic, write_json
+    from temporl_jax.runtime.files import write_atomic, write_json
 
     summary = compute(args.spectrum, args.gain)
     import shlex

@@ -21,7 +21,7 @@ Per (policy, cell): each seed's mean over its episodes of the terminal x_T
 (and FWHM_T); ``x_T_median`` and ``x_T_iqr`` are the median and the
 interquartile range (75th - 25th percentile, numpy's linear interpolation)
 over seeds of those means; ``x_star`` is the model's optimum x*(xi) of the
-cell (``temporl_jax.optimum.x_star_lookup``: the committed
+cell (``temporl_jax.physics.optimum.x_star_lookup``: the committed
 ``results/optimum/summary.json`` where it has the cell and the policies use
 the embedded spectrum, else computed once and kept in ``<out>/x_star.json``).
 
@@ -57,8 +57,8 @@ from experiments.reports import robust as report
 from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
                                       grid_value)
 from experiments.studies.optimum_table import B_GRID, COMPRESSOR_GDD_GRID, read_table
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import inside
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import inside
 
 __all__ = ["Policy", "discover", "train_xi_of", "evaluate_policy", "optimum_on_grid", "summary_rows",
            "store_result", "stored_results", "write_results", "main"]
@@ -137,7 +137,7 @@ def _batched_cells(cells, axes, n: int):
 def store_result(out: str, result: dict, grid: dict):
     """Keep one policy's evaluation in ``out/policies/<label>.json``: its
     checkpoint (git keeps none) may be gone when a later call reports it."""
-    from temporl_jax.files import write_json
+    from temporl_jax.runtime.files import write_json
 
     data = dict(result, grid=grid, metrics={k: np.asarray(v).tolist() for k, v in result["metrics"].items()},
                 format_version=folder.FORMAT_VERSION)
@@ -160,14 +160,14 @@ def stored_results(out: str, grid: dict) -> list[dict]:
 def optimum_on_grid(b_grid, gdd_grid, *, spectrum=None, committed: str | None = DEFAULT_OPTIMUM,
                     cache: str | None = None, search: dict | None = None, log=print) -> dict:
     """x*(xi) of every cell in experiments.optimum_table's format, from
-    ``temporl_jax.optimum.x_star_lookup``: the ``committed`` table's row where
+    ``temporl_jax.physics.optimum.x_star_lookup``: the ``committed`` table's row where
     it holds the cell and applies (the embedded spectrum, the default
     search), else the ``cache`` file's answer, else computed (and added to
     ``cache``). All cells from the table: the table itself (with ``source``)."""
     import jax
 
     import temporl_jax
-    from temporl_jax.optimum import laser_grid, x_star_lookup
+    from temporl_jax.physics.optimum import laser_grid, x_star_lookup
 
     search = dict(search or {})
     spectrum = {k: v for k, v in (spectrum or {}).items() if v is not None and k != "parity"} or None
@@ -192,7 +192,7 @@ def optimum_on_grid(b_grid, gdd_grid, *, spectrum=None, committed: str | None = 
                "compressor_gdd_grid_ps2": [float(g) for g in gdd_grid], "wall_s": time.perf_counter() - t0,
                "jax": jax.__version__, "x64": bool(jax.config.jax_enable_x64), "search": search, "rows": rows}
     if "table" in sources:
-        summary["source"] = f"{committed} where it holds the cell, else temporl_jax.optimum.find_optimum"
+        summary["source"] = f"{committed} where it holds the cell, else temporl_jax.physics.optimum.find_optimum"
     return summary
 
 
@@ -224,7 +224,7 @@ def summary_rows(result: dict, b_grid, gdd_grid, optimum: dict) -> list[dict]:
 def write_results(out: str, results: list[dict], optimum: dict, b_grid, gdd_grid, *, episodes: int,
                   command: str, figures: bool = True) -> list[dict]:
     """summary.json, optimum.json, report.md and (``figures``) the figures in ``out``; returns the rows."""
-    from temporl_jax.files import write_atomic, write_json
+    from temporl_jax.runtime.files import write_atomic, write_json
 
     rows = [row for r in results for row in summary_rows(r, b_grid, gdd_grid, optimum)]
     write_json(os.path.join(out, "summary.json"), rows)

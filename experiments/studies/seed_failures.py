@@ -30,8 +30,8 @@ import sys
 
 import numpy as np
 
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import write_atomic, write_json
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import write_atomic, write_json
 
 STUDIES = ("results/paper-mdp1", "results/paper-mdp2")
 METRIC = {1: "l1_T", 2: "x_T"}
@@ -50,9 +50,9 @@ def read_run(path: str) -> dict[str, np.ndarray]:
 
 def optimum_reference(mdp: int) -> float:
     """L1* (MDP-1) or x* (MDP-2) of the paper's nominal laser on the embedded spectrum."""
-    from temporl_jax import physics as P
-    from temporl_jax.optimum import x_star_lookup
-    from temporl_jax.spectra import default_spectrum
+    from temporl_jax.physics import pulse as P
+    from temporl_jax.physics.optimum import x_star_lookup
+    from temporl_jax.physics.spectra import default_spectrum
 
     found = x_star_lookup(P.build_pulse_model(default_spectrum()), P.LaserParams(b_integral=2.0))
     return float(np.ravel(found.l1_min if mdp == 1 else found.x_star)[0])

@@ -16,7 +16,7 @@ are interleaved so that the ratio is measured under the same machine load
 
 ``--sb3`` trains Stable-Baselines3's SAC and PPO (the optional extra
 ``.[sb3]``: stable-baselines3 and a CPU torch) on TempoRL-MDP2 through the
-Gymnasium adapter (``temporl_jax.gymnasium_env``, 6 envs in SB3's
+Gymnasium adapter (``temporl_jax.adapters.gymnasium_env``, 6 envs in SB3's
 DummyVecEnv) and our on-device SAC and PPO on the same env, in the same run,
 with the same settings (SB3's defaults, gamma 0.7, 6 envs, 1 seed each; both
 on the lean env, which skips the L1 the reward does not need), and reports
@@ -71,9 +71,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import temporl_jax
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import write_json
-from temporl_jax.ranges import TRAINING_RANGES
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import write_json
+from temporl_jax.physics.ranges import TRAINING_RANGES
 
 REFERENCE_STEPS_PER_S = {"mdp1": 62.2, "mdp2": 27.6}  # shared/reference/README.md, this machine
 SB3_STEPS_PER_S = {"sac": 15.6, "ppo": 26.3}
@@ -336,7 +336,7 @@ def bench_sb3(algos=("sac", "ppo"), sac_steps=3000, quiet=False):
         return {}
     from stable_baselines3.common.env_util import make_vec_env
 
-    import temporl_jax.gymnasium_env  # noqa: F401  (registers the Gymnasium ids)
+    import temporl_jax.adapters.gymnasium_env  # noqa: F401  (registers the Gymnasium ids)
 
     n_envs, gamma = 6, 0.7
     env_kwargs = {"full_info": False}

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import temporl_jax
-from temporl_jax.ranges import TRAINING_RANGES
+from temporl_jax.physics.ranges import TRAINING_RANGES
 
 RANDOMISED = dict(TRAINING_RANGES)  # the robust study's randomised laser
 FLOOR_GOAL, RESET_GOAL = 1.4, 0.15

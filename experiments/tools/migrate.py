@@ -29,8 +29,8 @@ import os
 import numpy as np
 
 from experiments.engine import folder
-from temporl_jax.cli_common import ArgumentParser
-from temporl_jax.files import read_json, write_json
+from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.files import read_json, write_json
 
 MACHINE_KEYS = ("backend", "cpu_count", "jax")
 

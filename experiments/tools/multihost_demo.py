@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from temporl_jax.cli_common import ArgumentParser
+from temporl_jax.runtime.arguments import ArgumentParser
 
 TINY = [
     "--preset", "quick", "--algos", "ppo", "--seeds", "2", "--steps", "1200", "--eval-every", "600",

@@ -37,7 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from temporl_jax.cli_common import ArgumentParser
+from temporl_jax.runtime.arguments import ArgumentParser
 
 ROOT = Path(__file__).resolve().parents[2]
 NOTEBOOK_DIR = ROOT / "notebooks"

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from temporl_jax.agents import UnknownAlgorithmError
-from temporl_jax.files import inside, read_json, write_atomic, write_json
+from temporl_jax.runtime.files import inside, read_json, write_atomic, write_json
 
 FORMAT_VERSION = 1
 MANIFEST = "sha256.json"  # per step folder: {"algorithm": "sha256", "files": {relative path: hex digest}}

@@ -7,7 +7,7 @@ hyperparameters it applies) and the run's config, so that it can be
 committed and loaded where no checkpoint is:
 
     export_policy("runs/quick/groups/sac_mdp2_c1-1/ckpt", "policies/sac")
-    policy = runner.load_policy("policies/sac", seed_index=0)   # as from the checkpoint
+    policy = loading.load_policy("policies/sac", seed_index=0)   # as from the checkpoint
 
 The folder:
 
@@ -46,9 +46,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..files import inside, plain_name, read_json, write_atomic, write_json
-from . import UnknownAlgorithmError
-from . import checkpoint as ckpt
+from temporl_jax.runtime.files import inside, plain_name, read_json, write_atomic, write_json
+from temporl_jax.agents import UnknownAlgorithmError
+from temporl_jax.agents import checkpoint as ckpt
 
 FORMAT = "temporl-jax policy export"
 FORMAT_VERSION = 1
@@ -148,7 +148,7 @@ def write_export(out: str, *, states, meta: dict, trainer, env, env_params, step
 def export_policy(checkpoint_dir: str, out: str, *, step: int | None = None) -> str:
     """The export of a checkpointed run (``step``: default its newest intact
     one) written into ``out``. Returns ``out``."""
-    from .runner import load_run
+    from temporl_jax.agents.runner import load_run
 
     loaded = load_run(checkpoint_dir, step=step)
     return write_export(out, states=loaded.states, meta=loaded.meta, trainer=loaded.trainer, env=loaded.env,
@@ -159,7 +159,7 @@ def read_export(path: str) -> dict:
     """``policy.json`` of an export, checked: its format, its files'
     checksums, the algorithm (from the table or registered, never imported)
     and every name it holds; ExportError naming what is wrong."""
-    from . import UnknownAlgorithmError, algorithm_of_checkpoint
+    from temporl_jax.agents import UnknownAlgorithmError, algorithm_of_checkpoint
 
     where = os.path.join(path, POLICY_JSON)
     try:
@@ -218,7 +218,7 @@ def load_export(path: str):
 
 
 def _load_export(path: str):
-    from .runner import _compiled
+    from temporl_jax.agents.runner import _compiled
 
     doc = read_export(path)
     module = doc["module"]
@@ -258,7 +258,7 @@ def _load_export(path: str):
 
 def export_policy_fn(path: str, seed_index: int = 0):
     """(act(obs), state-free) of one seed of an export, and what
-    ``runner.load_policy`` attaches: (act_fn, leaves of that seed, doc,
+    ``load_policy`` attaches: (act_fn, leaves of that seed, doc,
     trainer, env, env_params)."""
     doc, trainer, env, env_params, leaves, template = load_export(path)
     n = int(doc["num_seeds"])
@@ -285,7 +285,7 @@ def load_export_run(path: str):
     """An export as ``runner.LoadedRun`` (every seed, seed axis first), for
     studies that take checkpoint folders: the leaves the policy does not read
     are zeros, so only ``trainer.act`` on ``states`` is meaningful."""
-    from .runner import LoadedRun
+    from temporl_jax.agents.runner import LoadedRun
 
     doc, trainer, env, env_params, leaves, template = load_export(path)
     n = int(doc["num_seeds"])

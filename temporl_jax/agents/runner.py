@@ -39,7 +39,6 @@ import types
 from typing import Any, Callable, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -47,9 +46,9 @@ from temporl_jax.agents import ALGORITHMS, algorithm_of_checkpoint, get_algorith
 from temporl_jax.agents import checkpoint as ckpt
 from temporl_jax.agents.checkpoint import config_from_dict, config_to_dict
 from temporl_jax.agents.hparams import batch_hparams
-from temporl_jax.files import write_json
+from temporl_jax.runtime.files import write_json
 
-__all__ = ["RunResult", "LoadedRun", "run", "load_run", "load_policy", "resolve_algorithm", "make_env",
+__all__ = ["RunResult", "LoadedRun", "run", "load_run", "resolve_algorithm", "make_env",
            "clear_cache", "config_to_dict", "config_from_dict"]
 
 
@@ -118,9 +117,9 @@ def _as_config(module, config):
 def _make_cached(env_id: str, kwargs_json: str):
     # Laser envs precompute their pulse model on the host (seconds): build
     # each (id, kwargs) once per process. Envs and params are immutable.
-    import temporl_jax
+    from temporl_jax.envs.registry import make
 
-    return temporl_jax.make(env_id, **ckpt.tuples(json.loads(kwargs_json)))
+    return make(env_id, **ckpt.tuples(json.loads(kwargs_json)))
 
 
 def make_env(env_id: str, kwargs: dict | None = None):
@@ -477,50 +476,3 @@ def load_run(path: str, *, step: int | None = None) -> LoadedRun:
         return ckpt.restore_intact(mngr, path, restore, step=step)[1]
     finally:
         mngr.close()
-
-
-def load_policy(path: str, seed_index: int = 0, *, step: int | None = None) -> Callable:
-    """Deterministic policy ``obs -> action`` (jitted ``trainer.act``) of one
-    seed of a checkpointed run. ``obs`` may carry leading batch axes. The
-    returned function has ``.state`` (that seed's TrainState), ``.act``
-    (``act(state, obs)``, unbatched and not jitted: what to trace with
-    ``.state``), ``.meta``, ``.trainer``, ``.env`` and ``.env_params`` (the
-    evaluation env).
-
-    ``path`` may also be a policy export (``agents.export``: a folder with
-    ``policy.json``, kilobytes, no replay buffer); its policy acts as the
-    checkpoint's did, ``.state`` holding only the leaves the policy reads
-    (by index) and ``.meta`` the export's ``policy.json``."""
-    from . import export
-
-    if os.path.isdir(path) and export.is_export(path):
-        state_of, state, meta, trainer, env, env_params = export.export_policy_fn(path, seed_index)
-        if step is not None and step != meta["step"]:
-            raise FileNotFoundError(f"{path!r} is a policy export of step {meta['step']}, not {step}")
-    else:
-        loaded = load_run(path, step=step)
-        n = loaded.meta["num_seeds"]
-        if not isinstance(seed_index, (int, np.integer)) or not -n <= seed_index < n:
-            raise IndexError(f"seed_index must be an integer in [0, {n}), got {seed_index!r}")
-        state = jax.tree.map(lambda x: x[seed_index], loaded.states)
-        meta, trainer, env, env_params = loaded.meta, loaded.trainer, loaded.env, loaded.env_params
-        state_of = lambda s: s  # noqa: E731
-    obs_ndim = len(env.observation_space(env_params).shape)
-    trainer_act = trainer.act
-
-    def act(saved, obs):
-        return trainer_act(state_of(saved), obs)
-
-    @jax.jit
-    def policy_fn(state, obs):
-        obs = jnp.asarray(obs, jnp.float32)
-        if obs.ndim == obs_ndim:
-            return act(state, obs)
-        batch = obs.shape[: obs.ndim - obs_ndim]
-        flat = obs.reshape((-1,) + obs.shape[obs.ndim - obs_ndim:])
-        actions = jax.vmap(act, in_axes=(None, 0))(state, flat)
-        return actions.reshape(batch + actions.shape[1:])
-
-    policy = functools.partial(policy_fn, state)
-    policy.__dict__.update(state=state, act=act, meta=meta, trainer=trainer, env=env, env_params=env_params)
-    return policy

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import functools
 
-from .core import SAFE_LIMIT, SAFE_STEP, DriftingProblem, LaserProblem, Method, Trace, laser_problem, laser_x, run
+from temporl_jax.baselines.core import SAFE_LIMIT, SAFE_STEP, DriftingProblem, LaserProblem, Method, Trace, laser_problem, laser_x, run
 
 __all__ = ["METHODS", "DEFAULT_METHODS", "LABELS", "SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem",
            "laser_problem", "laser_x", "run", "make_method", "run_method"]

@@ -37,7 +37,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from .core import SAFE_LIMIT, Method
+from temporl_jax.baselines.core import SAFE_LIMIT, Method
 
 _LOG_LS_MIN, _LOG_LS_MAX = math.log(0.02), math.log(2.0)
 

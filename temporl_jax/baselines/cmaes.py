@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .core import Method, tree_select
+from temporl_jax.baselines.core import Method, tree_select
 
 
 class State(NamedTuple):

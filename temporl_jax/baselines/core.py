@@ -31,9 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import constants as K
-from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
-from ..sensors import scalar_noise
+from temporl_jax.physics import constants as K
+from temporl_jax.physics.pulse import LaserParams, PulseModel, denormalise, pulse_metrics
+from temporl_jax.laser.sensors import scalar_noise
 
 __all__ = ["SAFE_STEP", "SAFE_LIMIT", "Method", "Trace", "LaserProblem", "DriftingProblem", "laser_x",
            "laser_problem", "run", "tree_select", "safe_step"]

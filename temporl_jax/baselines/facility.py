@@ -25,8 +25,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from . import nelder_mead
-from .core import Method, tree_select
+from temporl_jax.baselines import nelder_mead
+from temporl_jax.baselines.core import Method, tree_select
 
 COEFFICIENTS = (0.75, 1.5, 0.5, 0.5)  # reflection, expansion, contraction (configs.json); shrink (standard)
 AXES = (0, 1)  # GDD, TOD: D2, D3

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from .core import SAFE_LIMIT, Method, tree_select
+from temporl_jax.baselines.core import SAFE_LIMIT, Method, tree_select
 
 
 def _optimizer(lr: float, n_updates: int):

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .core import SAFE_STEP
+from temporl_jax.baselines.core import SAFE_STEP
 
 KNOBS = ("gdd", "tod", "fod")
 THRESHOLDS = (0.98, 0.995)

@@ -67,12 +67,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import frog as F
-from ..drift import OptimumTable, laser_vector, table_state, vector_laser
-from ..sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, frog_noise, frog_variance, scalar_noise
-from ..optimum import LASER_FIELDS
-from ..physics import LaserParams, PulseModel, denormalise, pulse_metrics
-from .core import SAFE_LIMIT
+from temporl_jax.physics import frog as F
+from temporl_jax.laser.drift import OptimumTable, laser_vector, table_state, vector_laser
+from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, frog_noise, frog_variance, scalar_noise
+from temporl_jax.physics.optimum import LASER_FIELDS
+from temporl_jax.physics.pulse import LaserParams, PulseModel, denormalise, pulse_metrics
+from temporl_jax.baselines.core import SAFE_LIMIT
 
 __all__ = ["Settings", "Sensor", "ControlTrace", "run", "controller", "fit_window", "Fit", "Window", "Prior",
            "predictor", "reading", "READINGS", "make_twin", "first", "ask", "tell", "Pending", "Chosen"]

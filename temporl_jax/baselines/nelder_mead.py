@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .core import Method, tree_select
+from temporl_jax.baselines.core import Method, tree_select
 
 FILL, REFLECT, EXPAND, CONTRACT_OUT, CONTRACT_IN = 0, 1, 2, 3, 4
 ALPHA, GAMMA, RHO, SIGMA = 1.0, 2.0, 0.5, 0.5

@@ -16,9 +16,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ..envs.laser import step_knobs
-from ..sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS
-from .core import Trace, laser_x
+from temporl_jax.envs.laser import step_knobs
+from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS
+from temporl_jax.baselines.core import Trace, laser_x
 
 __all__ = ["rollout", "drift_rollout"]
 
@@ -38,7 +38,7 @@ def _rollout(act, budget, objective, agent_state, problem, starts, fraction):
 
 
 def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_fraction: float | None = None) -> Trace:
-    """``budget`` steps of a policy from ``agents.runner.load_policy`` (its
+    """``budget`` steps of a policy from ``agents.loading.load_policy`` (its
     ``.act`` and ``.state``, a checkpoint's or a policy export's; or any
     callable with ``.trainer.act`` and ``.state``) from every row of
     ``starts``; x from ``objective(problem, s)``. ``action_fraction``: the
@@ -56,8 +56,8 @@ def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
     """The state with its newest measurement read through the sensor's noise:
     (log FWHM ratio, x) times (1 + noise_rel eps) each, or the FROG trace with
     counting noise (``sensors.frog_noise``); the knobs observation reads nothing."""
-    from ..sensors import frog_noise, relative_errors
-    from ..envs.laser import MEASURED_LOG_FWHM, MEASURED_X
+    from temporl_jax.laser.sensors import frog_noise, relative_errors
+    from temporl_jax.envs.laser import MEASURED_LOG_FWHM, MEASURED_X
 
     if env.observation == "measured":
         u, x = state.history[-1, 0], state.history[-1, 1]
@@ -84,7 +84,7 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
     pulse, not the end). Returns per step (shots,): the knobs after the
     action (shots, 3), the true x there, its FWHM (ps) and whether the
     training env would have terminated. Pure: vmap over runs or seeds."""
-    from ..envs.laser import LaserEnvState
+    from temporl_jax.envs.laser import LaserEnvState
 
     base = params.replace(xi_low=None, xi_high=None)  # each step's laser comes from ``lasers``
     first = jax.tree.map(lambda a: a[0], lasers)

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .core import Method
+from temporl_jax.baselines.core import Method
 
 
 class State(NamedTuple):

@@ -19,10 +19,10 @@
 - ``cli``: ``python -m temporl_jax control`` (docs/control.md).
 """
 
-from .guard import Decision, Guard, GuardSettings
-from .loop import RunSummary, run_control
-from .protocol import Controller, DeviceError, Laser, LateReading, Reading
-from .shotlog import LogError, ShotLog, read_log
+from temporl_jax.control.guard import Decision, Guard, GuardSettings
+from temporl_jax.control.loop import RunSummary, run_control
+from temporl_jax.controllers.protocol import Controller, DeviceError, Laser, LateReading, Reading
+from temporl_jax.control.shotlog import LogError, ShotLog, read_log
 
 __all__ = ["Controller", "Laser", "Reading", "DeviceError", "LateReading", "Guard", "GuardSettings", "Decision",
            "ShotLog", "LogError", "read_log", "RunSummary", "run_control"]

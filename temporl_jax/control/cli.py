@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from ..cli_common import ArgumentParser, UsageError
+from temporl_jax.runtime.arguments import ArgumentParser, UsageError
 
 HELP = """\
 Run a controller on a laser for --shots shots: every setting passes the safety
@@ -40,7 +40,7 @@ DEFAULT_TABLE = os.path.join("results", "optimum", "summary.json")
 
 
 def _parser():
-    from ..scripts import prog
+    from temporl_jax.runtime.arguments import prog
 
     ap = ArgumentParser(prog=prog("python -m temporl_jax control"), description=HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -73,11 +73,11 @@ def _model_table(model, path_table: str, log_path: str):
     import jax.numpy as jnp
     import numpy as np
 
-    from .. import constants as K
-    from ..drift import OptimumTable
-    from ..optimum import x_star_lookup
-    from ..physics import LaserParams
-    from ..ranges import OPTIMUM_B_GRID_RAD
+    from temporl_jax.physics import constants as K
+    from temporl_jax.laser.drift import OptimumTable
+    from temporl_jax.physics.optimum import x_star_lookup
+    from temporl_jax.physics.pulse import LaserParams
+    from temporl_jax.physics.ranges import OPTIMUM_B_GRID_RAD
 
     b = np.asarray(OPTIMUM_B_GRID_RAD)  # the committed x* table's B grid (results/optimum)
     table = None
@@ -110,7 +110,7 @@ def _first_line(e: BaseException) -> str:
 def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path: str = "", log_path: str = ""):
     """The controller named on the command line (HELP): a name of ``temporl_jax.controllers`` or one of the
     older spellings it reads (``controllers.canonical``); UsageError naming the spec otherwise."""
-    from ..controllers import canonical, shot_controller
+    from temporl_jax.controllers import canonical, shot_controller
 
     try:
         canonical(spec)
@@ -125,7 +125,7 @@ def make_controller(spec: str, shots: int, seed: int, *, model=None, table_path:
 
 
 def _sim_settings(args, frog: bool):
-    from .simlaser import SimSettings, option_error
+    from temporl_jax.control.simlaser import SimSettings, option_error
 
     try:
         return SimSettings(seed=args.sim_seed, noise_rel=args.sim_noise, drift=args.sim_drift,
@@ -151,12 +151,12 @@ def _pv_map(path):
 
 def _laser(args, needs_frog: bool, physics, pv_map):
     if args.laser == "sim":
-        from .simlaser import SimLaser
+        from temporl_jax.control.simlaser import SimLaser
 
         settings = _sim_settings(args, needs_frog)
         return SimLaser(settings, physics), {"laser": "sim", "sim": settings.to_json()}
-    from .epics import EpicsLaser, address_list
-    from .protocol import DeviceError
+    from temporl_jax.control.epics import EpicsLaser, address_list
+    from temporl_jax.controllers.protocol import DeviceError
 
     print(f"Channel Access searches {address_list()}", file=sys.stderr)
     try:
@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     """The command's exit status: 0 done, 1 stopped by the guard, 2 bad input or
     a storage error (one line on stderr), 3 no valid reading in the whole run,
     130 / 143 interrupted by SIGINT / SIGTERM (a ``stop`` event logged)."""
-    from ..exits import run_command
+    from temporl_jax.runtime.exits import run_command
 
     return run_command(_usage_errors, sys.argv[1:] if argv is None else argv)
 
@@ -230,8 +230,8 @@ def _usage_errors(argv) -> int:
 
 def _main(argv) -> int:
     args = _parser().parse_args(argv)
-    from .guard import GuardSettings
-    from .shotlog import LogError, ShotLog
+    from temporl_jax.control.guard import GuardSettings
+    from temporl_jax.control.shotlog import LogError, ShotLog
 
     _check_args(args)
     try:
@@ -256,13 +256,13 @@ def _main(argv) -> int:
 def _run(args, settings, log, pv_map) -> int:
     import signal
 
-    from ..exits import Terminated, _on_sigterm
-    from .loop import run_control
-    from .shotlog import LogError
+    from temporl_jax.runtime.exits import Terminated, _on_sigterm
+    from temporl_jax.control.loop import run_control
+    from temporl_jax.control.shotlog import LogError
 
     physics = None
     if args.laser == "sim" or args.controller.startswith("model"):
-        from .simlaser import SimPhysics
+        from temporl_jax.control.simlaser import SimPhysics
 
         physics = SimPhysics()
     controller = make_controller(args.controller, args.shots, args.seed, model=None if physics is None else physics.model,

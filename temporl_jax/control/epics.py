@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from .protocol import DeviceError, LateReading, Reading, as_knobs
+from temporl_jax.controllers.protocol import DeviceError, LateReading, Reading, as_knobs
 
 __all__ = ["PV_NAMES", "ROLES", "REQUIRED", "EpicsLaser", "address_list"]
 

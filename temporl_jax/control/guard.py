@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .protocol import HIGH_PS, LOW_PS, Reading, as_knobs
+from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, Reading, as_knobs
 
 __all__ = ["GuardSettings", "Decision", "Guard", "STATUSES", "USABLE"]
 

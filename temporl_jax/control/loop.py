@@ -37,9 +37,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .guard import Guard, GuardSettings
-from .protocol import Controller, DeviceError, Laser, LateReading, Reading
-from .shotlog import LogError, ShotLog
+from temporl_jax.control.guard import Guard, GuardSettings
+from temporl_jax.controllers.protocol import Controller, DeviceError, Laser, LateReading, Reading
+from temporl_jax.control.shotlog import LogError, ShotLog
 
 __all__ = ["RunSummary", "run_control", "LOG_VERSION"]
 

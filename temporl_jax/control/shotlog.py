@@ -32,7 +32,7 @@ import json
 import os
 import time
 
-from ..files import FolderLock, FolderLocked
+from temporl_jax.runtime.files import FolderLock, FolderLocked
 
 __all__ = ["ShotLog", "LogError", "LogLocked", "read_log", "TYPES"]
 

@@ -48,7 +48,7 @@ import time
 
 import numpy as np
 
-from ..cli_common import ArgumentParser, UsageError
+from temporl_jax.runtime.arguments import ArgumentParser, UsageError
 
 __all__ = ["loopback_environment", "make_ioc", "main"]
 
@@ -112,7 +112,7 @@ def make_ioc(prefix: str, sim, *, rate_hz: float = 0.0):
     from caproto import ChannelType
     from caproto.server import PVGroup, pvproperty
 
-    from .protocol import HIGH_PS, LOW_PS
+    from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS
 
     def knob(i, name, unit):
         return pvproperty(name=f"{name}_SP", value=float(sim.knobs()[i]), dtype=float, precision=6, units=unit,
@@ -192,7 +192,7 @@ def _parser():
     ap.add_argument("--repeater-port", type=int, default=None, help="beacon/repeater port (default port + 1)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--b-integral", type=float, default=2.0, help="B at shot 0, rad")
-    ap.add_argument("--drift", default="none", help="none, random_walk or ramp (temporl_jax.drift)")
+    ap.add_argument("--drift", default="none", help="none, random_walk or ramp (temporl_jax.laser.drift)")
     ap.add_argument("--drift-scale", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
                     metavar=("B", "GDD", "TOD", "FOD"), help="per shot (random walk) or in all (ramp)")
     ap.add_argument("--noise", type=float, default=0.0, help="relative noise of FWHM and x (e.g. 0.02)")
@@ -258,7 +258,7 @@ def _check_args(args):
 
 def main(argv=None) -> int:
     """Exit status: 0 after --lifetime, 2 bad input (one line), 130 / 143 on SIGINT / SIGTERM."""
-    from ..exits import run_command
+    from temporl_jax.runtime.exits import run_command
 
     return run_command(_usage_errors, argv)
 
@@ -274,10 +274,10 @@ def _usage_errors(argv) -> int:
 def _main(argv) -> int:
     args = _parser().parse_args(argv)
     _check_args(args)
-    import temporl_jax
+    from temporl_jax.runtime.cpu import configure_cpu
 
-    temporl_jax.configure_cpu()
-    from .simlaser import SimLaser, SimSettings, option_error
+    configure_cpu()
+    from temporl_jax.control.simlaser import SimLaser, SimSettings, option_error
 
     try:  # every value checked before anything is bound or set
         settings = SimSettings(seed=args.seed, b_integral=args.b_integral, drift=args.drift,

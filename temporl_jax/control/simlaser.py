@@ -1,4 +1,4 @@
-"""The simulated laser in-process: a plant (``temporl_jax.plant``) behind the ``Laser`` protocol.
+"""The simulated laser in-process: a plant (``temporl_jax.laser.plant``) behind the ``Laser`` protocol.
 
 The laser is ``plant.sim_plant(model, settings)`` (or a ``Plant`` given):
 shot t (0-based: the device's counter before it) fires at the laser
@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-from ..sensors import FROG_BACKGROUND_COUNTS
-from .protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_knobs
+from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS
+from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_knobs
 
 __all__ = ["SimSettings", "SimPhysics", "SimLaser"]
 
@@ -74,8 +74,8 @@ class SimSettings:
 
     def __post_init__(self):
         """The environments' rules (``envs.make_params``) for the laser, and finite, non-negative noise."""
-        from ..drift import DRIFT_KINDS, XI_HIGH, XI_LOW
-        from ..envs import LaserEnvParams, make_params
+        from temporl_jax.laser.drift import DRIFT_KINDS, XI_HIGH, XI_LOW
+        from temporl_jax.envs import LaserEnvParams, make_params
 
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not -2**63 <= self.seed < 2**63:
             raise ValueError(f"seed must be a 64-bit integer, got {self.seed!r}")
@@ -109,15 +109,15 @@ class SimPhysics:
     """The pulse model and the jitted shot (built once: seconds; share it between simulators)."""
 
     def __init__(self, model=None):
-        from ..physics import build_pulse_model
-        from ..spectra import default_spectrum
+        from temporl_jax.physics.pulse import build_pulse_model
+        from temporl_jax.physics.spectra import default_spectrum
 
         self.model = build_pulse_model(default_spectrum()) if model is None else model
 
     @staticmethod
     def program(frog: bool, faults=None):
         """The jitted shot (``plant.shot_program``)."""
-        from ..plant import shot_program
+        from temporl_jax.laser.plant import shot_program
 
         return shot_program(frog, faults)
 
@@ -130,8 +130,8 @@ class SimLaser:
     needs_trigger = True
 
     def __init__(self, settings: SimSettings = SimSettings(), physics: SimPhysics | None = None, plant=None):
-        from ..drift import laser_vector
-        from ..plant import camera_of, schedule, sim_plant
+        from temporl_jax.laser.drift import laser_vector
+        from temporl_jax.laser.plant import camera_of, schedule, sim_plant
 
         self.settings = settings
         self.physics = SimPhysics() if physics is None else physics
@@ -188,7 +188,7 @@ class SimLaser:
         import jax
         import jax.numpy as jnp
 
-        from ..drift import vector_laser
+        from temporl_jax.laser.drift import vector_laser
 
         p = self.plant
         out = self._program(p.model, vector_laser(jnp.asarray(self._xi[0])), jnp.asarray(self._setpoint, jnp.float32),
@@ -199,8 +199,8 @@ class SimLaser:
         """Fire one shot now and publish its reading (after the injected delay); the reading."""
         import jax.numpy as jnp
 
-        from ..drift import vector_laser
-        from ..plant import reading_key
+        from temporl_jax.laser.drift import vector_laser
+        from temporl_jax.laser.plant import reading_key
 
         with self._lock:
             t = self._count

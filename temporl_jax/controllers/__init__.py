@@ -51,7 +51,7 @@ class Entry(NamedTuple):
 
 def names() -> tuple:
     """Every registered name (``rl:<label>`` stands for any policy)."""
-    from .. import baselines as BL
+    from temporl_jax import baselines as BL
 
     return tuple(f"baseline:{m}" for m in BL.METHODS) + tuple(MODELS) + tuple(ORACLES) + ("rl:<label>",)
 
@@ -63,7 +63,7 @@ def _unknown(name: str) -> ValueError:
 
 def resolve(name: str) -> Entry:
     """The entry of ``name`` (``kind:id``); ValueError naming it and every known name otherwise."""
-    from .. import baselines as BL
+    from temporl_jax import baselines as BL
 
     if not isinstance(name, str):
         raise _unknown(repr(name))
@@ -91,7 +91,7 @@ def canonical(spec: str) -> str:
     """The registered name of a laser-loop spelling: ``nelder-mead`` -> ``baseline:nelder_mead``,
     ``model`` / ``model-frog`` -> ``model:scalar`` / ``model:frog``, ``policy:DIR[:SEED]`` ->
     ``rl:DIR[:SEED]``; a registered name as it is. ValueError for anything else."""
-    from .. import baselines as BL
+    from temporl_jax import baselines as BL
 
     if spec in _ALIASES:
         return _ALIASES[spec]
@@ -123,17 +123,17 @@ def shot_controller(name: str, shots: int, seed: int, *, model=None, table=None)
         why = "it knows the laser's xi" if entry.reference else "it needs the model's gradient"
         raise ValueError(f"{entry.name} cannot run on a laser: {why}")
     if entry.kind == "baseline":
-        from ..control.controllers import MethodController
+        from temporl_jax.controllers.shot import MethodController
 
         return MethodController(entry.id, shots, seed)
     if entry.kind == "model":
-        from ..baselines import model_based as MB
-        from ..control.twin import ModelBasedController
+        from temporl_jax.baselines import model_based as MB
+        from temporl_jax.controllers.shot_model import ModelBasedController
 
         table = table() if callable(table) else table
         return ModelBasedController(model, table, shots, seed=seed, settings=MB.Settings(readings=entry.id))
-    from ..agents.runner import load_policy
-    from ..control.controllers import PolicyController
+    from temporl_jax.agents.loading import load_policy
+    from temporl_jax.controllers.shot import PolicyController
 
     path, index = _policy_path(entry.id)
     if not os.path.isdir(path):

@@ -1,7 +1,7 @@
 """The batched driver: a registered controller from many starts on a plant's runs, in one program.
 
 ``run_batch(name, setup, plant, starts, key, loaded)`` runs the controller ``name``
-(``temporl_jax.controllers``) on every run of the ``plant`` (``temporl_jax.plant``: a plant of n keys is
+(``temporl_jax.controllers``) on every run of the ``plant`` (``temporl_jax.laser.plant``: a plant of n keys is
 n runs of one laser, each its own xi path, ``plant.schedule``) from every start (S, 3), each reading
 through the plant's sensors (relative noise ``plant.noise_rel`` on the scalar readings, a FROG trace
 with ``plant.peak_counts`` counts at its peak, 0: noiseless), and returns the knobs of every shot
@@ -31,7 +31,7 @@ __all__ = ["run_batch", "true_x", "plant_paths", "plant_problem", "policy_paths"
 def _true_x_program():
     import jax
 
-    from ..baselines import laser_x
+    from temporl_jax.baselines import laser_x
 
     def one_run(problem, lasers, points):  # points (starts, shots, 3); lasers leaves (shots,)
         per_shot = jax.vmap(lambda laser, s: laser_x(problem._replace(laser=laser), s), in_axes=(0, 0))
@@ -54,7 +54,7 @@ def _per_seed(lasers):
 
 def plant_problem(plant):
     """The plant as the baselines' objective (``baselines.LaserProblem``: its model and knob bounds)."""
-    from ..baselines import laser_problem
+    from temporl_jax.baselines import laser_problem
 
     return laser_problem(plant.model, plant.laser0, plant.low_ps, plant.high_ps)
 
@@ -63,7 +63,7 @@ def plant_paths(plant):
     """xi of every shot of every run (leaves (runs, shots)): a plant of one key is one run."""
     import jax
 
-    from ..plant import schedule
+    from temporl_jax.laser.plant import schedule
 
     path = schedule(plant)
     return jax.tree.map(lambda a: a[None], path) if np.ndim(plant.key) == 0 else path
@@ -74,7 +74,7 @@ def run_baseline(method: str, plant, starts, key) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from .. import baselines as BL
+    from temporl_jax import baselines as BL
 
     lasers, base = plant_paths(plant), plant_problem(plant)
     shots = np.shape(lasers.b_integral)[1]
@@ -92,7 +92,7 @@ def run_model(readings: str, setup, plant, starts, key) -> dict:
     assumes the plant's scalar noise (at least 0.5 %)."""
     import jax
 
-    from ..baselines import model_based as MB
+    from temporl_jax.baselines import model_based as MB
 
     settings = MB.Settings(readings=readings, rel_noise=max(plant.noise_rel, 0.005))
     sensor = MB.Sensor(rel_std=plant.noise_rel, peak_counts=plant.peak_counts,
@@ -110,8 +110,8 @@ def _oracle_program(lag: int):
     import jax
     import jax.numpy as jnp
 
-    from ..baselines.core import SAFE_STEP
-    from ..drift import table_state
+    from temporl_jax.baselines.core import SAFE_STEP
+    from temporl_jax.laser.drift import table_state
 
     def one_path(table, path, starts):  # path leaves (shots,), starts (n, 3) -> points (n, shots, 3)
         aims = table_state(table, path)[jnp.maximum(jnp.arange(path.b_integral.shape[0]) - lag, 0)]
@@ -146,7 +146,7 @@ def run_oracle(lag: int, setup, plant, starts) -> dict:
 def _policy_program(env, act, noise: float, peak_counts: float, background_counts: float):
     import jax
 
-    from ..baselines.policy import drift_rollout
+    from temporl_jax.baselines.policy import drift_rollout
 
     one = functools.partial(drift_rollout, env, act=act, noise_rel=noise, peak_counts=peak_counts,
                             background_counts=background_counts)
@@ -185,8 +185,8 @@ def run_batch(name: str, setup, plant, starts, key, loaded=None, rows=None) -> d
     """The registered controller ``name`` (module docstring) on the ``plant``'s runs; an ``rl:`` one needs
     ``loaded`` (its LoadedRun) and ``rows`` (its training seeds, one per run). ValueError for an unknown
     name or a camera with faults."""
-    from ..plant import has_faults
-    from . import ORACLES, resolve
+    from temporl_jax.laser.plant import has_faults
+    from temporl_jax.controllers import ORACLES, resolve
 
     entry = resolve(name)
     if has_faults(plant):

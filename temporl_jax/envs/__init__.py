@@ -14,15 +14,15 @@ _FROM_LASER = ("FWHM_LIMIT", "INVALID_ACTION", "L1_LIMIT", "NOT_TERMINATED", "OB
 
 def __getattr__(name):
     if name in _FROM_LASER:
-        from . import laser
+        from temporl_jax.envs import laser
 
         return getattr(laser, name)
     if name == "make_params":
-        from .params import make_params
+        from temporl_jax.envs.params import make_params
 
         return make_params
     if name in ("PointProbe", "TimeLimitProbe"):
-        from . import probe
+        from temporl_jax.envs import probe
 
         return getattr(probe, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -39,7 +39,7 @@ Observations (constructor ``observation=``; registered ids in brackets):
   with x = PI / PI_TL (clipped to [-2, 8] and [0, 2]), as a laser's
   diagnostics report them: (3 + 2 history,) float32.
 - "frog" ("TempoRL-MDP*-FROG"): the SHG-FROG trace of the compressed pulse
-  from its complex field (``temporl_jax.frog``), (64, 64) float32, max 1,
+  from its complex field (``temporl_jax.physics.frog``), (64, 64) float32, max 1,
   rows frequency, columns delay.
 By default the first observation of an episode holds no measurement yet:
 "measured" fills its history with the sentinel pair (0, 0) (x = 0 never
@@ -61,14 +61,14 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from .. import constants as K
-from .. import frog as F
-from ..physics import LaserParams, PulseModel, build_pulse_model, denormalise, pulse_metrics
-from ..spectra import Spectrum, default_spectrum
-from .ids import OBSERVATION_SUFFIX
-from .laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
-from .params import make_params
-from .rows import cond_rows
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import frog as F
+from temporl_jax.physics.pulse import LaserParams, PulseModel, build_pulse_model, denormalise, pulse_metrics
+from temporl_jax.physics.spectra import Spectrum, default_spectrum
+from temporl_jax.envs.ids import OBSERVATION_SUFFIX
+from temporl_jax.envs.laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
+from temporl_jax.envs.params import make_params
+from temporl_jax.envs.rows import cond_rows
 
 # termination_cause codes in ``info``
 NOT_TERMINATED, L1_LIMIT, FWHM_LIMIT, INVALID_ACTION = 0, 1, 2, 3

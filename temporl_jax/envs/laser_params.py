@@ -8,8 +8,8 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment
 
-from .. import constants as K
-from ..physics import LaserParams, PulseModel
+from temporl_jax.physics import constants as K
+from temporl_jax.physics.pulse import LaserParams, PulseModel
 
 __all__ = ["XI_NAMES", "LaserEnvParams", "laser_vector", "xi_bounds"]
 

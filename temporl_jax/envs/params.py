@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .. import constants as K
-from .laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
+from temporl_jax.physics import constants as K
+from temporl_jax.envs.laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
 
 _PARAM_FIELDS = {
     "c1",

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import sys
 
-from .ids import _REGISTRY, _VARIANTS, ENV_IDS
+from temporl_jax.envs.ids import _REGISTRY, _VARIANTS, ENV_IDS
 
 __all__ = ["make", "check_make_args", "install_gymnax_hook"]
 
@@ -40,14 +40,14 @@ def _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_
         if given:
             raise ValueError(f"{env_id} takes no parameter overrides, got {sorted(given)}")
         return _REGISTRY[env_id], {}, None
-    from ..spectra import Spectrum
-    from .laser import MODEL_OPTIONS, OBSERVATION_OPTIONS, check_model_options, check_observation_options
-    from .laser_params import LaserEnvParams
-    from .params import make_params
+    from temporl_jax.physics.spectra import Spectrum
+    from temporl_jax.envs.laser import MODEL_OPTIONS, OBSERVATION_OPTIONS, check_model_options, check_observation_options
+    from temporl_jax.envs.laser_params import LaserEnvParams
+    from temporl_jax.envs.params import make_params
 
     if spectrum is not None:
         if not isinstance(spectrum, Spectrum):
-            raise ValueError(f"spectrum must be a temporl_jax.spectra.Spectrum, got {type(spectrum).__name__}")
+            raise ValueError(f"spectrum must be a temporl_jax.physics.spectra.Spectrum, got {type(spectrum).__name__}")
         if spectrum_path or gain_path:
             raise ValueError("give a spectrum or spectrum_path + gain_path, not both")
     elif spectrum_path or gain_path:
@@ -57,7 +57,7 @@ def _resolve_make_args(env_id, spectrum, spectrum_path, gain_path, parity, full_
             if not isinstance(v, (str, os.PathLike)):
                 raise ValueError(f"{name} must be a file path, got {v!r}")
         if load_files:
-            from ..spectra import load_spectrum
+            from temporl_jax.physics.spectra import load_spectrum
 
             spectrum = load_spectrum(spectrum_path, gain_path, parity=bool(parity))
     options = {k: v for k, v in params.items() if k in OBSERVATION_OPTIONS}
@@ -98,10 +98,10 @@ def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, pari
     ``-FROG`` fix the observation (``env_id(mdp, obs)`` names them). Bad
     arguments raise before anything is built (``check_make_args``).
     """
-    from . import laser as laser_envs, probe
+    from temporl_jax.envs import laser as laser_envs, probe
 
     if laser is not None:
-        from ..laser_file import make_arguments
+        from temporl_jax.laser.laser_file import make_arguments
 
         spectrum, params = make_arguments(laser, spectrum=spectrum, spectrum_path=spectrum_path, gain_path=gain_path,
                                           parity=parity, params=params)
@@ -112,7 +112,7 @@ def make(env_id: str, *, spectrum=None, spectrum_path=None, gain_path=None, pari
         env = cls()
         return env, env.default_params
     if spectrum is None:
-        from ..spectra import default_spectrum
+        from temporl_jax.physics.spectra import default_spectrum
 
         spectrum = default_spectrum(parity=parity)
     env = cls(spectrum, full_info=full_info, **params)

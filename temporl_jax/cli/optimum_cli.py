@@ -7,8 +7,9 @@ import json
 import math
 import sys
 
-from .cli_common import (ArgumentParser, UsageError, _protect_negative_numbers, check_laser, finite_number, run,
-                         window_warnings)
+from temporl_jax.runtime.arguments import ArgumentParser, UsageError, _protect_negative_numbers, finite_number, run
+
+from temporl_jax.cli.checks import check_laser, window_warnings
 
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
@@ -16,7 +17,7 @@ xi = (B, compressor GDD, TOD, FOD): x* = max of the peak-intensity ratio
 x = PI / PI_TL, the state that reaches it (normalised knobs and GDD ps^2,
 TOD ps^3, FOD ps^4), its FWHM (ps) and L1, and L1* = the smallest L1 over
 the cube (MDP-1's optimum). Multi-start projected gradient ascent through the
-physics, one jit for every setting (temporl_jax.optimum).
+physics, one jit for every setting (temporl_jax.physics.optimum).
 
   python -m temporl_jax optimum                          # nominal laser (B = 2)
   python -m temporl_jax optimum --b-integral 3 --json
@@ -27,7 +28,7 @@ physics, one jit for every setting (temporl_jax.optimum).
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .scripts import prog
+    from temporl_jax.runtime.arguments import prog
 
     p = ArgumentParser(prog=prog("python -m temporl_jax optimum"), description=OPTIMUM_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -55,7 +56,7 @@ _KEYS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_f
 
 
 def _settings(args) -> list[dict]:
-    from . import constants as K
+    from temporl_jax.physics import constants as K
 
     base = dict(zip(_KEYS, (K.B_INTEGRAL, *K.COMPRESSOR_PS)))
     if args.b_integral is not None:
@@ -109,7 +110,7 @@ def main(argv=None) -> int:
         if args.spectrum or args.xi or args.b_integral is not None or args.compressor is not None:
             raise UsageError("--laser takes the laser from its file; drop --spectrum/--gain/--xi/--b-integral/"
                              "--compressor")
-        from .laser_cli import laser_optimum
+        from temporl_jax.cli.laser_cli import laser_optimum
 
         laser_optimum(args.laser, beta5=args.beta5, as_json=args.json)
         return 0
@@ -121,9 +122,9 @@ def main(argv=None) -> int:
         jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    from . import physics as P
-    from .optimum import find_optimum
-    from .spectra import SpectrumError, default_spectrum, load_spectrum
+    from temporl_jax.physics import pulse as P
+    from temporl_jax.physics.optimum import find_optimum
+    from temporl_jax.physics.spectra import SpectrumError, default_spectrum, load_spectrum
 
     parity = not args.correct
     try:

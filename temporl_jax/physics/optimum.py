@@ -62,8 +62,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import constants as K
-from .physics import LaserParams, PulseModel, denormalise, pulse_metrics
+from temporl_jax.physics import constants as K
+from temporl_jax.physics.pulse import LaserParams, PulseModel, denormalise, pulse_metrics
 
 LASER_FIELDS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 
@@ -278,8 +278,8 @@ def spectrum_fingerprint(model: PulseModel) -> str:
 
 @functools.lru_cache(maxsize=None)
 def _embedded_fingerprint() -> str:
-    from .physics import build_pulse_model
-    from .spectra import default_spectrum
+    from temporl_jax.physics.pulse import build_pulse_model
+    from temporl_jax.physics.spectra import default_spectrum
 
     return spectrum_fingerprint(build_pulse_model(default_spectrum()))
 
@@ -313,7 +313,7 @@ def _read_cache(path: str) -> list:
     """The entries of an x* cache file; ValueError naming the file when it is not one."""
     import os
 
-    from .files import read_json
+    from temporl_jax.runtime.files import read_json
 
     if not os.path.exists(path):
         return []
@@ -363,7 +363,7 @@ def x_star_lookup(model: PulseModel, lasers: LaserParams | None = None, *, bound
     computation. A cache file that is not one raises ValueError naming it."""
     import time
 
-    from .files import write_json
+    from temporl_jax.runtime.files import write_json
 
     search = dict(search or {})
     unknown = set(search) - {"grid", "starts", "steps", "learning_rate", "l1_steps"}

@@ -9,8 +9,7 @@ import math
 import os
 import sys
 
-from .cli_common import (ArgumentParser, UsageError, _check_plot_path, _protect_negative_numbers, finite_number,
-                         positive_int)
+from temporl_jax.runtime.arguments import ArgumentParser, UsageError, _check_plot_path, _protect_negative_numbers, finite_number, positive_int
 
 CALIBRATE_HELP = """\
 Fit the twin's unknowns to a FROG dataset (configs.json + the FROG software's
@@ -53,7 +52,7 @@ def _x64(fn):
 
 
 def calibrate_parser():
-    from .scripts import prog
+    from temporl_jax.runtime.arguments import prog
 
     p = ArgumentParser(prog=prog("python -m temporl_jax calibrate"), description=CALIBRATE_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -70,7 +69,7 @@ def calibrate_parser():
 
 
 def _variants(text):
-    from .calibrate_laser import EXTRA_VARIANTS, VARIANTS
+    from temporl_jax.laser.calibrate import EXTRA_VARIANTS, VARIANTS
 
     if not text:
         return VARIANTS
@@ -96,10 +95,10 @@ def calibrate_main(argv=None) -> int:
         raise UsageError(f"--seed must be an integer in [0, 2^32), got {args.seed}")
     import jax
 
-    from .laser_calibration import calibrate
-    from .laser_file import save_laser
-    from .measured import FrogDataError, load_dataset
-    from .spectra import default_spectrum
+    from temporl_jax.laser.calibration import calibrate
+    from temporl_jax.laser.laser_file import save_laser
+    from temporl_jax.laser.measured import FrogDataError, load_dataset
+    from temporl_jax.physics.spectra import default_spectrum
 
     try:
         ds = load_dataset(args.data)
@@ -119,7 +118,7 @@ def calibrate_main(argv=None) -> int:
 
 
 def predict_parser():
-    from .scripts import prog
+    from temporl_jax.runtime.arguments import prog
 
     p = ArgumentParser(prog=prog("python -m temporl_jax predict"), description=PREDICT_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -140,7 +139,7 @@ def predict_inputs(argv):
                          f"got {len(args.beta)}")
     if args.plot:
         _check_plot_path(args.plot)
-    from .laser_file import LaserFileError, load_laser
+    from temporl_jax.laser.laser_file import LaserFileError, load_laser
 
     try:
         laser = load_laser(args.laser)
@@ -148,7 +147,7 @@ def predict_inputs(argv):
         raise UsageError(str(e)) from None
     measured = None
     if args.measured:
-        from .measured import FrogDataError, read_temporal_export
+        from temporl_jax.laser.measured import FrogDataError, read_temporal_export
 
         try:
             measured = read_temporal_export(args.measured)
@@ -160,8 +159,8 @@ def predict_inputs(argv):
 def _intervals(pred, laser, beta, n):
     import numpy as np
 
-    from . import twin as T
-    from .laser_calibration import Predictor  # noqa: F401  (pred is one)
+    from temporl_jax.laser import twin as T
+    from temporl_jax.laser.calibration import Predictor  # noqa: F401  (pred is one)
 
     if laser.covariance is None or not laser.covariance_names:
         return {}
@@ -211,7 +210,7 @@ def _with_values(twin, values):
 def _check_window(time_ps, fwhm_ps, beta, twin, what="--beta"):
     """UsageError naming ``what`` (--beta) where the twin's pulse does not fit the model's time window: its FWHM and x
     there are the window's, not the laser's (--beta 1e300 0 0 printed FWHM 2405 ps, x 0.005, exit 0)."""
-    from .cli_common import WINDOW_FRACTION
+    from temporl_jax.cli.checks import WINDOW_FRACTION
 
     window = float(time_ps[-1] - time_ps[0])
     if not (math.isfinite(fwhm_ps) and fwhm_ps <= WINDOW_FRACTION * window):
@@ -225,9 +224,9 @@ def _check_window(time_ps, fwhm_ps, beta, twin, what="--beta"):
 def _check_dataset_window(ds):
     """Every configuration's stretcher setting, on the paper's laser, gives a pulse the model's time window
     holds; UsageError naming the configuration otherwise (a beta2 of 1e300 ps^2 was calibrated on, exit 0)."""
-    from . import twin as T
-    from .laser_calibration import Predictor
-    from .spectra import default_spectrum
+    from temporl_jax.laser import twin as T
+    from temporl_jax.laser.calibration import Predictor
+    from temporl_jax.physics.spectra import default_spectrum
 
     pred, paper = Predictor(T.twin_model(default_spectrum(parity=True))), T.TwinParams(fifth_order=True)
     for c in ds.configs:
@@ -243,8 +242,8 @@ def predict_main(argv=None) -> dict:
 
     import numpy as np
 
-    from .frog_compare import compare_profiles, fwhm_linear, x_ratio
-    from .laser_calibration import Predictor
+    from temporl_jax.laser.frog_compare import compare_profiles, fwhm_linear, x_ratio
+    from temporl_jax.laser.calibration import Predictor
 
     pred = Predictor(laser.model())
     beta = list(args.beta)
@@ -320,7 +319,7 @@ def laser_optimum(laser_path, *, beta5=None, draws=24, as_json=False) -> dict:
     """``optimum --laser FILE``: where the measured laser's stretcher should be
     set (the device's beta2-beta4, beta5 held) and the twin's x there, with
     its 90 % interval over posterior draws of the laser file."""
-    from .laser_file import LaserFileError, load_laser
+    from temporl_jax.laser.laser_file import LaserFileError, load_laser
 
     try:
         laser = load_laser(laser_path)
@@ -328,7 +327,7 @@ def laser_optimum(laser_path, *, beta5=None, draws=24, as_json=False) -> dict:
         raise UsageError(str(e)) from None
     import jax
 
-    from .laser_calibration import Predictor, twin_optimum
+    from temporl_jax.laser.calibration import Predictor, twin_optimum
 
     if beta5 is None:
         rec = laser.document.get("calibration", {}).get("recommended", {})

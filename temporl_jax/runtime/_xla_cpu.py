@@ -56,7 +56,7 @@ def guard_multi_device_fft(environ=os.environ) -> bool:
     warnings.warn(
         f"temporl_jax: {n} CPU devices per process on jaxlib "
         f">= 0.11: added {_FLAG} to XLA_FLAGS (otherwise FFTs on the shared thread pool "
-        "can deadlock; see temporl_jax/_xla_cpu.py; TEMPORL_XLA_GUARD=0 turns this off)",
+        "can deadlock; see temporl_jax/runtime/_xla_cpu.py; TEMPORL_XLA_GUARD=0 turns this off)",
         RuntimeWarning,
         stacklevel=2,
     )

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import constants as K
-from . import twin as T
+from temporl_jax.physics import constants as K
+from temporl_jax.laser import twin as T
 
 __all__ = ["LaserFileError", "Laser", "load_laser", "save_laser", "laser_document", "FORMAT", "VERSION"]
 
@@ -57,7 +57,7 @@ class Laser:
 
     def spectrum(self, parity: bool = True):
         """The twin's input ``Spectrum`` (its fitted shape not yet applied)."""
-        from .spectra import default_spectrum, load_spectrum
+        from temporl_jax.physics.spectra import default_spectrum, load_spectrum
 
         src = self.spectrum_source
         if src["source"] == "default":
@@ -76,7 +76,7 @@ class Laser:
         (what an environment needs: ``make(..., laser=...)``)."""
         import jax.numpy as jnp
 
-        from . import physics as P
+        from temporl_jax.physics import pulse as P
 
         spec = self.spectrum(parity)
         model = P.build_pulse_model(spec, m=spec.n)
@@ -269,5 +269,5 @@ def make_arguments(laser, *, spectrum, spectrum_path, gain_path, parity, params:
         raise ValueError(f"laser={laser.path!r} sets {clash}; give them in the laser file, not as overrides")
     if float(laser.twin.compressor_ps5) != 0 or float(laser.twin.stretcher_shift_thz) != 0:
         raise ValueError(f"laser={laser.path!r}: compressor_ps5 / stretcher_shift_thz are not zero; the "
-                         "environments' physics has neither term (use the twin: temporl_jax.twin)")
+                         "environments' physics has neither term (use the twin: temporl_jax.laser.twin)")
     return laser.shaped_spectrum(parity=bool(parity)), {**params, **laser.env_overrides}

@@ -38,10 +38,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from . import constants as K
-from .drift import Drift, drift_schedule
-from .physics import LaserParams, PulseModel
-from .sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, Camera, camera_reading, frog_noise, scalar_noise
+from temporl_jax.physics import constants as K
+from temporl_jax.laser.drift import Drift, drift_schedule
+from temporl_jax.physics.pulse import LaserParams, PulseModel
+from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, Camera, camera_reading, frog_noise, scalar_noise
 
 __all__ = ["Plant", "make_plant", "study_plant", "sim_plant", "schedule", "laser_at", "reading_key", "read",
            "shot", "shot_program", "camera_of", "has_faults", "NO_FAULTS"]
@@ -184,8 +184,8 @@ def shot(plant: Plant, laser: LaserParams, knobs_ps, key, frog: bool = False):
 
 
 def _shot(model, laser, knobs_ps, key, noise_rel, peak_counts, background_counts, *, frog, faults=None):
-    from . import frog as F
-    from .physics import pulse_metrics
+    from temporl_jax.physics import frog as F
+    from temporl_jax.physics.pulse import pulse_metrics
 
     if frog:
         met, trace = F.pulse_frog_trace(model, laser, knobs_ps, with_l1=False)

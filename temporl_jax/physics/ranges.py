@@ -13,7 +13,7 @@ xi = (B-integral rad, compressor GDD ps^2, TOD ps^3, FOD ps^4), the
 - ``COMPRESSOR_TOD_RANGE_PS3``, ``COMPRESSOR_FOD_RANGE_PS4``: the compressor
   TOD and FOD a laser may have (absolute, not offsets from nominal).
 - ``DRIFT_XI_LOW`` / ``DRIFT_XI_HIGH``: where a drifting laser is kept
-  (``temporl_jax.drift.Drift``: a schedule clips its path into them): B > 0,
+  (``temporl_jax.laser.drift.Drift``: a schedule clips its path into them): B > 0,
   up to the top of ``B_RANGE_RAD`` (the drift study's x* table reaches it),
   and the compressor in the ranges above.
 - ``DRIFT_X_STAR_B_GRID_RAD``: the B grid of the drift study's x* table
@@ -31,7 +31,7 @@ xi = (B-integral rad, compressor GDD ps^2, TOD ps^3, FOD ps^4), the
 
 from __future__ import annotations
 
-from . import constants as K
+from temporl_jax.physics import constants as K
 
 __all__ = ["B_RANGE_RAD", "COMPRESSOR_GDD_RANGE_PS2", "COMPRESSOR_TOD_RANGE_PS3", "COMPRESSOR_FOD_RANGE_PS4",
            "DRIFT_XI_LOW", "DRIFT_XI_HIGH", "DRIFT_X_STAR_B_GRID_RAD", "TRAINING_B_RANGE_RAD",

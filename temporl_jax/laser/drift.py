@@ -18,7 +18,7 @@ over keys (one schedule per run):
   ``linear_ramp`` gives a chosen change without a key.
 
 Measurement noise (``scalar_noise``, ``frog_noise``, ``frog_variance``) is
-``temporl_jax.sensors``'s, named here too.
+``temporl_jax.laser.sensors``'s, named here too.
 
 x*(xi_t) per shot: ``exact_x_star`` runs ``find_optimum`` on every xi of a
 schedule (vmapped inside: ~1 s a setting on 2 CPU cores with the default
@@ -49,18 +49,18 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from . import constants as K
-from .optimum import LASER_FIELDS, find_optimum, x_star_lookup
-from .physics import LaserParams, PulseModel
-from .sensors import frog_noise, frog_variance, scalar_noise
-from .ranges import DRIFT_XI_HIGH, DRIFT_XI_LOW
+from temporl_jax.physics import constants as K
+from temporl_jax.physics.optimum import LASER_FIELDS, find_optimum, x_star_lookup
+from temporl_jax.physics.pulse import LaserParams, PulseModel
+from temporl_jax.laser.sensors import frog_noise, frog_variance, scalar_noise
+from temporl_jax.physics.ranges import DRIFT_XI_HIGH, DRIFT_XI_LOW
 
 __all__ = ["Drift", "DRIFT_KINDS", "drift_schedule", "linear_ramp", "laser_vector", "vector_laser",
            "scalar_noise", "frog_noise", "frog_variance", "OptimumTable", "build_optimum_table",
            "table_x_star", "table_state", "exact_x_star", "XI_LOW", "XI_HIGH"]
 
 DRIFT_KINDS = ("none", "random_walk", "ramp")
-# Where a drifting xi is kept (temporl_jax.ranges, the one table of the lasers supported)
+# Where a drifting xi is kept (temporl_jax.physics.ranges, the one table of the lasers supported)
 XI_LOW, XI_HIGH = DRIFT_XI_LOW, DRIFT_XI_HIGH
 
 

@@ -1,16 +1,16 @@
 """A Gymnasium vector env as a Stable-Baselines3 ``VecEnv``.
 
     import gymnasium as gym
-    import temporl_jax.gymnasium_env                       # registers the ids
+    import temporl_jax.adapters.gymnasium_env                       # registers the ids
     from stable_baselines3 import PPO
-    from temporl_jax.sb3_vec_env import SB3VecEnv
+    from temporl_jax.adapters.sb3_vec_env import SB3VecEnv
 
     venv = SB3VecEnv(gym.make_vec("TempoRL-MDP2-v0", num_envs=8))
     PPO("MlpPolicy", venv).learn(10_000)
 
 SB3 steps its own ``VecEnv`` interface (``DummyVecEnv`` of single envs, by
 default one Python call per copy per step), not Gymnasium's ``VectorEnv``;
-this adapter lets it step :class:`temporl_jax.gymnasium_env.TempoRLVectorEnv`,
+this adapter lets it step :class:`temporl_jax.adapters.gymnasium_env.TempoRLVectorEnv`,
 one jitted call for all copies. Both auto-reset in the step that ends an
 episode, so the vector env must be in Gymnasium's ``SAME_STEP`` mode (the
 default of ours). Per copy the infos are SB3's: the step's info entries, and

@@ -8,9 +8,9 @@ import math
 import sys
 
 # (re-exported: other commands and tests import them from here too)
-from .cli_common import (ArgumentParser, WINDOW_FRACTION, UsageError, _check_plot_path, _protect_negative_numbers, check_laser, run,
-                         window_warnings)
-from .scripts import prog, version_line
+from temporl_jax.runtime.arguments import ArgumentParser, UsageError, _check_plot_path, _protect_negative_numbers, run
+from temporl_jax.cli.checks import WINDOW_FRACTION, check_laser, window_warnings
+from temporl_jax.runtime.arguments import prog, version_line
 
 PULSE_HELP = """\
 Compute the compressed pulse of the L1 pump for one or more stretcher settings.
@@ -185,7 +185,7 @@ def _pulse_results(model, laser, controls) -> list[dict]:
     import jax.numpy as jnp
     import numpy as np
 
-    from . import physics as P
+    from temporl_jax.physics import pulse as P
 
     met = jax.jit(jax.vmap(lambda u: P.pulse_metrics(model, laser, u)))(jnp.asarray(np.stack(controls)))
     results = [{"control": [float(v) for v in controls[i]], "fwhm_ps": float(met.fwhm_ps[i]),
@@ -204,9 +204,9 @@ def pulse_main(argv):
     import jax.numpy as jnp
     import numpy as np
 
-    from . import constants as K
-    from . import physics as P
-    from .spectra import SpectrumError, default_spectrum, load_spectrum
+    from temporl_jax.physics import constants as K
+    from temporl_jax.physics import pulse as P
+    from temporl_jax.physics.spectra import SpectrumError, default_spectrum, load_spectrum
 
     parity = not args.correct
     try:
@@ -246,16 +246,16 @@ def _pulse_command(argv) -> int:
 def main(argv=None):
     """``python -m temporl_jax``'s commands, also when called in process: the expected errors (a bad file, a
     folder, a value, Ctrl-C) as one line and an exit status (``exits.run_command``), never a traceback."""
-    from .exits import run_command
+    from temporl_jax.runtime.exits import run_command
 
     return run_command(_dispatch, argv)
 
 
 def _dispatch(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    import temporl_jax
+    from temporl_jax.runtime.cpu import configure_cpu
 
-    temporl_jax.configure_cpu()  # before jax runs anything
+    configure_cpu()  # before jax runs anything
     if argv and argv[0] == "--version":
         print(version_line("temporl-jax"))
         return 0
@@ -271,15 +271,15 @@ def _dispatch(argv=None):
     if argv[0] == "pulse":
         return run(_pulse_command, argv[1:])
     if argv[0] == "optimum":
-        from .optimum_cli import main as optimum_main
+        from temporl_jax.cli.optimum_cli import main as optimum_main
 
         return run(optimum_main, argv[1:])
     if argv[0] in ("calibrate", "predict"):  # the twin of a measured laser (laser_cli)
-        from . import laser_cli
+        from temporl_jax.cli import laser_cli
 
         return run(laser_cli.run_calibrate if argv[0] == "calibrate" else laser_cli.run_predict, argv[1:])
     if argv[0] == "control":
-        from .control.cli import main as control_main
+        from temporl_jax.control.cli import main as control_main
 
         return control_main(argv[1:])
     print(f"error: unknown command {argv[0]!r}; expected one of pulse, optimum, control, calibrate, predict",

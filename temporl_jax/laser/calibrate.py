@@ -2,7 +2,7 @@
 
 The data: for each measured stretcher setting (the device's beta2..beta5),
 the FROG's retrieved temporal intensity and spectral intensity. The model:
-:mod:`temporl_jax.twin` (the paper's physics plus default-off additions).
+:mod:`temporl_jax.laser.twin` (the paper's physics plus default-off additions).
 The fit: every configuration jointly, through the differentiable model.
 
 Likelihood. Per configuration, the area-normalised temporal profile (the
@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import twin as T
-from .measured import MeasuredDataset
+from temporl_jax.laser import twin as T
+from temporl_jax.laser.measured import MeasuredDataset
 
 __all__ = ["Param", "PARAMS", "Variant", "VARIANTS", "CalibData", "prepare", "make_loss", "fit", "laplace",
            "metropolis", "leave_one_out", "theta_to_twin", "FitResult"]
@@ -424,7 +424,7 @@ def synthetic_dataset(model, twin, betas, *, seed: int = 0, peak_counts: float =
     (Gaussian, ``background`` of the peak), clipped at 0 and renormalised;
     the time direction of every other configuration reversed (an SHG-FROG
     retrieval picks one at random). For tests of the calibration."""
-    from .measured import FrogSpectral, FrogTemporal, MeasuredConfig, MeasuredDataset
+    from temporl_jax.laser.measured import FrogSpectral, FrogTemporal, MeasuredConfig, MeasuredDataset
 
     rng = np.random.default_rng(seed)
     t_model = np.asarray(model.time_ps, np.float64)

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import physics as P
+from temporl_jax.physics import pulse as P
 
 __all__ = ["shg_frog_trace", "pulse_frog_trace", "frog_axes", "FROG_DEFAULTS"]
 

@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .. import constants as K
+from temporl_jax.physics import constants as K
 
 __all__ = ["KNOBS", "UNITS", "LOW_PS", "HIGH_PS", "RANGE_PS", "Reading", "Laser", "Controller", "DeviceError",
            "LateReading", "as_knobs", "to_unit", "from_unit", "tree_digest", "encode_array", "decode_array"]

@@ -21,11 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import calibrate_laser as CL
-from . import frog_compare as FC
-from . import twin as T
-from .laser_file import laser_document
-from .measured import MeasuredDataset
+from temporl_jax.laser import calibrate as CL
+from temporl_jax.laser import frog_compare as FC
+from temporl_jax.laser import twin as T
+from temporl_jax.laser.laser_file import laser_document
+from temporl_jax.laser.measured import MeasuredDataset
 
 __all__ = ["GOALS", "Predictor", "score", "calibrate", "twin_optimum", "posterior_draws"]
 

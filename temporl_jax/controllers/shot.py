@@ -9,7 +9,7 @@ moved it) with ``arrived`` True only where that is its own target. Its
 keys are ``core.run``'s for a batch of one start, so on the same laser
 the same seed gives the same shots as the batched program.
 
-``PolicyController``: a policy from ``agents.runner.load_policy``, observing
+``PolicyController``: a policy from ``agents.loading.load_policy``, observing
 what it observed in training through the env's own code (``envs.laser``:
 ``get_obs`` of an env state holding the knobs, normalised float32, of where
 the stretcher is, and its measurements put in by the env's ``_measure``:
@@ -30,7 +30,7 @@ import types
 
 import numpy as np
 
-from .protocol import HIGH_PS, LOW_PS, Reading, as_knobs, from_unit, to_unit, tree_digest
+from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, Reading, as_knobs, from_unit, to_unit, tree_digest
 
 __all__ = ["MethodController", "PolicyController", "SAFE_METHODS"]
 
@@ -49,7 +49,7 @@ def _jitted(method):
 def _safe_step():
     import jax
 
-    from ..baselines.core import safe_step
+    from temporl_jax.baselines.core import safe_step
 
     return jax.jit(safe_step)
 
@@ -62,7 +62,7 @@ class MethodController:
     def __init__(self, method: str, budget: int, seed: int = 0, **options):
         import jax
 
-        from .. import baselines as BL
+        from temporl_jax import baselines as BL
 
         if method not in BL.METHODS or BL.make_method(method, budget, True, **options).needs_grad:
             safe = [m for m in BL.METHODS if not BL.make_method(m, 2, True).needs_grad]
@@ -121,7 +121,7 @@ def _measurement(reading: Reading, tl_fwhm_ps):
     """The env's ``measurement`` of a reading: (log(FWHM / FWHM_TL), x), clipped, float32."""
     import jax.numpy as jnp
 
-    from ..envs.laser import measurement
+    from temporl_jax.envs.laser import measurement
 
     m = types.SimpleNamespace(fwhm_ps=jnp.asarray(reading.fwhm_ps, jnp.float32), x=jnp.asarray(reading.x, jnp.float32))
     return measurement(m, types.SimpleNamespace(tl_fwhm_ps=tl_fwhm_ps))
@@ -132,7 +132,7 @@ def _env_programs(env):
     """The env's own observation, step and measurement, jitted: what the policy saw in training."""
     import jax
 
-    from ..envs.laser import step_knobs
+    from temporl_jax.envs.laser import step_knobs
 
     def observe(state, knobs):
         return env.get_obs(state.replace(state=knobs))
@@ -146,7 +146,7 @@ class PolicyController:
     def __init__(self, policy, name: str = "policy"):
         import jax.numpy as jnp
 
-        from ..envs.laser import LaserEnvState
+        from temporl_jax.envs.laser import LaserEnvState
 
         env, params = policy.env, policy.env_params
         self.name = name

@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from . import constants as K
-from .spectra import Spectrum
+from temporl_jax.physics import constants as K
+from temporl_jax.physics.spectra import Spectrum
 
 __all__ = [
     "LaserParams",

@@ -15,7 +15,7 @@ import functools
 
 import numpy as np
 
-from .protocol import HIGH_PS, LOW_PS, Reading, from_unit, to_unit, tree_digest
+from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, Reading, from_unit, to_unit, tree_digest
 
 __all__ = ["ModelBasedController"]
 
@@ -24,7 +24,7 @@ __all__ = ["ModelBasedController"]
 def _programs(settings, backend: str):
     import jax
 
-    from ..baselines import model_based as MB
+    from temporl_jax.baselines import model_based as MB
 
     options = {"xla_cpu_multi_thread_eigen": False} if backend == "cpu" else None
 
@@ -45,7 +45,7 @@ class ModelBasedController:
     def __init__(self, model, table, budget: int, *, settings=None, seed: int = 0, belief=None):
         import jax
 
-        from ..baselines import model_based as MB
+        from temporl_jax.baselines import model_based as MB
 
         settings = MB.Settings() if settings is None else settings
         if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:

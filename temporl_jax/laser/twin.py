@@ -17,7 +17,7 @@ is the paper's laser, bit for bit: tested):
 
 The time-direction ambiguity of SHG-FROG (a pulse and its time-reversed
 conjugate give the same trace) and the comparison metrics of a measured and a
-modelled profile live in :mod:`temporl_jax.frog_compare`.
+modelled profile live in :mod:`temporl_jax.laser.frog_compare`.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from . import constants as K
-from . import physics as P
+from temporl_jax.physics import constants as K
+from temporl_jax.physics import pulse as P
 
 __all__ = ["TwinParams", "SHAPE_CENTRES_THZ", "SHAPE_SIGMA_THZ", "REF_STRETCHER_PS", "twin_model",
            "twin_amplitude", "effective_stretcher", "twin_spectrum", "twin_profile", "twin_output_spectrum",
@@ -179,7 +179,7 @@ def frog_spectrum(spectral_exports, *, n: int = K.N_SPECTRUM, window_thz=K.SPECT
     output (self-phase modulation then acts on it once more, a small error
     at B of a few rad on a stretched pulse). No gain is applied (g = 1): the
     measured spectrum is already amplified. Built on the host, never saved."""
-    from .spectra import SpectrumError, _build, central_frequency
+    from temporl_jax.physics.spectra import SpectrumError, _build, central_frequency
 
     lo, hi = float(window_thz[0]), float(window_thz[1])
     grid = np.linspace(lo, hi, n)

@@ -20,7 +20,7 @@ import numpy as np
 from flax import struct
 from scipy.interpolate import UnivariateSpline
 
-from . import constants as K
+from temporl_jax.physics import constants as K
 
 __all__ = [
     "Spectrum",

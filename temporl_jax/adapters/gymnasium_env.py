@@ -2,7 +2,7 @@
 host-side RL libraries.
 
     import gymnasium as gym
-    import temporl_jax.gymnasium_env                      # registers the ids below
+    import temporl_jax.adapters.gymnasium_env                      # registers the ids below
     env = gym.make("TempoRL-MDP2-v0", render_mode="rgb_array")
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -13,7 +13,7 @@ host-side RL libraries.
 Registered ids (``ENV_IDS``): ``TempoRL-MDP{1,2}-v0`` (the paper's knobs),
 ``TempoRL-MDP{1,2}-Measured-v0`` (knobs + the last measured readings) and
 ``TempoRL-MDP{1,2}-FROG-v0`` (a 64 x 64 SHG-FROG trace), each with
-``max_episode_steps`` 50 in its spec. ``gym.make("temporl_jax.gymnasium_env:TempoRL-MDP2-v0")``
+``max_episode_steps`` 50 in its spec. ``gym.make("temporl_jax.adapters.gymnasium_env:TempoRL-MDP2-v0")``
 imports this module itself. Keyword arguments go to ``temporl_jax.make``
 (``b_integral=1.5``, ``reward_coefficients=(1, 1)``, ``spectrum_path=...``,
 ``parity=False``, ...), except ``render_mode`` and ``x_star`` (below).
@@ -33,7 +33,7 @@ needs only ``max_steps_in_episode``). Seeding is Gymnasium's:
 episode (the start state is random; the transitions are deterministic).
 
 ``info["is_success"]`` is ``x >= 0.98 x*``, x* the best x over the knob cube
-for the env's laser (``temporl_jax.optimum.x_star_lookup``): read from the
+for the env's laser (``temporl_jax.physics.optimum.x_star_lookup``): read from the
 x* table shipped with the package (``temporl_jax/data/x_star_table.json``, a
 copy of ``results/optimum/summary.json``) where it holds the laser, else
 computed once (seconds) at the first step and shared by every env built with
@@ -86,22 +86,25 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-import temporl_jax
+from temporl_jax.envs import episode_laser
+from temporl_jax.envs.ids import MDP_IDS, OBSERVATION_SUFFIX, env_id
 from temporl_jax.envs.laser import LaserEnvParams
+from temporl_jax.envs.registry import make
+from temporl_jax.physics import pulse
 
-from .gymnasium_window import HumanWindow  # render_mode="human"
+from temporl_jax.adapters.gymnasium_window import HumanWindow  # render_mode="human"
 
 # The Gymnasium id of every laser env: "-v0" after each gymnax id (the MDP and
 # observation tables of temporl_jax, so a new variant is registered here too).
 ENV_IDS = {
-    f"{temporl_jax.env_id(mdp, obs)}-v0": temporl_jax.env_id(mdp, obs)
-    for mdp in temporl_jax.MDP_IDS
-    for obs in temporl_jax.OBSERVATION_SUFFIX
+    f"{env_id(mdp, obs)}-v0": env_id(mdp, obs)
+    for mdp in MDP_IDS
+    for obs in OBSERVATION_SUFFIX
 }
 # The params' default episode length, which the spec's TimeLimit repeats.
 MAX_EPISODE_STEPS = next(f.default for f in dataclasses.fields(LaserEnvParams) if f.name == "max_steps_in_episode")
 SUCCESS_FRACTION = 0.98  # is_success: x >= 0.98 x*
-X_STAR_TABLE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "x_star_table.json")
+X_STAR_TABLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data", "x_star_table.json")
 RENDER_FPS = 4
 _RENDER_FIGSIZE = (6.4, 3.6)  # inches at 100 dpi: 640 x 360 frames
 _RENDER_DPI = 100
@@ -187,7 +190,7 @@ class _Programs:
     _cache: dict = {}
 
     def __init__(self, env_id: str, make_kwargs: dict):
-        env, params = temporl_jax.make(env_id, **make_kwargs)
+        env, params = make(env_id, **make_kwargs)
         self.env, self.params = env, params
         max_steps = params.max_steps_in_episode
 
@@ -248,10 +251,10 @@ class _Programs:
 
         def frame_data(state):
             # what render() draws: the current pulse at the episode's laser
-            laser = temporl_jax.envs.episode_laser(state, params)
+            laser = episode_laser(state, params)
             ctrl = env.control_ps(state.state, params)
-            m = temporl_jax.physics.pulse_metrics(params.model, laser, ctrl, with_l1=False)
-            return (temporl_jax.physics.temporal_profile(params.model, laser, ctrl), ctrl, m.fwhm_ps, m.x,
+            m = pulse.pulse_metrics(params.model, laser, ctrl, with_l1=False)
+            return (pulse.temporal_profile(params.model, laser, ctrl), ctrl, m.fwhm_ps, m.x,
                     laser.b_integral)
 
         self.max_steps = max_steps
@@ -276,7 +279,7 @@ class _Programs:
         return self._x_star
 
     def _find_x_star(self):
-        from .optimum import x_star_lookup
+        from temporl_jax.physics.optimum import x_star_lookup
 
         params = self.params
         if getattr(params, "laser", None) is None or getattr(params, "model", None) is None:
@@ -296,7 +299,7 @@ class _Programs:
         """The pulse figure of ``state`` as an (H, W, 3) uint8 array."""
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-        from .cli import pulse_figure
+        from temporl_jax.cli import pulse_figure
 
         profile, ctrl, fwhm, x, b = jax.device_get(self.frame_data(state))
         model = self.params.model

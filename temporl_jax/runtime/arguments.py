@@ -1,7 +1,7 @@
-"""What the library's command lines share (``python -m temporl_jax pulse``, ``optimum``, ``control`` ...): the
-usage error and the runner that turns it into one line and exit 2, the guard that keeps a negative number a
-value, the laser check, the time-window warnings and the plot path check. Each command's module imports them
-from here, so the dispatcher (``cli.main``) imports the commands and no command imports the dispatcher."""
+"""What every command line of the project shares (the library's ``python -m temporl_jax ...``, the control
+loop and the simulated laser, the experiments): the argument parser whose errors are one line, the usage
+error and the runner that turns it into one line and exit 2, the guard that keeps a negative number a value,
+number parsers and the plot path check. Nothing here knows the physics, so every room may import it."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import os
 import re
 import sys
 
-__all__ = ["ArgumentParser", "UsageError", "WINDOW_FRACTION", "window_warnings", "check_laser", "run", "_protect_negative_numbers",
-           "_check_plot_path"]
+__all__ = ["ArgumentParser", "UsageError", "run", "_protect_negative_numbers", "_check_plot_path", "finite_number", "prog",
+           "positive_int", "version_line"]
 
 
 class UsageError(SystemExit):
@@ -34,48 +34,6 @@ class ArgumentParser(argparse.ArgumentParser):
     def error(self, message):
         text = " ".join(str(message).split())  # a multi-line message (a project error's text) kept on one line
         self.exit(2, f"{self.prog}: error: {text} (see --help)\n")
-
-
-# A pulse is measured only while it fits well inside the model's time window
-# (35000 samples, +-1285 ps): its wings wrap around the FFT's period beyond
-# that, and the FWHM, x and L1 printed are capped by the window, not physical
-# (B = 1e6 rad gave "FWHM 2541.6 ps" of a 2570 ps window, exit 0).
-WINDOW_FRACTION = 0.25
-
-
-def window_warnings(time_ps, fwhm_ps, settings) -> list[str]:
-    """A warning line per pulse whose FWHM is NaN or above ``WINDOW_FRACTION``
-    of the time window ``time_ps`` spans; ``settings``: a text per pulse
-    naming the laser and knobs that gave it."""
-    import numpy as np
-
-    t = np.asarray(time_ps, np.float64)
-    window = float(t[-1] - t[0])
-    limit = WINDOW_FRACTION * window
-    lines = []
-    for f, what in zip(np.asarray(fwhm_ps, np.float64).reshape(-1), settings):
-        if not np.isfinite(f) or f > limit:
-            got = "a non-finite FWHM (the values overflow float32)" if not np.isfinite(f) else f"FWHM {f:.1f} ps"
-            lines.append(f"warning: {what}: {got}, beyond what the model resolves: it holds pulses up to "
-                         f"FWHM {limit:.0f} ps ({WINDOW_FRACTION:g} of its {window:.0f} ps time window); FWHM, x "
-                         "and L1 there are capped by the window, not physical. Keep B and the compressor near "
-                         "the defaults (B 2 rad, compressor GDD -267.422 ps^2).")
-    return lines
-
-
-def check_laser(b_integral=None, compressor=None, what="") -> None:
-    """The laser values as the environments take them (``envs.make_params``:
-    finite, B >= 0, and whatever range it supports); UsageError naming the
-    option otherwise."""
-    from .envs import LaserEnvParams, make_params
-
-    values = {} if b_integral is None else {"b_integral": b_integral}
-    if compressor is not None:
-        values.update(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), compressor))
-    try:
-        make_params(LaserEnvParams(), **values)
-    except ValueError as e:
-        raise UsageError(f"{what}{e}") from None
 
 
 def run(command, argv) -> int:
@@ -134,3 +92,28 @@ def positive_int(text) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return v
+
+
+# console script -> the command line it stands for (pyproject.toml's [project.scripts]). The study code
+# (experiments/) is repository material and has no console script: `python -m experiments.sweep` from a checkout.
+SCRIPTS = {"temporl-jax": "python -m temporl_jax"}
+
+
+def prog(default: str) -> str:
+    """argparse's ``prog`` for a command line written ``default`` (``"python
+    -m temporl_jax pulse"``): the console script's name in its place where
+    the program runs as that script (``"temporl-jax pulse"``), so a usage
+    line names what the user typed."""
+    from pathlib import Path
+
+    name = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
+    for script, module_form in SCRIPTS.items():
+        if name == script and (default == module_form or default.startswith(module_form + " ")):
+            return script + default[len(module_form):]
+    return default
+
+
+def version_line(name: str) -> str:
+    from temporl_jax.runtime.version import __version__
+
+    return f"{name} (temporl-jax {__version__})" if name != "temporl-jax" else f"temporl-jax {__version__}"

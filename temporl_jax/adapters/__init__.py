@@ -1,0 +1,1 @@
+"""Host-side adapters: Gymnasium environments and a Stable-Baselines3 vector env over the JAX environments."""

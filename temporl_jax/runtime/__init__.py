@@ -1,0 +1,1 @@
+"""Process plumbing every command shares: atomic files, exit statuses, argument parsing, CPU settings."""
