@@ -24,8 +24,12 @@ Pure functions of explicit keys:
   noiseless);
 - ``shot(plant, laser, knobs_ps, key, frog)``: one shot fired and read (the simulated laser's shot).
 
-Faults of a real camera (``sensors.Camera``: saturation, bit depth, calibration errors) ride in
-``faults``, off by default; with every fault off a reading is the one the project has always made.
+Faults of a real camera (``sensors.Camera``: saturation, bit depth, calibration errors of its counts
+and of its axes) ride in ``faults``, a scalar detector's nonlinearity in ``x_nonlinearity``
+(``sensors.detector_response``) and the shot-to-shot jitter of the pulse energy in ``b_jitter_rel``
+(``fired_schedule``: B of shot t is B_t exp(b_jitter_rel eps_t), eps_t standard normal from the
+plant's key: the laser each shot really fires at), all off by default; with every one off a reading
+is the one the project has always made. A plant file (``laser.plant_file``, docs/plants.md) sets them.
 """
 
 from __future__ import annotations
@@ -41,13 +45,15 @@ from flax import struct
 from temporl_jax.physics import constants as K
 from temporl_jax.laser.drift import Drift, drift_schedule
 from temporl_jax.physics.pulse import LaserParams, PulseModel
-from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, Camera, camera_reading, frog_noise, scalar_noise
+from temporl_jax.laser.sensors import (FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, Camera, camera_reading,
+                                      detector_response, frog_noise, scalar_noise)
 
 __all__ = ["Plant", "make_plant", "study_plant", "sim_plant", "schedule", "laser_at", "reading_key", "read",
-           "shot", "shot_program", "camera_of", "has_faults", "NO_FAULTS"]
+           "shot", "shot_program", "camera_of", "has_faults", "NO_FAULTS", "fired_schedule"]
 
 NO_FAULTS = Camera()  # the camera's fault fields all off (its counts come from the plant's own fields)
-_FAULTS = ("full_well", "bits", "gain_error", "background_error")
+_FAULTS = ("full_well", "bits", "gain_error", "background_error", "delay_error", "wavelength_error",
+           "wavelength_shift_px")
 
 
 @struct.dataclass
@@ -66,13 +72,15 @@ class Plant:
     peak_counts: float = struct.field(pytree_node=False, default=0.0)  # FROG counts at the maximum (0: noiseless)
     background_counts: float = struct.field(pytree_node=False, default=FROG_BACKGROUND_COUNTS)
     faults: Camera = struct.field(pytree_node=False, default=NO_FAULTS)  # the camera's faults (default off)
+    x_nonlinearity: float = struct.field(pytree_node=False, default=0.0)  # the x detector's (0: linear)
+    b_jitter_rel: float = struct.field(pytree_node=False, default=0.0)  # shot-to-shot relative std of B
 
 
 def _key(seed_or_key):
     return jax.random.key(seed_or_key) if isinstance(seed_or_key, (int, np.integer)) else seed_or_key
 
 
-def _check(shots, noise_rel, peak_counts, background_counts, faults):
+def _check(shots, noise_rel, peak_counts, background_counts, faults, x_nonlinearity=0.0, b_jitter_rel=0.0):
     if isinstance(shots, bool) or not isinstance(shots, (int, np.integer)) or shots < 1:
         raise ValueError(f"plant shots must be an integer >= 1 (the schedule's length), got {shots!r}")
     for name, v in (("noise_rel", noise_rel), ("peak_counts", peak_counts), ("background_counts", background_counts)):
@@ -80,15 +88,19 @@ def _check(shots, noise_rel, peak_counts, background_counts, faults):
             raise ValueError(f"plant {name} must be a finite number >= 0, got {v!r}")
     if not isinstance(faults, Camera):
         raise ValueError(f"plant faults must be a sensors.Camera, got {type(faults).__name__}")
+    for name, v, lo, hi in (("x_nonlinearity", x_nonlinearity, -0.5, 1.0), ("b_jitter_rel", b_jitter_rel, 0.0, 0.5)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+            raise ValueError(f"plant {name} must be a number in [{lo:g}, {hi:g}], got {v!r}")
 
 
 def make_plant(model: PulseModel, laser0: LaserParams, *, key, noise_key=None, drift: Drift | None = None,
                shots: int = 10_000, noise_rel: float = 0.0, peak_counts: float = 0.0,
                background_counts: float = FROG_BACKGROUND_COUNTS, faults: Camera = NO_FAULTS,
-               low_ps=K.BOUNDS_LOW_PS, high_ps=K.BOUNDS_HIGH_PS) -> Plant:
+               low_ps=K.BOUNDS_LOW_PS, high_ps=K.BOUNDS_HIGH_PS, x_nonlinearity: float = 0.0,
+               b_jitter_rel: float = 0.0) -> Plant:
     """A plant (module docstring); ``key``, ``noise_key``: typed keys or integer seeds (``noise_key``
     default: the schedule's key folded with 2). ValueError naming a bad setting."""
-    _check(shots, noise_rel, peak_counts, background_counts, faults)
+    _check(shots, noise_rel, peak_counts, background_counts, faults, x_nonlinearity, b_jitter_rel)
     key = _key(key)
     if noise_key is None:  # one per run
         noise_key = jax.vmap(lambda k: jax.random.fold_in(k, 2))(key) if jnp.ndim(key) else jax.random.fold_in(key, 2)
@@ -97,7 +109,8 @@ def make_plant(model: PulseModel, laser0: LaserParams, *, key, noise_key=None, d
     return Plant(model=model, laser0=laser0, drift=Drift() if drift is None else drift, key=key, noise_key=noise_key,
                  low_ps=jnp.asarray(low_ps), high_ps=jnp.asarray(high_ps), shots=int(shots),
                  noise_rel=float(noise_rel), peak_counts=float(peak_counts),
-                 background_counts=float(background_counts), faults=faults)
+                 background_counts=float(background_counts), faults=faults, x_nonlinearity=float(x_nonlinearity),
+                 b_jitter_rel=float(b_jitter_rel))
 
 
 def study_plant(model: PulseModel, cell: dict, drift: str, scale, keys, shots: int, noise: float,
@@ -133,6 +146,25 @@ def schedule(plant: Plant) -> LaserParams:
     return jax.vmap(lambda k: one(k))(plant.key)
 
 
+def fired_schedule(plant: Plant, path: LaserParams | None = None) -> LaserParams:
+    """xi each shot really fires at: ``schedule`` (or ``path``, leaves (shots,) or (n, shots)) with B
+    jittered shot to shot (module docstring; the draw from each run's key folded with 3); the schedule
+    itself where ``b_jitter_rel`` is 0."""
+    path = schedule(plant) if path is None else path
+    if not plant.b_jitter_rel:
+        return path
+    b = path.b_integral
+
+    def one(key, b_run):
+        eps = jax.random.normal(jax.random.fold_in(key, 3), b_run.shape, b_run.dtype)
+        return b_run * jnp.exp(jnp.asarray(plant.b_jitter_rel, b_run.dtype) * eps)
+
+    keys = plant.key if jnp.ndim(plant.key) else plant.key[None]
+    runs = jax.vmap(one)(keys[np.arange(b.reshape(-1, b.shape[-1]).shape[0]) % keys.shape[0]],
+                         b.reshape(-1, b.shape[-1]))
+    return path.replace(b_integral=runs.reshape(b.shape))
+
+
 def laser_at(path: LaserParams, t) -> LaserParams:
     """The laser of shot ``t`` (0-based) of a schedule (leaves (shots,)); past its end, its last laser."""
     n = jax.tree.leaves(path)[0].shape[0]
@@ -149,9 +181,11 @@ def has_faults(plant: Plant) -> bool:
     return any(getattr(plant.faults, f) != getattr(NO_FAULTS, f) for f in _FAULTS)
 
 
-def _read(key, fwhm_ps, x, trace, noise_rel, peak_counts, background_counts, faults=None):
-    """The sensors' reading with the settings as (possibly traced) values; ``faults`` a static Camera or None."""
+def _read(key, fwhm_ps, x, trace, noise_rel, peak_counts, background_counts, faults=None, nonlinearity=0.0):
+    """The sensors' reading with the settings as (possibly traced) values; ``faults`` a static Camera or None,
+    ``nonlinearity`` the x detector's (a static number)."""
     k_scalar, k_frog = jax.random.split(key)
+    x = detector_response(x, nonlinearity)
     fwhm, x_read = scalar_noise(k_scalar, jnp.stack([fwhm_ps, x]), noise_rel)
     if trace is not None:
         if faults is None:
@@ -172,7 +206,8 @@ def camera_of(plant: Plant):
 def read(plant: Plant, key, fwhm_ps, x, trace=None):
     """The reading of one shot whose truth is (``fwhm_ps``, ``x``, FROG ``trace`` or None): (FWHM, x, trace)
     through the plant's sensors, drawn from ``key``."""
-    return _read(key, fwhm_ps, x, trace, plant.noise_rel, plant.peak_counts, plant.background_counts, camera_of(plant))
+    return _read(key, fwhm_ps, x, trace, plant.noise_rel, plant.peak_counts, plant.background_counts, camera_of(plant),
+                 plant.x_nonlinearity)
 
 
 def shot(plant: Plant, laser: LaserParams, knobs_ps, key, frog: bool = False):
@@ -180,10 +215,11 @@ def shot(plant: Plant, laser: LaserParams, knobs_ps, key, frog: bool = False):
     FWHM (ps), x and peak intensity (the read x times PI_TL), the true x and the read trace (None without
     ``frog``)."""
     return _shot(plant.model, laser, knobs_ps, key, plant.noise_rel, plant.peak_counts, plant.background_counts,
-                 frog=frog, faults=camera_of(plant))
+                 frog=frog, faults=camera_of(plant), nonlinearity=plant.x_nonlinearity)
 
 
-def _shot(model, laser, knobs_ps, key, noise_rel, peak_counts, background_counts, *, frog, faults=None):
+def _shot(model, laser, knobs_ps, key, noise_rel, peak_counts, background_counts, *, frog, faults=None,
+          nonlinearity=0.0):
     from temporl_jax.physics import frog as F
     from temporl_jax.physics.pulse import pulse_metrics
 
@@ -191,13 +227,14 @@ def _shot(model, laser, knobs_ps, key, noise_rel, peak_counts, background_counts
         met, trace = F.pulse_frog_trace(model, laser, knobs_ps, with_l1=False)
     else:
         met, trace = pulse_metrics(model, laser, knobs_ps, with_l1=False), None
-    fwhm, x, trace = _read(key, met.fwhm_ps, met.x, trace, noise_rel, peak_counts, background_counts, faults)
+    fwhm, x, trace = _read(key, met.fwhm_ps, met.x, trace, noise_rel, peak_counts, background_counts, faults,
+                           nonlinearity)
     return fwhm, x, x * model.tl_peak_intensity, met.x, trace
 
 
 @functools.lru_cache(maxsize=8)
-def shot_program(frog: bool, faults: Camera | None = None):
+def shot_program(frog: bool, faults: Camera | None = None, nonlinearity: float = 0.0):
     """``shot`` jitted with the model, laser, knobs, key and sensor settings as arguments (one compilation per
     kind of reading, whatever the settings): (model, laser, knobs, key, noise_rel, peak_counts,
     background_counts) -> ``shot``'s outputs."""
-    return jax.jit(functools.partial(_shot, frog=frog, faults=faults))
+    return jax.jit(functools.partial(_shot, frog=frog, faults=faults, nonlinearity=nonlinearity))

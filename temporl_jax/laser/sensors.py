@@ -15,7 +15,14 @@ A real camera's faults, each off by default (``Camera``, ``camera_reading``; wit
 reading is ``frog_noise``'s, bit for bit): saturation at ``full_well`` counts, quantisation by a
 ``bits``-bit converter over [0, full_well], and calibration errors: the counts per unit intensity
 ``gain_error`` (relative) off what the reading divides by, the subtracted background off by
-``background_error`` counts.
+``background_error`` counts, and the trace's axes: the camera's delay step ``delay_error`` and its
+wavelength (frequency) step ``wavelength_error`` (relative) off what the retrieval assumes, its centre
+wavelength off by ``wavelength_shift_px`` pixels: pixel (p, k) then holds the true trace at
+(c + (p - c) (1 + wavelength_error) + wavelength_shift_px, c + (k - c) (1 + delay_error)), c the
+centre bin (linear interpolation, zero outside the trace).
+
+A scalar detector's nonlinearity (``detector_response``): a photodiode's x read as x / (1 + c x), a
+saturating response for c > 0 (a reading of x = 1 under-reads by c / (1 + c)); c = 0 is linear.
 """
 
 from __future__ import annotations
@@ -25,9 +32,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy import ndimage
 
 __all__ = ["FROG_PEAK_COUNTS", "FROG_BACKGROUND_COUNTS", "relative_errors", "scalar_noise", "frog_noise", "frog_variance",
-           "Camera", "camera_reading"]
+           "Camera", "camera_reading", "detector_response", "camera_axes_error"]
 
 FROG_PEAK_COUNTS = 1e4  # camera counts at the trace's maximum
 FROG_BACKGROUND_COUNTS = 10.0  # dark / stray counts per pixel
@@ -67,6 +75,9 @@ class Camera(NamedTuple):
     bits: int = 0  # converter bit depth over [0, full_well] (0: none; needs a finite full_well)
     gain_error: float = 0.0  # the true counts per unit intensity are peak_counts (1 + gain_error)
     background_error: float = 0.0  # counts: the subtracted background is background_counts + this
+    delay_error: float = 0.0  # relative error of the delay step the retrieval assumes
+    wavelength_error: float = 0.0  # relative error of the frequency (wavelength) step
+    wavelength_shift_px: float = 0.0  # the centre wavelength's error, in pixels of the frequency axis
 
 
 def _number(v) -> bool:
@@ -91,14 +102,43 @@ def _check_camera(camera: Camera):
         raise ValueError(f"camera gain_error must be a number > -1 (finite), got {camera.gain_error!r}")
     if not (_number(camera.background_error) and math.isfinite(camera.background_error)):
         raise ValueError(f"camera background_error must be a finite number (counts), got {camera.background_error!r}")
+    for name in ("delay_error", "wavelength_error"):  # a scale of -1 or below folds the axis onto its centre
+        v = getattr(camera, name)
+        if not (_number(v) and -0.5 <= v <= 0.5):
+            raise ValueError(f"camera {name} must be a relative error in [-0.5, 0.5], got {v!r}")
+    v = camera.wavelength_shift_px
+    if not (_number(v) and math.isfinite(v) and abs(v) <= 32):
+        raise ValueError(f"camera wavelength_shift_px must be a number of pixels in [-32, 32], got {v!r}")
+
+
+def camera_axes_error(trace, delay_error: float = 0.0, wavelength_error: float = 0.0, shift_px: float = 0.0):
+    """The trace (frequency rows, delay columns) as a camera whose axes are off reads it (module
+    docstring): resampled by linear interpolation, zero outside the trace; unchanged with every error 0."""
+    trace = jnp.asarray(trace)
+    if not (delay_error or wavelength_error or shift_px):
+        return trace
+    n_f, n_d = trace.shape[-2:]
+    p = n_f // 2 + (jnp.arange(n_f, dtype=trace.dtype) - n_f // 2) * (1 + wavelength_error) + shift_px
+    k = n_d // 2 + (jnp.arange(n_d, dtype=trace.dtype) - n_d // 2) * (1 + delay_error)
+    rows, cols = jnp.meshgrid(p, k, indexing="ij")
+    flat = trace.reshape((-1, n_f, n_d))
+    out = jax.vmap(lambda t: ndimage.map_coordinates(t, [rows, cols], order=1, mode="constant"))(flat)
+    return out.reshape(trace.shape)
+
+
+def detector_response(x, nonlinearity: float = 0.0):
+    """A scalar detector's reading of ``x`` (module docstring): x / (1 + c x); ``x`` itself at c = 0."""
+    if isinstance(nonlinearity, (int, float)) and not nonlinearity:
+        return x
+    return x / (1 + nonlinearity * x)
 
 
 def camera_reading(key, trace, camera: Camera = Camera()):
     """A reading of the normalised FROG ``trace`` by ``camera`` (its settings static Python numbers): the
-    counts N (1 + gain_error) I + b with counting noise, clipped at the full well, quantised, the assumed
+    trace on the camera's axes, the counts N (1 + gain_error) I + b with counting noise, clipped at the full well, quantised, the assumed
     background subtracted, / N. With every fault off: ``frog_noise(key, trace, N, b)`` exactly."""
     _check_camera(camera)
-    trace = jnp.asarray(trace)
+    trace = camera_axes_error(trace, camera.delay_error, camera.wavelength_error, camera.wavelength_shift_px)
     n, b = camera.peak_counts, camera.background_counts
     counts = (n * (1 + camera.gain_error) if camera.gain_error else n) * trace + b
     noisy = counts + jnp.sqrt(jnp.maximum(counts, 0.0)) * jax.random.normal(key, trace.shape, trace.dtype)
