@@ -3,6 +3,7 @@
     python -m experiments.drift --out results/drift                          # safe baselines + the model-based controller
     python -m experiments.drift --policies results/robust/... runs/robust-randomised-measured --out results/drift
     python -m experiments.drift --b-grid 2 --gdd-grid -267.422 --drift none --noise 0 --shots 20 --out runs/drift-tiny
+    python -m experiments.drift --laser results/laser-l1/laser.json --b-grid 1 2 --out runs/drift-l1
 
 Controllers (``--controllers``, the names of ``temporl_jax.controllers``; RL policies with ``--policies``,
 sweep or checkpoint folders):
@@ -27,6 +28,12 @@ deviation, about 0.35 rad and 7 ps^2 over 50 shots) or ``ramp`` (a straight line
 peak) where noise > 0.
 Nothing terminates (on a laser a long pulse is a weak pulse); for RL policies the paper's
 termination (FWHM >= 20 ps) is kept as a second column: its runs count as lost from then on.
+
+``--laser FILE`` (a laser file, ``python -m temporl_jax calibrate``): the lasers are that one's (its
+shaped spectrum for the plants and the controllers' twin, its compressor TOD and FOD the base of
+``--tod`` / ``--fod``; ``--b-grid`` / ``--gdd-grid`` default to its B and GDD, ``--b-out`` to none);
+each unit's spec holds the file's SHA-256 (``laser_file.laser_digest``), so a unit of another laser
+(or of the paper's) is never taken for one of this laser.
 
 Every shot is scored against x*(xi_t) of the laser at that shot (``drift.table_x_star``:
 ``find_optimum`` on a grid of B, cached in ``<out>/x_star_cache.json``). Every recorded move
@@ -71,11 +78,13 @@ CONTROLLERS = tuple(f"baseline:{m}" for m in ("nelder_mead", "bo", "cmaes", "ran
 # ----------------------------------------------------------------------------- lasers and their schedules
 
 
-def laser_cells(b_grid, gdd_grid, tods, fods, b_out) -> list[dict]:
-    """The lasers of the study (``grid`` True for the B x GDD grid's cells, which also drift)."""
+def laser_cells(b_grid, gdd_grid, tods, fods, b_out, compressor_ps=None) -> list[dict]:
+    """The lasers of the study (``grid`` True for the B x GDD grid's cells, which also drift); TOD and FOD
+    offsets from ``compressor_ps`` (GDD ps^2, TOD ps^3, FOD ps^4; default the paper's compressor)."""
     from temporl_jax.physics import constants as K
 
-    nominal = dict(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), K.COMPRESSOR_PS))
+    nominal = dict(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"),
+                       K.COMPRESSOR_PS if compressor_ps is None else compressor_ps))
     cells = [{"b_integral": float(b), "compressor_gdd_ps2": float(g),
               "compressor_tod_ps3": nominal["compressor_tod_ps3"] + float(t),
               "compressor_fod_ps4": nominal["compressor_fod_ps4"] + float(f), "grid": True}
@@ -140,10 +149,10 @@ def schedules(cell: dict, drift: str, seeds: int, shots: int, seed: int):
     return schedule(plant_of(cell, drift, seeds, shots, seed))
 
 
-def _params():
-    import temporl_jax
+def _params(laser=None):
+    from temporl_jax.envs.registry import make
 
-    return temporl_jax.make("TempoRL-MDP2")[1]
+    return make("TempoRL-MDP2", laser=laser)[1]
 
 
 def _key(seed: int, name: str):
@@ -206,12 +215,14 @@ def stored_unit(path: str, spec: dict) -> dict | None:
 # ----------------------------------------------------------------------------- the study
 
 
-def build_setup(out: str, log) -> dict:
-    """The controllers' twin (``model``, the x* ``table``) and the env params the plants are built from."""
+def build_setup(out: str, log, laser=None) -> dict:
+    """The controllers' twin (``model``, the x* ``table``) and the env params the plants are built from
+    (``laser``: a laser file's; its x* table at its compressor)."""
     from temporl_jax.laser.drift import build_optimum_table
 
-    params = _params()
-    table = build_optimum_table(params.model, X_STAR_B_GRID, cache=os.path.join(out, "x_star_cache.json"), log=log)
+    params = _params(laser)
+    table = build_optimum_table(params.model, X_STAR_B_GRID, cache=os.path.join(out, "x_star_cache.json"), log=log,
+                                base=None if laser is None else params.laser)
     return {"model": params.model, "table": table, "params": params}
 
 
@@ -224,7 +235,7 @@ def draw_starts(n: int, seed: int):
 
 
 def units_of(args) -> list[tuple[dict, str, float]]:
-    cells = laser_cells(args.b_grid, args.gdd_grid, args.tod, args.fod, args.b_out)
+    cells = laser_cells(args.b_grid, args.gdd_grid, args.tod, args.fod, args.b_out, getattr(args, "compressor_ps", None))
     return [(c, d, float(n)) for c in cells for d in args.drift if d == "none" or c["grid"] for n in args.noise]
 
 
@@ -239,6 +250,8 @@ def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=No
     if loaded is not None:
         policy, run = loaded
         rows = policy.rows if policy.rows is not None else list(range(int(run.meta["num_seeds"])))
+        if getattr(args, "laser", None):  # the policy acts on this laser's pulse model, not its training one's
+            run = run._replace(env_params=run.env_params.replace(model=setup["params"].model))
     res = run_batch(controller, setup, plant, starts, key, loaded=run, rows=rows)
     lasers = plant_paths(plant) if rows is None else policy_paths(plant, rows)
     x_star = np.asarray(table_x_star(setup["table"], lasers))
@@ -264,6 +277,8 @@ def spec_of(controller, loaded, cell, drift, noise, args) -> dict:
     spec = {"version": VERSION, "controller": controller, "cell": {k: v for k, v in cell.items() if k != "grid"},
             "drift": drift, "noise": noise, "shots": args.shots, "seeds": args.seeds, "starts": args.starts,
             "seed": args.seed}
+    if getattr(args, "laser_sha256", None):  # absent for the paper's laser: the committed units stay valid
+        spec["laser_sha256"] = args.laser_sha256
     if loaded is not None:
         policy, run = loaded
         spec.update(ckpt=os.path.abspath(policy.ckpt), rows=policy.rows, step=int(run.step))
@@ -276,7 +291,7 @@ def run_study(args, log=print) -> list[dict]:
     from experiments.reports import drift as report
 
     os.makedirs(args.out, exist_ok=True)
-    setup = build_setup(args.out, log)
+    setup = build_setup(args.out, log, getattr(args, "laser", None))
     starts = draw_starts(args.starts, args.seed)
     ctrls = controllers_of(args)
     units = units_of(args)
@@ -329,10 +344,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "oracle:lag1 (they know xi of this shot / the last one; default: every safe baseline, "
                         "model:scalar and both references); give the flag alone for none")
     p.add_argument("--policies", nargs="+", metavar="DIR", help="RL policies: checkpoint folders (sweep, group or ckpt folders) or policy exports (results/drift/policies/*)")
-    p.add_argument("--b-grid", nargs="+", type=grid_value("rad", *B_RANGE_RAD), default=list(B_GRID),
-                   help="B-integral (rad)")
-    p.add_argument("--gdd-grid", nargs="+", type=grid_value("ps^2", *COMPRESSOR_GDD_RANGE_PS2), default=list(GDD_GRID),
-                   help="compressor GDD (ps^2)")
+    p.add_argument("--laser", metavar="LASER.json", help="a laser file (python -m temporl_jax calibrate): its "
+                   "spectrum and compressor; default the paper's laser")
+    p.add_argument("--b-grid", nargs="+", type=grid_value("rad", *B_RANGE_RAD), default=None,
+                   help=f"B-integral (rad; default {' '.join(map(str, B_GRID))}, with --laser its B)")
+    p.add_argument("--gdd-grid", nargs="+", type=grid_value("ps^2", *COMPRESSOR_GDD_RANGE_PS2), default=None,
+                   help=f"compressor GDD (ps^2; default {' '.join(map(str, GDD_GRID))}, with --laser its GDD)")
     (tod0, fod0), tods, fods = K.COMPRESSOR_PS[1:], COMPRESSOR_TOD_RANGE_PS3, COMPRESSOR_FOD_RANGE_PS4
     p.add_argument("--tod", nargs="+", type=grid_value("ps^3 offset", tods[0] - tod0, tods[1] - tod0), default=[0.0],
                    help=f"compressor TOD offsets from the nominal {tod0:g} ps^3 (ps^3; the TOD stays in "
@@ -340,8 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fod", nargs="+", type=grid_value("ps^4 offset", fods[0] - fod0, fods[1] - fod0), default=[0.0],
                    help=f"compressor FOD offsets from the nominal {fod0:g} ps^4 (ps^4; the FOD stays in "
                         f"[{fods[0]:g}, {fods[1]:g}] ps^4)")
-    p.add_argument("--b-out", nargs="*", type=grid_value("rad", *B_RANGE_RAD), default=list(B_OUT),
-                   help="B outside the training range, at the nominal compressor (rad)")
+    p.add_argument("--b-out", nargs="*", type=grid_value("rad", *B_RANGE_RAD), default=None,
+                   help=f"B outside the training range, at the nominal compressor (rad; default "
+                        f"{' '.join(map(str, B_OUT))}, with --laser none)")
     p.add_argument("--drift", nargs="+", choices=DRIFTS, default=list(DRIFTS), help="drift schedules of the grid cells")
     p.add_argument("--noise", nargs="+", type=grid_value("relative", 0.0, 0.2), default=[0.02],
                    help="relative noise of the readings (default 0.02)")
@@ -368,6 +386,7 @@ def parse_args(argv) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(argv)
+    _laser_defaults(args, parser)
     for name in ("b_grid", "gdd_grid", "tod", "fod", "b_out", "noise", "drift"):
         values = getattr(args, name)
         if len(set(values)) != len(values):
@@ -391,6 +410,36 @@ def parse_args(argv) -> argparse.Namespace:
         parser.error(str(e))
     args.parser = parser
     return args
+
+
+def _laser_defaults(args, parser) -> None:
+    """The grids' defaults, and with ``--laser`` the laser file's values and digest (a bad file: one line)."""
+    args.laser_sha256 = args.compressor_ps = None
+    if args.laser is None:
+        args.b_grid, args.gdd_grid = args.b_grid or list(B_GRID), args.gdd_grid or list(GDD_GRID)
+        args.b_out = list(B_OUT) if args.b_out is None else args.b_out
+        return
+    from temporl_jax.laser.laser_file import laser_digest, load_laser
+
+    try:
+        laser = load_laser(args.laser)
+        if float(laser.twin.compressor_ps5) != 0:
+            raise ValueError(f"{args.laser}: compressor_ps5 is {float(laser.twin.compressor_ps5):g}; the study's "
+                             "physics has no fifth-order compressor term")
+        args.laser_sha256 = laser_digest(laser)
+    except ValueError as e:  # LaserFileError names the file and the key
+        parser.error(f"--laser: {e}")
+    xi = laser.env_overrides
+    args.compressor_ps = tuple(xi[k] for k in ("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"))
+    args.b_grid = args.b_grid or [round(xi["b_integral"], 6)]
+    args.gdd_grid = args.gdd_grid or [round(xi["compressor_gdd_ps2"], 6)]
+    args.b_out = [] if args.b_out is None else args.b_out
+    for name, k, span in (("TOD", 1, COMPRESSOR_TOD_RANGE_PS3), ("FOD", 2, COMPRESSOR_FOD_RANGE_PS4)):
+        opt = getattr(args, name.lower())
+        bad = [v for v in opt if not span[0] <= args.compressor_ps[k] + v <= span[1]]
+        if bad:
+            parser.error(f"--{name.lower()} {bad[0]:g}: the laser's compressor {name} {args.compressor_ps[k]:g} plus "
+                         f"it leaves [{span[0]:g}, {span[1]:g}]")
 
 
 def main(argv=None) -> int:

@@ -16,7 +16,8 @@ Registered ids (``ENV_IDS``): ``TempoRL-MDP{1,2}-v0`` (the paper's knobs),
 ``max_episode_steps`` 50 in its spec. ``gym.make("temporl_jax.adapters.gymnasium_env:TempoRL-MDP2-v0")``
 imports this module itself. Keyword arguments go to ``temporl_jax.make``
 (``b_integral=1.5``, ``reward_coefficients=(1, 1)``, ``spectrum_path=...``,
-``parity=False``, ...), except ``render_mode`` and ``x_star`` (below).
+``parity=False``, ``laser="LASER.json"`` a calibrated laser file, ...), except
+``render_mode`` and ``x_star`` (below).
 
 :class:`TempoRLEnv` is one episode at a time, as Gymnasium's contract has it:
 writable numpy float32 observations, Python float rewards, Python bool flags
@@ -317,6 +318,11 @@ class _Programs:
     def get(cls, env_id: str, make_kwargs: dict) -> "_Programs":
         try:
             cache_key = (env_id, tuple(sorted(make_kwargs.items())))
+            if isinstance(make_kwargs.get("laser"), (str, os.PathLike)):
+                # a laser file is its bytes, not its name: one rewritten in place is another laser
+                from temporl_jax.laser.laser_file import laser_digest
+
+                cache_key += (laser_digest(make_kwargs["laser"]),)
             hash(cache_key)
         except TypeError:  # e.g. a Spectrum object or a list: no sharing
             return cls(env_id, make_kwargs)

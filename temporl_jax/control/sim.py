@@ -1,6 +1,7 @@
 """The simulated laser as an EPICS Channel Access device (caproto), loopback only.
 
     python -m temporl_jax.control.sim --prefix TEMPORL: [--port 5090] [--seed 0] [--drift random_walk ...]
+    python -m temporl_jax.control.sim --laser results/laser-l1/laser.json ...   # a calibrated laser
 
 serves ``simlaser.SimLaser`` under these process variables (``epics.PV_NAMES``):
 
@@ -33,8 +34,11 @@ rules (``SimSettings``: B >= 0 and the model's bounds, noise finite and
 >= 0); a port outside 1024..65535, a repeater port equal to the port, or
 a port in use (TCP or UDP: caproto would serve TCP on another port and
 share the UDP one with the other server) is refused before anything is
-bound. Exit status: 0 after ``--lifetime``, 2 bad input (one line), 130 /
-143 on SIGINT / SIGTERM.
+bound. ``--laser FILE`` simulates a laser file's laser (``python -m
+temporl_jax calibrate``): its shaped spectrum, B (unless ``--b-integral``)
+and compressor, as ``temporl_jax.make(..., laser=FILE)`` builds them; a
+file that is not one is refused in one line. Exit status: 0 after
+``--lifetime``, 2 bad input (one line), 130 / 143 on SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -191,7 +195,9 @@ def _parser():
     ap.add_argument("--port", type=int, default=5090, help="Channel Access server port on 127.0.0.1 (default 5090)")
     ap.add_argument("--repeater-port", type=int, default=None, help="beacon/repeater port (default port + 1)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--b-integral", type=float, default=2.0, help="B at shot 0, rad")
+    ap.add_argument("--laser", metavar="LASER.json", default=None,
+                    help="a laser file (python -m temporl_jax calibrate): its spectrum, B and compressor")
+    ap.add_argument("--b-integral", type=float, default=None, help="B at shot 0, rad (default 2, or the --laser's)")
     ap.add_argument("--drift", default="none", help="none, random_walk or ramp (temporl_jax.laser.drift)")
     ap.add_argument("--drift-scale", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
                     metavar=("B", "GDD", "TOD", "FOD"), help="per shot (random walk) or in all (ramp)")
@@ -277,25 +283,43 @@ def _main(argv) -> int:
     from temporl_jax.runtime.cpu import configure_cpu
 
     configure_cpu()
-    from temporl_jax.control.simlaser import SimLaser, SimSettings, option_error
-
-    try:  # every value checked before anything is bound or set
-        settings = SimSettings(seed=args.seed, b_integral=args.b_integral, drift=args.drift,
-                               drift_scale=tuple(args.drift_scale), noise_rel=args.noise, frog=args.frog,
-                               peak_counts=args.peak_counts, start_ps=None if args.start is None else tuple(args.start),
-                               max_shots=args.max_shots)
-        env = loopback_environment(args.port, args.repeater_port)
-    except ValueError as e:
-        raise UsageError(option_error(e)) from None
+    sim, env = _sim_laser(args)
     os.environ.update(env)
     _check_loopback_server()
-    sim = SimLaser(settings)
     sim.warm_up()
     ioc = make_ioc(args.prefix, sim, rate_hz=args.rate)
     t0 = time.time()
     code = _serve(ioc, args)
     print(f"served {sim.shot_count()} shots in {time.time() - t0:.1f} s", file=sys.stderr, flush=True)
     return code
+
+
+def _sim_laser(args):
+    """The SimLaser the options describe (not warmed up) and the loopback environment; UsageError naming the
+    option (a --laser file that is not one: its LaserFileError, one line)."""
+    from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings, option_error
+
+    physics, laser = None, {}
+    if args.laser is not None:
+        from temporl_jax.envs.registry import make
+
+        try:
+            params = make("TempoRL-MDP2", laser=args.laser)[1]
+        except ValueError as e:  # LaserFileError names the file and the key
+            raise UsageError(f"--laser {args.laser}: {e}") from None
+        physics = SimPhysics(params.model)
+        laser = {"b_integral": float(params.laser.b_integral), "compressor_ps": tuple(
+            float(getattr(params.laser, k)) for k in ("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"))}
+    b = args.b_integral if args.b_integral is not None else laser.get("b_integral", 2.0)
+    try:  # every value checked before anything is bound or set
+        settings = SimSettings(seed=args.seed, b_integral=b, drift=args.drift, drift_scale=tuple(args.drift_scale),
+                               noise_rel=args.noise, frog=args.frog, peak_counts=args.peak_counts,
+                               start_ps=None if args.start is None else tuple(args.start), max_shots=args.max_shots,
+                               **({"compressor_ps": laser["compressor_ps"]} if laser else {}))
+        env = loopback_environment(args.port, args.repeater_port)
+    except ValueError as e:
+        raise UsageError(option_error(e)) from None
+    return SimLaser(settings, physics), env
 
 
 class _Stop(Exception):

@@ -29,7 +29,8 @@ import numpy as np
 from temporl_jax.physics import constants as K
 from temporl_jax.laser import twin as T
 
-__all__ = ["LaserFileError", "Laser", "load_laser", "save_laser", "laser_document", "FORMAT", "VERSION"]
+__all__ = ["LaserFileError", "Laser", "load_laser", "save_laser", "laser_document", "laser_digest", "FORMAT",
+           "VERSION"]
 
 FORMAT = "temporl-jax-laser"
 VERSION = 1
@@ -251,13 +252,38 @@ def save_laser(path, doc: dict) -> None:
         raise
 
 
+def laser_digest(laser) -> str:
+    """The SHA-256 of a laser file's bytes and of the spectrum files it names
+    (hex): what tells one laser from another where a result is kept for a laser
+    (the drift study's units, the Gymnasium programs). ``laser``: a ``Laser``
+    or a path (loaded and checked first: a bad file is a ``LaserFileError``)."""
+    import hashlib
+
+    if not isinstance(laser, Laser):
+        laser = load_laser(laser)
+    h = hashlib.sha256()
+    names = [laser.path]
+    if laser.spectrum_source["source"] == "files":
+        folder = os.path.dirname(os.path.abspath(laser.path))
+        names += [os.path.join(folder, laser.spectrum_source[k]) for k in ("spectrum", "gain")]
+    for name in names:
+        try:
+            with open(name, "rb") as fh:
+                data = fh.read()
+        except OSError as e:
+            raise LaserFileError(f"{laser.path}: cannot read {name} ({e.strerror})") from None
+        h.update(len(data).to_bytes(8, "little") + data)  # lengths: no two splits of the bytes collide
+    return h.hexdigest()
+
+
 def make_arguments(laser, *, spectrum, spectrum_path, gain_path, parity, params: dict):
     """``temporl_jax.make(..., laser=FILE)``: (spectrum, params) with the
     laser file's shaped spectrum and xi (B and the compressor). The
-    environments' stretcher knobs are the physical GDD/TOD/FOD, so the
-    device's calibration (scales, beta5) does not enter; terms the
-    environments' physics lacks (a fifth-order compressor residual, a shifted
-    expansion centre) are refused rather than dropped."""
+    environments' stretcher knobs are the physical GDD/TOD/FOD about the
+    spectrum's centre, so the device's calibration (its beta scales, the
+    centre it expands its beta about, beta5) does not enter; a term of the
+    laser itself that the environments' physics lacks (a fifth-order
+    compressor residual) is refused rather than dropped."""
     if spectrum is not None or spectrum_path or gain_path:
         raise ValueError("give laser= or spectrum / spectrum_path + gain_path, not both")
     if not isinstance(laser, Laser):
@@ -267,7 +293,8 @@ def make_arguments(laser, *, spectrum, spectrum_path, gain_path, parity, params:
     clash = sorted(set(params) & set(XI))
     if clash:
         raise ValueError(f"laser={laser.path!r} sets {clash}; give them in the laser file, not as overrides")
-    if float(laser.twin.compressor_ps5) != 0 or float(laser.twin.stretcher_shift_thz) != 0:
-        raise ValueError(f"laser={laser.path!r}: compressor_ps5 / stretcher_shift_thz are not zero; the "
-                         "environments' physics has neither term (use the twin: temporl_jax.laser.twin)")
+    if float(laser.twin.compressor_ps5) != 0:
+        raise ValueError(f"laser={laser.path!r}: compressor_ps5 is {float(laser.twin.compressor_ps5):g}, not zero; "
+                         "the environments' physics has no fifth-order compressor term (use the twin: "
+                         "temporl_jax.laser.twin)")
     return laser.shaped_spectrum(parity=bool(parity)), {**params, **laser.env_overrides}
