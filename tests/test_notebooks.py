@@ -21,7 +21,7 @@ import pytest
 from experiments.tools import run_notebooks as rn
 
 NOTEBOOKS = ["01_pulse_physics", "02_environments", "03_train_and_evaluate", "04_paper_results", "05_baselines",
-             "06_robust_control"]
+             "06_robust_control", "07_your_laser"]
 
 
 @pytest.fixture
