@@ -53,6 +53,10 @@ MDP-1 float32 batch 64 against the FFT floor, default, lean and
 ``fast_trig=True``, interleaved. ``--reset``: ``measure_at_reset`` per step
 against the same env without it (measured, FROG), a scanned run at batch 64.
 
+``--time-to-policy mdp2 frog`` (issue 38, experiments/tools/bench_policy.py): wall time,
+CPU time and env steps until a stated quality, the current design and each candidate
+interleaved in one run.
+
 ``--json FILE`` merges into FILE when it exists: the entries measured in
 this run replace theirs, the others stay.
 """
@@ -521,6 +525,9 @@ def main(argv=None):
     ap.add_argument("--robust-repeats", type=int, default=31, metavar="N",
                     help="with --robust: interleaved repeats (default 31; the cost is their median paired ratio)")
     add_issue27_options(ap)
+    from experiments.tools import bench_policy
+
+    bench_policy.add_options(ap)
     ap.add_argument("--pendulum", action="store_true",
                     help="train our PPO and SAC on gymnax Pendulum-v1 (5 seeds), beside published returns")
     args = ap.parse_args(argv)
@@ -557,6 +564,8 @@ def main(argv=None):
         results.update(bench_agents(args.algos, preset=args.preset))
         results["agents_config"] = args.preset or "defaults (SB3)"
     results.update(run_issue27(args))
+    for task in args.time_to_policy or ():
+        results.update(bench_policy.run_task(task, args))
     if args.sb3:
         results.update(bench_sb3([a for a in args.algos if a in ("sac", "ppo")], sac_steps=args.sb3_steps))
     if args.robust:
