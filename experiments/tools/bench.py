@@ -565,7 +565,8 @@ def main(argv=None):
         results["agents_config"] = args.preset or "defaults (SB3)"
     results.update(run_issue27(args))
     for task in args.time_to_policy or ():
-        results.update(bench_policy.run_task(task, args))
+        write = None if not args.json else (lambda e: write_json(args.json, merge_json(args.json, e)))
+        results.update(bench_policy.run_task(task, args, progress=write))
     if args.sb3:
         results.update(bench_sb3([a for a in args.algos if a in ("sac", "ppo")], sac_steps=args.sb3_steps))
     if args.robust:

@@ -216,7 +216,8 @@ def _check(task, case: Case, row, setup, args) -> dict | None:
     return v if v["met"] else None
 
 
-def run_task(task: str, args, log=print) -> dict:
+def run_task(task: str, args, log=print, progress=None) -> dict:
+    """The time-to-policy entry of ``task``; ``progress(entry)`` after every chunk (e.g. to write it)."""
     cases = mdp2_cases() if task == "mdp2" else frog_cases(args.encoder)
     names = args.tp_cases or list(cases)
     unknown = [n for n in names if n not in cases]
@@ -241,15 +242,32 @@ def run_task(task: str, args, log=print) -> dict:
                 f"  load {row['load_before']:.1f}" + (f"  drift {row['drift']}" if "drift" in row else ""), flush=True)
             if q is not None or c.steps >= c.max_steps:
                 c.finish(q)
+            if progress is not None:  # a run cut short still leaves every chunk it finished
+                progress(_entry(task, args, running, names, t0, complete=False))
+    return _entry(task, args, running, names, t0, complete=True)
+
+
+def _entry(task, args, running, names, t0, complete: bool) -> dict:
     out = {c.name: c.summary() for c in running}
     ref = out[names[0]]
     for s in out.values():  # ratios against the first case (the current design), taken in this run
-        s["wall_ratio_vs_" + names[0]] = s["wall_s"] / ref["wall_s"]
+        s["wall_ratio_vs_" + names[0]] = s["wall_s"] / ref["wall_s"] if ref["wall_s"] else None
     return {f"time_to_policy_{task}": {
         "quality": ("median over seeds of the chunk's evaluation x_T >= 0.856 (25 episodes from rho_0)"
                     if task == "mdp2" else
                     "drift verdicts, reduced: worst still B x GDD cell median x/x* at shot 20 >= 0.95 and "
                     f"B = 5 rad >= 0.9, noise {DRIFT_NOISE}, {args.tp_starts} starts per seed and cell"),
-        "interleaved": "chunk by chunk, one process", "total_wall_s": time.perf_counter() - t0,
+        "interleaved": "chunk by chunk, one process", "total_wall_s": time.perf_counter() - t0, "complete": complete,
         "load_average_1min": [c.history[0]["load_before"] for c in running if c.history],
-        "nice": os.nice(0), "cases": out}}
+        "nice": os.nice(0), "cases": out, **_encoder_entry(task, args)}}
+
+
+def _encoder_entry(task, args) -> dict:
+    """The pretrained encoder's own cost and accuracy (paid once, reused by every training)."""
+    if task != "frog" or not args.encoder:
+        return {}
+    from temporl_jax.agents.encoder import load_encoder
+
+    meta = load_encoder(args.encoder)[2]
+    keep = ("command", "wall_s", "cpu_s", "samples", "held_out", "held_out_noisy", "held_out_noiseless")
+    return {"encoder": {"folder": args.encoder, **{k: meta[k] for k in keep if k in meta}}}
