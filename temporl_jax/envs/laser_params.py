@@ -10,10 +10,9 @@ from gymnax.environments import environment
 
 from temporl_jax.physics import constants as K
 from temporl_jax.physics.pulse import LaserParams, PulseModel
+from temporl_jax.physics.xi import XI_NAMES, laser_vector
 
 __all__ = ["XI_NAMES", "LaserEnvParams", "laser_vector", "xi_bounds"]
-
-XI_NAMES = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 
 
 def _vec3(v):
@@ -52,11 +51,6 @@ def _is_number(v) -> bool:
 
 def _float():
     return jnp.zeros(()).dtype  # float32, or float64 when x64 is on
-
-
-def laser_vector(laser: LaserParams):
-    """xi = (B, compressor GDD, TOD, FOD) of a LaserParams as one array (..., 4)."""
-    return jnp.stack([jnp.asarray(getattr(laser, n), _float()) for n in XI_NAMES], -1)
 
 
 def xi_bounds(params: LaserEnvParams):

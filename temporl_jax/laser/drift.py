@@ -2,7 +2,7 @@
 
 xi = (B-integral rad, compressor GDD ps^2, TOD ps^3, FOD ps^4), the
 ``LaserParams`` fields, here also as a vector (..., 4) in that order
-(``laser_vector`` / ``vector_laser``).
+(``laser_vector`` / ``vector_laser``, ``temporl_jax.physics.xi``'s, named here too).
 
 Schedules (``drift_schedule``) are pure functions of a key: the laser's xi at
 every shot of one run, shot 0 = the starting laser, jittable and vmappable
@@ -50,10 +50,11 @@ import numpy as np
 from flax import struct
 
 from temporl_jax.physics import constants as K
-from temporl_jax.physics.optimum import LASER_FIELDS, find_optimum, x_star_lookup
+from temporl_jax.physics.optimum import find_optimum, x_star_lookup
 from temporl_jax.physics.pulse import LaserParams, PulseModel
 from temporl_jax.laser.sensors import frog_noise, frog_variance, scalar_noise
 from temporl_jax.physics.ranges import DRIFT_XI_HIGH, DRIFT_XI_LOW
+from temporl_jax.physics.xi import XI_NAMES, laser_vector, vector_laser
 
 __all__ = ["Drift", "DRIFT_KINDS", "drift_schedule", "linear_ramp", "laser_vector", "vector_laser",
            "scalar_noise", "frog_noise", "frog_variance", "OptimumTable", "build_optimum_table",
@@ -66,18 +67,6 @@ XI_LOW, XI_HIGH = DRIFT_XI_LOW, DRIFT_XI_HIGH
 
 def _float():
     return jnp.zeros(()).dtype
-
-
-def laser_vector(laser: LaserParams):
-    """xi as a vector (..., 4): B, compressor GDD, TOD, FOD."""
-    leaves = [jnp.asarray(getattr(laser, k), _float()) for k in LASER_FIELDS]
-    shape = jnp.broadcast_shapes(*[v.shape for v in leaves])
-    return jnp.stack([jnp.broadcast_to(v, shape) for v in leaves], -1)
-
-
-def vector_laser(xi) -> LaserParams:
-    xi = jnp.asarray(xi, _float())
-    return LaserParams(**{k: xi[..., i] for i, k in enumerate(LASER_FIELDS)})
 
 
 @struct.dataclass
@@ -147,18 +136,18 @@ class OptimumTable(NamedTuple):
 
 def build_optimum_table(model: PulseModel, b_grid, *, base: LaserParams | None = None, cache: str | None = None,
                         bounds_low_ps=K.BOUNDS_LOW_PS, bounds_high_ps=K.BOUNDS_HIGH_PS, search: dict | None = None,
-                        log=None) -> OptimumTable:
+                        table: dict | None = None, log=None) -> OptimumTable:
     """``find_optimum`` on every B of ``b_grid`` (compressor of ``base``, default
-    nominal), through ``x_star_lookup`` (and its ``cache``)."""
+    nominal), through ``x_star_lookup`` (its committed x* ``table``, where it holds a B, and its ``cache``)."""
     b = np.asarray(b_grid, np.float64)
     if b.ndim != 1 or b.size < 2 or not np.all(np.diff(b) > 0):
         raise ValueError(f"b_grid must be an increasing 1-d grid of >= 2 B values, got {b_grid!r}")
     base = LaserParams() if base is None else base
-    comp = [float(getattr(base, k)) for k in LASER_FIELDS[1:]]
+    comp = [float(getattr(base, k)) for k in XI_NAMES[1:]]
     lasers = LaserParams(b_integral=b, compressor_gdd_ps2=np.full(b.shape, comp[0]),
                          compressor_tod_ps3=np.full(b.shape, comp[1]), compressor_fod_ps4=np.full(b.shape, comp[2]))
     got = x_star_lookup(model, lasers, cache=cache, bounds_low_ps=bounds_low_ps, bounds_high_ps=bounds_high_ps,
-                        search=search, log=log)
+                        search=search, table=table, log=log)
     f = _float()
     return OptimumTable(jnp.asarray(b, f), jnp.asarray(got.x_star, f), jnp.asarray(got.state, f),
                         jnp.asarray(comp, f), jnp.asarray(bounds_low_ps, f), jnp.asarray(bounds_high_ps, f))

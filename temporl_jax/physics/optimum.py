@@ -64,8 +64,7 @@ import optax
 
 from temporl_jax.physics import constants as K
 from temporl_jax.physics.pulse import LaserParams, PulseModel, denormalise, pulse_metrics
-
-LASER_FIELDS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
+from temporl_jax.physics.xi import XI_NAMES as LASER_FIELDS  # the x* tables' name for xi's fields
 
 __all__ = ["Optimum", "find_optimum", "timed_find_optimum", "laser_grid", "XStar", "x_star_lookup",
            "spectrum_fingerprint", "table_row", "LASER_FIELDS"]
