@@ -69,17 +69,11 @@ def _parser():
 
 
 def _model_table(model, path_table: str, log_path: str):
-    """The model-based controller's OptimumTable on B = 1 .. 3.5 (the committed x* table where present)."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from temporl_jax.physics import constants as K
-    from temporl_jax.laser.drift import OptimumTable
-    from temporl_jax.physics.optimum import x_star_lookup
-    from temporl_jax.physics.pulse import LaserParams
+    """The model-based controller's OptimumTable on B = 1 .. 3.5 (``drift.build_optimum_table`` on the committed
+    x* table's B grid, read from the table where present, else computed and cached beside the log)."""
+    from temporl_jax.laser.drift import build_optimum_table
     from temporl_jax.physics.ranges import OPTIMUM_B_GRID_RAD
 
-    b = np.asarray(OPTIMUM_B_GRID_RAD)  # the committed x* table's B grid (results/optimum)
     table = None
     path_table = path_table or (DEFAULT_TABLE if os.path.isfile(DEFAULT_TABLE) else None)
     if path_table:
@@ -88,18 +82,12 @@ def _model_table(model, path_table: str, log_path: str):
                 table = json.load(f)
         except (OSError, ValueError) as e:
             raise UsageError(f"--optimum-table {path_table}: not a readable JSON file ({_first_line(e)})") from None
-    c = K.COMPRESSOR_PS
-    lasers = LaserParams(b_integral=b, compressor_gdd_ps2=np.full(b.shape, c[0]),
-                         compressor_tod_ps3=np.full(b.shape, c[1]), compressor_fod_ps4=np.full(b.shape, c[2]))
     try:
-        got = x_star_lookup(model, lasers, table=table, cache=log_path + ".x_star.json",
-                            log=lambda m: print(m, file=sys.stderr))
+        return build_optimum_table(model, OPTIMUM_B_GRID_RAD, table=table, cache=log_path + ".x_star.json",
+                                   log=lambda m: print(m, file=sys.stderr))
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise UsageError(f"--optimum-table {path_table}: not an x* table ({type(e).__name__}: {_first_line(e)})"
                          if table is not None else f"x* for the model-based controller: {_first_line(e)}") from None
-    f32 = jnp.float32
-    return OptimumTable(jnp.asarray(b, f32), jnp.asarray(got.x_star, f32), jnp.asarray(got.state, f32),
-                        jnp.asarray(c, f32), jnp.asarray(K.BOUNDS_LOW_PS, f32), jnp.asarray(K.BOUNDS_HIGH_PS, f32))
 
 
 def _first_line(e: BaseException) -> str:
