@@ -52,25 +52,6 @@ def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_f
     return _rollout(act, int(budget), objective, policy.state, problem, starts, action_fraction)
 
 
-def _noisy_reading(env, state, key, noise_rel, peak_counts, background_counts):
-    """The state with its newest measurement read through the sensor's noise:
-    (log FWHM ratio, x) times (1 + noise_rel eps) each, or the FROG trace with
-    counting noise (``sensors.frog_noise``); the knobs observation reads nothing."""
-    from temporl_jax.laser.sensors import frog_noise, relative_errors
-    from temporl_jax.envs.laser import MEASURED_LOG_FWHM, MEASURED_X
-
-    if env.observation == "measured":
-        u, x = state.history[-1, 0], state.history[-1, 1]
-        e = relative_errors(key, (2,), noise_rel)
-        u = jnp.clip(u + jnp.log1p(jnp.maximum(e[0], -0.99)), *MEASURED_LOG_FWHM)  # FWHM (1 + e)
-        x = jnp.clip(x * (1 + e[1]), *MEASURED_X)
-        return state.replace(history=state.history.at[-1].set(jnp.stack([u, x]).astype(jnp.float32)))
-    if env.observation == "frog" and peak_counts > 0:  # 0: a noiseless camera
-        trace = frog_noise(key, state.trace, peak_counts, background_counts)
-        return state.replace(trace=trace.astype(jnp.float32))
-    return state
-
-
 def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_rel=0.0,
                   peak_counts=FROG_PEAK_COUNTS, background_counts=FROG_BACKGROUND_COUNTS):
     """One run of a policy on a laser that moves from shot to shot.
@@ -83,7 +64,8 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
     sensor's noise; nothing terminates (on a laser a long pulse is a weak
     pulse, not the end). Returns per step (shots,): the knobs after the
     action (shots, 3), the true x there, its FWHM (ps) and whether the
-    training env would have terminated. Pure: vmap over runs or seeds."""
+    training env would have terminated. Each reading passes the sensors as the env reads them
+    (``envs.laser``'s ``read_with_noise``). Pure: vmap over runs or seeds."""
     from temporl_jax.envs.laser import LaserEnvState
 
     base = params.replace(xi_low=None, xi_high=None)  # each step's laser comes from ``lasers``
@@ -92,8 +74,8 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
                                base.replace(laser=first))
     if getattr(env, "measure_at_reset", False) and env.observation != "knobs":
         state = env._measure(state, env._reading(state.state, None, base.replace(laser=first)))
-        state = _noisy_reading(env, state, jax.random.fold_in(key, 1 << 20), noise_rel, peak_counts,
-                               background_counts)
+        state = env.read_with_noise(state, jax.random.fold_in(key, 1 << 20), noise_rel, peak_counts,
+                                    background_counts)
 
     def step(state, inputs):
         laser, k = inputs
@@ -101,7 +83,7 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
         k_step, k_noise = jax.random.split(k)
         action = act(agent_state, env.get_obs(state, p))
         _, state, _, terminated, info = env.step_env(k_step, state, action, p)
-        state = _noisy_reading(env, state, k_noise, noise_rel, peak_counts, background_counts)
+        state = env.read_with_noise(state, k_noise, noise_rel, peak_counts, background_counts)
         return state, (state.state, info["x"], info["fwhm_ps"], terminated)
 
     n = jax.tree.leaves(lasers)[0].shape[0]

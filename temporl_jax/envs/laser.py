@@ -69,6 +69,7 @@ from temporl_jax.envs.ids import OBSERVATION_SUFFIX
 from temporl_jax.envs.laser_params import XI_NAMES, LaserEnvParams, _float, _is_number, _vec3, laser_vector, xi_bounds
 from temporl_jax.envs.params import make_params
 from temporl_jax.envs.rows import cond_rows
+from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, frog_noise, relative_errors
 
 # termination_cause codes in ``info``
 NOT_TERMINATED, L1_LIMIT, FWHM_LIMIT, INVALID_ACTION = 0, 1, 2, 3
@@ -367,6 +368,23 @@ class _LaserEnv(environment.Environment[LaserEnvState, LaserEnvParams]):
             return state.replace(history=jnp.concatenate([state.history[1:], measured[None]], axis=0))
         if self.observation == "frog":
             return state.replace(trace=measured)
+        return state
+
+    def read_with_noise(self, state, key, noise_rel, peak_counts=FROG_PEAK_COUNTS,
+                        background_counts=FROG_BACKGROUND_COUNTS):
+        """The state with its newest measurement read through a laser's sensors (``laser.sensors``):
+        (log FWHM ratio, x) times (1 + noise_rel eps) each, clipped as ``measurement`` clips them, or the
+        FROG trace with counting noise (``frog_noise``; ``peak_counts`` 0: a noiseless camera); the knobs
+        observation reads nothing."""
+        if self.observation == "measured":
+            u, x = state.history[-1, 0], state.history[-1, 1]
+            e = relative_errors(key, (2,), noise_rel)
+            u = jnp.clip(u + jnp.log1p(jnp.maximum(e[0], -0.99)), *MEASURED_LOG_FWHM)  # FWHM (1 + e)
+            x = jnp.clip(x * (1 + e[1]), *MEASURED_X)
+            return state.replace(history=state.history.at[-1].set(jnp.stack([u, x]).astype(jnp.float32)))
+        if self.observation == "frog" and peak_counts > 0:
+            trace = frog_noise(key, state.trace, peak_counts, background_counts)
+            return state.replace(trace=trace.astype(jnp.float32))
         return state
 
     # --- spaces -------------------------------------------------------------
