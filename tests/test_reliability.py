@@ -85,7 +85,7 @@ def test_optimum_warns_where_the_window_caps_the_optimum_pulse(capsys, monkeypat
 def test_baselines_refuse_a_negative_seed_index_and_two_folders_of_one_label(tmp_path, capsys):
     a = _fake_policy(tmp_path / "a" / "sweep" / "groups" / "g")
     b = _fake_policy(tmp_path / "b" / "sweep" / "groups" / "g")  # same last names: one label, one unit file
-    with pytest.raises(SystemExit, match=r"DIR:0 is the first seed\), got -1"):
+    with pytest.raises(SystemExit, match=r"must be an integer >= 0, got -1 \(DIR:0 is the first seed\)"):
         EB.choose_policies([f"{a}:-1"])  # it was recorded as seed -1
     with pytest.raises(SystemExit, match="would share the unit name 'rl_sweep_g'"):
         EB.choose_policies([a, b])

@@ -43,13 +43,11 @@ import argparse
 import os
 import sys
 import time
-import zlib
 from typing import NamedTuple
 
 from temporl_jax.runtime.arguments import ArgumentParser
 
-from experiments.engine import folder
-from experiments.engine.folder import FORMAT_VERSION, READ_VERSIONS
+from experiments.engine import folder, units
 from experiments.engine.overrides import positive_int
 from experiments.reports import baselines as report
 from experiments.reports.baselines import START_SET_LABELS, START_SETS, VARIANTS, policy_label
@@ -133,22 +131,7 @@ def parse_args(argv=None):
     return args
 
 
-def parse_policy_specs(specs):
-    """``DIR[:SEED]`` -> [(ckpt_dir, seed_index or None)], one per checkpoint
-    folder DIR means (``folder.checkpoints_in``); FileNotFoundError for a DIR
-    without one, ValueError for a negative seed index (``DIR:-1`` was taken
-    as seed -1, the last one, and recorded so)."""
-    out = []
-    for spec in specs:
-        path, seed = spec, None
-        head, sep, tail = spec.rpartition(":")
-        if sep and tail.lstrip("-").isdigit():
-            if tail.startswith("-"):
-                raise ValueError(f"--policies {spec}: a seed index is an integer >= 0 (DIR:0 is the first seed), "
-                                 f"got {tail}")
-            path, seed = head, int(tail)
-        out += [(ckpt, seed) for ckpt in folder.checkpoints_in(path)]
-    return out
+parse_policy_specs = units.policy_specs  # --policies DIR[:SEED] -> [(checkpoint folder, seed index or None)]
 
 
 def check_policies(policies):
@@ -194,28 +177,19 @@ def choose_policies(specs):
             "--gammas 0.7 --algos sac --group-by-gamma --out DIR`, and pass --policies "
             "DIR/groups/sac_mdp2_c1-1_gamma0.7/ckpt): the RL rows are left out.")
     try:
-        policies = list(dict.fromkeys(parse_policy_specs(specs)))  # the same folder and seed twice: once
+        policies = list(dict.fromkeys(units.policy_specs(specs)))  # the same folder and seed twice: once
         check_policies(policies)
     except (FileNotFoundError, ValueError) as e:  # CheckpointError: a folder without a readable step
         raise UsageError(f"experiments.baselines: {e}") from None
     return policies, None if policies else "RL policies switched off (--policies given without folders)."
 
 
-def _unit_key(seed: int, name: str):
-    import jax
-
-    return jax.random.fold_in(jax.random.key(seed), zlib.crc32(name.encode()) & 0x7FFFFFFF)
-
-
 def draw_starts(env, params, n: int, seed: int, start_set: str):
     """``n`` starts of ``start_set`` with the env's own reset (rho_0, or 50x its variance)."""
-    import jax
-
     from temporl_jax.envs import ood_params
 
     p = params if start_set == "rho0" else ood_params(params)
-    keys = jax.random.split(_unit_key(seed, f"starts/{start_set}"), n)
-    return jax.vmap(env.reset_env, in_axes=(0, None))(keys, p)[0]
+    return units.reset_starts(env, p, n, seed, f"starts/{start_set}")
 
 
 def _laser_dict(laser):
@@ -267,19 +241,7 @@ def optimum(out: str, model, params, spectrum_name: str, log) -> dict:
 
 
 def unit_path(out, start_set, name):
-    return os.path.join(out, "runs", start_set, f"{name}.json")
-
-
-def _stored(path, spec):
-    from temporl_jax.runtime.files import read_json
-
-    if not os.path.exists(path):
-        return None
-    try:
-        data = read_json(path)
-    except (OSError, ValueError):  # a unit a kill cut short: computed again
-        return None
-    return data if data.get("spec") == spec and data.get("format_version") in READ_VERSIONS else None
+    return units.unit_path(out, "runs", start_set, f"{name}.json")
 
 
 def run_unit(method, variant, budget, start_set, starts, *, problem, x_star, low, high, seed):
@@ -291,7 +253,7 @@ def run_unit(method, variant, budget, start_set, starts, *, problem, x_star, low
 
     safe = variant == "safe"
     t0 = time.perf_counter()
-    key = _unit_key(seed, f"{start_set}/{method}/{variant}/{budget}")
+    key = units.unit_key(seed, f"{start_set}/{method}/{variant}/{budget}")
     trace = jax.device_get(BL.run_method(method, BL.laser_x, problem, starts, key, budget, safe=safe))
     wall = time.perf_counter() - t0
     out = M.summarise(trace.values, trace.points, x_star, low, high, arrived=trace.arrived)
@@ -370,30 +332,28 @@ def method_unit(args, st: Setting, start_set, method, variant, budget, bar) -> d
     """One method's unit: the stored one where its spec matches, else run and stored."""
     from temporl_jax.baselines import LABELS
     from temporl_jax.baselines import metrics as M
-    from temporl_jax.runtime.files import write_json
 
     name = f"{method}_{variant}_b{budget}"
     spec = dict(st.base_spec, method=method, variant=variant, budget=budget, start_set=start_set)
     path = unit_path(args.out, start_set, name)
-    data = _stored(path, spec)
+    data = units.stored_unit(path, spec)
     if data is None:
         bar.set_postfix_str(f"{start_set} {name}")
         res = run_unit(method, variant, budget, start_set, st.starts[start_set], problem=st.problem,
                        x_star=st.opt["x_star"], low=st.low, high=st.high, seed=args.seed)
         data = {"spec": spec, "label": LABELS[method], **M.clean(res)}
-        write_json(path, dict(data, format_version=FORMAT_VERSION))
+        units.write_unit(path, data)
     return data
 
 
 def policy_unit(args, st: Setting, path, seed, start_set, bar) -> dict:
     """One policy folder's unit (its seeds pooled, or seed index ``seed``): stored, or rolled out and stored."""
     from temporl_jax.baselines import metrics as M
-    from temporl_jax.runtime.files import write_json
 
     label = policy_label(path)
     spec = dict(st.base_spec, policy=path, seed_index=seed, budgets=args.budgets, start_set=start_set)
     upath = unit_path(args.out, start_set, f"rl_{label}" + ("" if seed is None else f"_seed{seed}"))
-    data = _stored(upath, spec)
+    data = units.stored_unit(upath, spec)
     if data is None:
         bar.set_postfix_str(f"{start_set} rl {label}")
         seeds = list(range(folder.checkpoint_meta(path)["num_seeds"])) if seed is None else [seed]
@@ -404,7 +364,7 @@ def policy_unit(args, st: Setting, path, seed, start_set, bar) -> dict:
             raise UsageError(f"experiments.baselines: policy {path}: {e}") from None
         data = {"spec": spec, "label": f"RL {res['algo'] or ''} ({label})".replace("  ", " "),
                 "seeds": seeds, **M.clean(res)}
-        write_json(upath, dict(data, format_version=FORMAT_VERSION))
+        units.write_unit(upath, data)
     return data
 
 

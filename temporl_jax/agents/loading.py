@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 from typing import Callable
 
 import jax
@@ -15,7 +16,20 @@ import numpy as np
 from temporl_jax.agents import export
 from temporl_jax.agents.runner import load_run
 
-__all__ = ["load_policy"]
+__all__ = ["load_policy", "split_seed_index"]
+
+
+def split_seed_index(spec: str) -> tuple[str, int | None]:
+    """(folder, seed index or None) of a policy named ``DIR[:SEED]`` on a command line: a whole number after
+    the last ':' is the seed index, unless ``spec`` itself is a folder; a negative one is a ValueError naming
+    it (``DIR:-1`` was once read as seed -1, the last one, or as a folder named ``DIR:-1``)."""
+    path, sep, index = spec.rpartition(":")
+    if not sep or not re.fullmatch(r"[+-]?[0-9]+", index) or os.path.isdir(spec):
+        return spec, None
+    if int(index) < 0:
+        raise ValueError(f"{spec}: the seed index after ':' must be an integer >= 0, got {index} "
+                         "(DIR:0 is the first seed)")
+    return path, int(index)
 
 
 def load_policy(path: str, seed_index: int = 0, *, step: int | None = None) -> Callable:
