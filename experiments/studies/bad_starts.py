@@ -55,6 +55,44 @@ def _parse(argv):
     return args
 
 
+def _policy_stats(args, env, params, s_bad, rescuable, fwhm_after, limit) -> dict:
+    """How the policy of ``--checkpoint`` fares from the bad starts: its first step, its whole episode."""
+    import jax
+    import jax.numpy as jnp
+
+    from temporl_jax.agents import evaluate
+    from temporl_jax.agents.loading import load_policy
+    from temporl_jax.envs.laser import LaserEnvState
+
+    policy = load_policy(args.checkpoint, args.seed_index)
+    a0 = policy(s_bad)
+    first_ok = np.asarray(jax.jit(jax.vmap(fwhm_after))(s_bad, a0)) < limit
+
+    starts = jax.vmap(lambda s: LaserEnvState(state=s, time=jnp.zeros((), jnp.int32)))(s_bad)
+    act = lambda obs: policy.trainer.act(policy.state, obs)
+    survived = np.asarray(jax.jit(lambda st: evaluate.survives(env, params, act, st.state, st,
+                                                               jax.random.PRNGKey(0)))(starts))
+    return {
+        "checkpoint": os.path.abspath(args.checkpoint),
+        "seed_index": args.seed_index,
+        "first_step_saved_fraction": float(first_ok.mean()),
+        "episode_survived_fraction": float(survived.mean()),
+        "saved_of_rescuable_fraction": float(survived[rescuable].mean()) if rescuable.any() else float("nan"),
+    }
+
+
+def _print(out: dict, name: str, limit: float, unit: str) -> None:
+    print(f"bad starts ({name} >= {limit:g}{unit} at s0): {out['bad_fraction']:.1%} of {out['draws']} draws")
+    print(f"  saveable by one step: {out['rescuable_fraction']:.1%} of {out['examined']} examined; "
+          f"median fraction of the action grid that saves: {out['rescue_volume_quantiles']['q50']:.2f}")
+    print(f"  the saving TOD move points away from TOD = 0.5 in {out['tod_move_away_from_centre_fraction']:.0%} of "
+          f"{out['tod_move_examined']} cases")
+    if "policy" in out:
+        pol = out["policy"]
+        print(f"  policy: first step saves {pol['first_step_saved_fraction']:.1%}, "
+              f"whole episode survives {pol['episode_survived_fraction']:.1%} of the bad starts")
+
+
 def main(argv=None) -> dict:
     temporl_jax.configure_cpu()  # before jax starts its backend (allocator tuning, XLA flags)
     args = _parse(sys.argv[1:] if argv is None else argv)
@@ -106,33 +144,8 @@ def main(argv=None) -> dict:
     }
 
     if args.checkpoint:
-        from temporl_jax.agents import evaluate
-        from temporl_jax.agents.loading import load_policy
-
-        policy = load_policy(args.checkpoint, args.seed_index)
-        a0 = policy(s_bad)
-        first_ok = np.asarray(jax.jit(jax.vmap(fwhm_after))(s_bad, a0)) < limit
-
-        starts = jax.vmap(lambda s: LaserEnvState(state=s, time=jnp.zeros((), jnp.int32)))(s_bad)
-        act = lambda obs: policy.trainer.act(policy.state, obs)
-        survived = np.asarray(jax.jit(lambda st: evaluate.survives(env, params, act, st.state, st,
-                                                                   jax.random.PRNGKey(0)))(starts))
-        out["policy"] = {
-            "checkpoint": os.path.abspath(args.checkpoint),
-            "seed_index": args.seed_index,
-            "first_step_saved_fraction": float(first_ok.mean()),
-            "episode_survived_fraction": float(survived.mean()),
-            "saved_of_rescuable_fraction": float(survived[rescuable].mean()) if rescuable.any() else float("nan"),
-        }
-
-    print(f"bad starts ({name} >= {limit:g}{unit} at s0): {out['bad_fraction']:.1%} of {args.draws} draws")
-    print(f"  saveable by one step: {out['rescuable_fraction']:.1%} of {out['examined']} examined; "
-          f"median fraction of the action grid that saves: {out['rescue_volume_quantiles']['q50']:.2f}")
-    print(f"  the saving TOD move points away from TOD = 0.5 in {away:.0%} of {out['tod_move_examined']} cases")
-    if "policy" in out:
-        pol = out["policy"]
-        print(f"  policy: first step saves {pol['first_step_saved_fraction']:.1%}, "
-              f"whole episode survives {pol['episode_survived_fraction']:.1%} of the bad starts")
+        out["policy"] = _policy_stats(args, env, params, s_bad, rescuable, fwhm_after, limit)
+    _print(out, name, limit, unit)
     if args.json:
         write_json(args.json, out)
     return out
