@@ -300,7 +300,7 @@ class _Programs:
         """The pulse figure of ``state`` as an (H, W, 3) uint8 array."""
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-        from temporl_jax.cli import pulse_figure
+        from temporl_jax.physics.figures import pulse_figure
 
         profile, ctrl, fwhm, x, b = jax.device_get(self.frame_data(state))
         model = self.params.model
