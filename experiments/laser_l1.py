@@ -24,6 +24,9 @@ from temporl_jax.runtime.arguments import ArgumentParser
 from temporl_jax.runtime.files import write_atomic
 
 GOAL_TEXT = "FWHM within 10 %, x within 0.05 (absolute), L1 <= 0.2"
+# hypotheses the report also scores (calibrate's own default set is temporl_jax.laser.calibrate.VARIANTS):
+# the device's WL offset the other way, and its setpoints in place of its beta estimates
+REPORT_EXTRA = ("beta5+shape+wl-red", "setpoints", "setpoints+shape")
 
 
 def _args(argv):
@@ -31,9 +34,13 @@ def _args(argv):
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="dataset folder (configs.json + FROG exports)")
     p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--variants", help="comma-separated candidate variants (default: all)")
+    p.add_argument("--variants", help="comma-separated candidate variants (default: calibrate's and the report's "
+                   f"hypotheses {', '.join(REPORT_EXTRA)})")
     p.add_argument("--quick", action="store_true", help="few starts and iterations (a smoke run, not the report)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--loo-only", action="store_true",
+                   help="only the leave-one-out scores of --variants at --seed (the multi-starts' draws), printed "
+                        "and written to OUT/loo_seedN.json: how much a score owes to the starts")
     return p.parse_args(argv)
 
 
@@ -200,7 +207,13 @@ def _findings(res, ds):
     lines += [_compare(scores, "beta5", "paper", "the stretcher's fifth order beta5"),
               _compare(scores, "beta5+shape", "beta5", "the amplified spectrum's shape"),
               _compare(scores, "beta5+shape+scales", "beta5+shape", "the device's beta scale per order (on top of "
-                       "the shape)"), ""]
+                       "the shape)"),
+              _compare(scores, "beta5+shape+wl", "beta5+shape", "the device's beta taken about its stated "
+                       "wavelength offset (0.4 nm to the blue of the spectrum's centre; on top of the shape)"),
+              _compare(scores, "beta5+shape+wl-red", "beta5+shape", "the same offset to the red (the other sign)"),
+              _compare(scores, "setpoints", "paper", "the device's setpoints D2-D4 with a fitted gain per order, "
+                       "in place of its beta estimates (not eligible: a laser file's stretcher is the device's beta)"),
+              _compare(scores, "setpoints+shape", "beta5+shape", "the same with the spectrum's shape"), ""]
     return [ln for ln in lines if ln is not None]
 
 
@@ -271,8 +284,13 @@ def _report(out, res, ds, rec, summary):
               "error (<= 1 would meet every goal on average); the variant with the lowest score is chosen "
               "(ties: fewer parameters).", "", "| variant | free parameters | score |", "|---|---|---|"]
     for name, v in sorted(res["loo"].items(), key=lambda kv: kv[1]["score"]):
-        lines.append(f"| `{name}`{' (chosen)' if name == best.name else ''} | {v['n_free']}: {v['describe']} | "
-                     f"{v['score']:.3f} |")
+        tag = " (chosen)" if name == best.name else "" if v.get("eligible", True) else " (not eligible)"
+        lines.append(f"| `{name}`{tag} | {v['n_free']}: {v['describe']} | {v['score']:.3f} |")
+    top = min(res["loo"].items(), key=lambda kv: kv[1]["score"])
+    if top[0] != best.name:
+        lines += ["", f"`{top[0]}` predicts better by leave-one-out ({top[1]['score']:.3f} against "
+                  f"{res['loo'][best.name]['score']:.3f}) but is not eligible: a laser file's stretcher is the "
+                  "device's beta (predict --beta, optimum), not its setpoints."]
     rows = res["loo"][best.name]["rows"]
     met = {k: sum(verdicts(r)[k] for r in rows) for k in ("fwhm", "x", "l1")}
     lines += ["", f"The chosen variant's predictions of each left-out configuration:", "", HEAD]
@@ -312,6 +330,28 @@ def main(argv=None) -> int:
         return _run(args)
 
 
+def _loo_only(args, ds, variants) -> int:
+    """calibrate's leave-one-out (its 4 starts x 120 iterations per fold) at another seed, nothing else."""
+    from temporl_jax.laser import calibrate as CL
+    from temporl_jax.laser import calibration as CA
+    from temporl_jax.laser import twin as T
+    from temporl_jax.physics.spectra import default_spectrum
+
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    spectrum = default_spectrum(parity=True)
+    fit_model = T.twin_model(spectrum, m=CA.FIT_M)
+    pred = CA.Predictor(T.twin_model(spectrum))
+    variants, inputs = CA._candidates(variants, ds, CL.prepare(ds, fit_model), fit_model, log)
+    out = {}
+    for v in variants:
+        ds_v, data_v = inputs[v.stretcher_input]
+        rows = CA._loo(fit_model, pred, ds_v, data_v, v, dict(starts=4, maxiter=120, seed=args.seed), log)
+        out[v.name] = {"seed": args.seed, "score": CA.score(rows), "rows": rows}
+        print(f"{v.name}: leave-one-out score {out[v.name]['score']:.3f} at seed {args.seed}", flush=True)
+    write_atomic(os.path.join(args.out, f"loo_seed{args.seed}.json"), json.dumps(out, indent=1) + "\n")
+    return 0
+
+
 def _run(args) -> int:
     import matplotlib
 
@@ -325,7 +365,12 @@ def _run(args) -> int:
     ds = load_dataset(args.data)
     os.makedirs(args.out, exist_ok=True)
     kw = dict(starts=2, loo_starts=1, maxiter=30, mcmc_steps=200) if args.quick else {}
-    res = calibrate(ds, default_spectrum(parity=True), variants=_variants(args.variants), seed=args.seed,
+    from temporl_jax.laser.calibrate import VARIANTS
+
+    variants = _variants(args.variants or ",".join([v.name for v in VARIANTS] + list(REPORT_EXTRA)))
+    if args.loo_only:
+        return _loo_only(args, ds, variants)
+    res = calibrate(ds, default_spectrum(parity=True), variants=variants, seed=args.seed,
                     log=lambda s: print(s, file=sys.stderr, flush=True), **kw)
     rec = _recommend(res, ds, draws=4 if args.quick else 24, seed=args.seed)
     res["laser"]["calibration"]["recommended"] = rec

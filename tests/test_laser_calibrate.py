@@ -196,3 +196,61 @@ def test_optimum_of_the_paper_laser_file_is_the_papers_optimum(tmp_path, capsys,
     out = laser_optimum(str(p), beta5=0.0, as_json=True)
     assert out["x"] >= cube["x"] - 1e-3
     assert json.loads(capsys.readouterr().out)["results"][0]["x"] == out["x"]
+
+
+def test_the_device_wl_offset_variant_reads_its_shift_from_the_dataset():
+    """A variant with the device's stated WL offset takes the frequency shift c * offset / lambda0^2 from
+    configs.json (readback, else setpoint), one for every configuration; without one it does not apply,
+    and configurations stating different offsets are refused by name."""
+    import dataclasses
+
+    model = T.twin_model(default_spectrum(n=600), m=2400)
+    ds = CL.synthetic_dataset(model, TRUE, BETAS, seed=1)
+    with_offset = lambda offsets: dataclasses.replace(ds, configs=tuple(  # noqa: E731
+        dataclasses.replace(c, meta={"setpoints": {"WL_offset": 9.0}, "readback": {"WL_offset": o}})
+        for c, o in zip(ds.configs, offsets)))
+    f0 = float(model.f0_thz)
+    variant = CL.Variant("wl", CL.XI, fixed=(("stretcher_shift_thz", CL.DEVICE_WL_OFFSET),))
+    got = CL.resolve_variant(variant, with_offset([0.4] * 3), f0)
+    lam0 = 299792.458 / f0
+    assert got.fixed == (("stretcher_shift_thz", pytest.approx(299792.458 * 0.4 / lam0**2, rel=1e-12)),)
+    assert 0.1 < got.fixed[0][1] < 0.13  # 0.4 nm near 1030 nm: about 0.113 THz
+    twin = CL.theta_to_twin(jnp.zeros(len(CL.XI)), got)
+    assert float(twin.stretcher_shift_thz) == pytest.approx(got.fixed[0][1], rel=1e-6)  # float32 here
+    assert "stretcher_shift_thz = 0.11" in got.describe() and "WL_offset" in variant.describe()
+    assert CL.resolve_variant(variant, ds, f0) is None  # no offset stated: the variant does not apply
+    assert CL.resolve_variant(CL.VARIANTS[0], ds, f0) is CL.VARIANTS[0]
+    with pytest.raises(ValueError, match="take one offset"):
+        CL.resolve_variant(variant, with_offset([0.4, 0.4, 0.5]), f0)
+
+
+def test_setpoint_input_takes_the_devices_setpoints_and_is_scored_not_chosen():
+    """The setpoint-input variants replace the device's beta by REF + (D2, D3, D4) (readback, else
+    setpoint), so that the per-order scale is the setpoint's gain; a dataset without setpoints skips
+    them by name; they are never the laser file's variant (its stretcher is the device's beta)."""
+    import dataclasses
+
+    from temporl_jax.laser import calibration as CA
+
+    model = T.twin_model(default_spectrum(n=600), m=2400)
+    ds = CL.synthetic_dataset(model, TRUE, BETAS, seed=2)
+    meta = [{"setpoints": {"D2": 2.0, "D3": -5.0, "D4": 0.0}, "readback": {"D2": 2.5}},
+            {"setpoints": {"D2": 4.0, "D3": 0.0, "D4": 5.0}}, {"setpoints": {"D2": 0.0, "D3": 5.0, "D4": -10.0}}]
+    with_sp = dataclasses.replace(ds, configs=tuple(dataclasses.replace(c, meta=m) for c, m in zip(ds.configs, meta)))
+    sp = CL.setpoint_dataset(with_sp)
+    ref = np.asarray(T.REF_STRETCHER_PS[:3])
+    np.testing.assert_allclose([c.beta_ps for c in sp.configs],
+                               [[*(ref + [2.5, -5.0, 0.0]), 0], [*(ref + [4, 0, 5]), 0], [*(ref + [0, 5, -10]), 0]])
+    gains = T.TwinParams(stretcher_scale=(0.4, 0.5, 0.6, 1.0))
+    np.testing.assert_allclose(np.asarray(T.effective_stretcher(jnp.asarray(sp.configs[0].beta_ps[:3]), gains)),
+                               ref + [0.4 * 2.5, 0.5 * -5.0, 0.0], rtol=1e-6)  # the gains times the setpoints
+    with pytest.raises(ValueError, match="configs.1 states no setpoint D2"):
+        CL.setpoint_dataset(ds)
+    candidates = [CL.VARIANTS[0], CL.Variant("sp", CL.XI + ("scale2", "scale3", "scale4"), stretcher_input="setpoints")]
+    logged = []
+    got, inputs = CA._candidates(candidates, ds, None, model, logged.append)
+    assert got == [CL.VARIANTS[0]] and "sp: skipped" in logged[0] and "no setpoint" in logged[0]
+    got, inputs = CA._candidates(candidates, with_sp, None, model, logged.append)
+    assert [v.name for v in got] == ["paper", "sp"] and inputs["setpoints"][0].configs[1].beta_ps[0] == ref[0] + 4
+    with pytest.raises(ValueError, match="no candidate variant on the device's beta"):
+        CA._candidates(candidates[1:], with_sp, None, model, logged.append)

@@ -35,7 +35,8 @@ from temporl_jax.laser import twin as T
 from temporl_jax.laser.measured import MeasuredDataset
 
 __all__ = ["Param", "PARAMS", "Variant", "VARIANTS", "CalibData", "prepare", "make_loss", "fit", "laplace",
-           "metropolis", "leave_one_out", "theta_to_twin", "FitResult"]
+           "metropolis", "leave_one_out", "theta_to_twin", "FitResult", "DEVICE_WL_OFFSET", "DEVICE_WL_OFFSET_RED",
+           "resolve_variant", "device_centre_shift_thz", "setpoint_dataset"]
 
 
 class Param(NamedTuple):
@@ -69,12 +70,84 @@ class Variant:
     free: tuple
     fifth_order: bool = False
     fixed: tuple = ()  # (name, physical value) pairs held away from the base, e.g. a sign convention
+    # "beta": the stretcher is the device's beta estimates; "setpoints": its setpoints D2..D4 instead
+    # (``setpoint_dataset``), each order's gain a free scale (ps^k per setpoint unit)
+    stretcher_input: str = "beta"
 
     def describe(self) -> str:
         extra = [n for n in self.free if n not in XI]
+        if self.stretcher_input == "setpoints":
+            return (f"B + compressor GDD/TOD/FOD{' + shape' if SHAPE[0] in self.free else ''}; the stretcher from the "
+                    "device's setpoints D2-D4, one free gain per order (ps^k per unit) in place of its beta")
+        fixed = [f"{k} = {v:.4g}" if not isinstance(v, str) else f"{k} from {v}" for k, v in self.fixed]
         return (f"B + compressor GDD/TOD/FOD{' + ' + ', '.join(extra) if extra else ''}"
                 f"{'; beta5 applied' if self.fifth_order else ''}"
-                f"{'; ' + ', '.join(f'{k} = {v:g}' for k, v in self.fixed) if self.fixed else ''}")
+                f"{'; ' + ', '.join(fixed) if fixed else ''}")
+
+
+# A fixed value read from the dataset (``resolve_variant``): the wavelength offset the device states
+# (configs.json: readback, else setpoint, ``WL_offset`` nm), as the shift of the frequency it takes its
+# beta about: its expansion centre that many nm to the blue of the spectrum's centre f0.
+DEVICE_WL_OFFSET = "the device's WL_offset (configs.json, nm)"
+DEVICE_WL_OFFSET_RED = "minus the device's WL_offset (configs.json, nm)"  # the other sign
+
+
+def device_centre_shift_thz(ds: MeasuredDataset, f0_thz: float) -> float | None:
+    """``c * WL_offset / lambda0^2`` (THz) for the dataset's one stated WL offset (None where no
+    configuration states one); ValueError where the configurations state different ones (one shift
+    serves every configuration)."""
+    found = set()
+    for c in ds.configs:
+        meta = c.meta if isinstance(c.meta, dict) else {}
+        for key in ("readback", "setpoints"):
+            v = meta.get(key, {}).get("WL_offset") if isinstance(meta.get(key), dict) else None
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v):
+                found.add((c.name, float(v)))
+                break
+    if not found:
+        return None
+    offsets = {v for _, v in found}
+    if len(offsets) > 1 or len(found) != len(ds.configs):
+        raise ValueError(f"{ds.folder}: the configurations state WL offsets {sorted(found)}; the variants with "
+                         "the device's WL offset take one offset, stated by every configuration")
+    lam0_nm = 299792.458 / float(f0_thz)
+    return 299792.458 * offsets.pop() / lam0_nm**2
+
+
+def setpoint_dataset(ds: MeasuredDataset) -> MeasuredDataset:
+    """The dataset with each configuration's stretcher taken from the device's setpoints D2-D4 (readback,
+    else setpoint; configs.json) instead of its beta estimates: beta_k = ref_k + D_k (the nominal
+    stretcher ``twin.REF_STRETCHER_PS`` plus the setpoint, beta5 0), so that a variant's per-order scale
+    (``stretcher_scale``: ``ref + scale (beta - ref)``) is the gain of the device's setpoint in ps^k per
+    unit, and a constant offset is the compressor's. ValueError naming the configuration without them."""
+    import dataclasses as dc
+
+    out = []
+    for c in ds.configs:
+        meta = c.meta if isinstance(c.meta, dict) else {}
+        got = []
+        for k in ("D2", "D3", "D4"):
+            v = next((meta[key][k] for key in ("readback", "setpoints") if isinstance(meta.get(key), dict)
+                      and isinstance(meta[key].get(k), (int, float)) and not isinstance(meta[key].get(k), bool)), None)
+            if v is None or not np.isfinite(v):
+                raise ValueError(f"{ds.folder}: configs.{c.name} states no setpoint {k} (readback or setpoints)")
+            got.append(float(v))
+        beta = tuple(float(r + d) for r, d in zip(T.REF_STRETCHER_PS[:3], got)) + (0.0,)
+        out.append(dc.replace(c, beta_ps=beta))
+    return dc.replace(ds, configs=tuple(out))
+
+
+def resolve_variant(variant: "Variant", ds: MeasuredDataset, f0_thz: float) -> "Variant | None":
+    """``variant`` with its dataset-read fixed values filled in (``DEVICE_WL_OFFSET``); None where the
+    dataset states no such value (the variant does not apply to it)."""
+    signs = {DEVICE_WL_OFFSET: 1.0, DEVICE_WL_OFFSET_RED: -1.0}
+    if not any(isinstance(v, str) and v in signs for _, v in variant.fixed):
+        return variant
+    shift = device_centre_shift_thz(ds, f0_thz)
+    if shift is None:
+        return None
+    return dataclasses.replace(variant, fixed=tuple((k, signs[v] * shift if isinstance(v, str) and v in signs else v)
+                                                    for k, v in variant.fixed))
 
 
 SCALES = ("scale2", "scale3", "scale4", "scale5")
@@ -84,11 +157,16 @@ VARIANTS = (
     Variant("beta5+shape", XI + SHAPE, fifth_order=True),
     Variant("beta5+scales", XI + SCALES, fifth_order=True),
     Variant("beta5+shape+scales", XI + SHAPE + SCALES, fifth_order=True),
+    Variant("beta5+shape+wl", XI + SHAPE, fifth_order=True, fixed=(("stretcher_shift_thz", DEVICE_WL_OFFSET),)),
 )
 EXTRA_VARIANTS = (  # candidates one can name (--variants), outside the default set
     Variant("beta5+shape+scales+blur", XI + SHAPE + SCALES + ("frog_blur_ps",), fifth_order=True),
     Variant("beta5+shape+c5", XI + SHAPE + ("compressor_ps5",), fifth_order=True),
     Variant("beta5+shape+shift", XI + SHAPE + ("stretcher_shift_thz",), fifth_order=True),
+    Variant("beta5+shape+wl-red", XI + SHAPE, fifth_order=True,
+            fixed=(("stretcher_shift_thz", DEVICE_WL_OFFSET_RED),)),
+    Variant("setpoints", XI + SCALES[:3], stretcher_input="setpoints"),
+    Variant("setpoints+shape", XI + SHAPE + SCALES[:3], stretcher_input="setpoints"),
     Variant("all", XI + SHAPE + SCALES + ("compressor_ps5", "stretcher_shift_thz", "frog_blur_ps"),
             fifth_order=True),
 )

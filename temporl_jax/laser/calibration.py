@@ -111,6 +111,29 @@ def _loo(fit_model, pred, ds, data, variant, fit_kw, log):
     return rows
 
 
+def _candidates(variants, ds, data, fit_model, log):
+    """The variants that apply to the dataset (dataset-read values filled in: ``CL.resolve_variant``; a
+    setpoint-input one needs the setpoints) and {stretcher input: (dataset, its arrays)}."""
+    inputs = {"beta": (ds, data)}
+    out = []
+    for v in variants:
+        try:
+            r = CL.resolve_variant(v, ds, float(fit_model.f0_thz))
+            if r is not None and r.stretcher_input not in inputs:
+                sp = CL.setpoint_dataset(ds)
+                inputs[r.stretcher_input] = (sp, CL.prepare(sp, fit_model))
+        except ValueError as e:
+            log(f"{v.name}: skipped ({e})")
+            continue
+        if r is None:
+            log(f"{v.name}: skipped ({v.describe()}: the dataset states no such value)")
+        else:
+            out.append(r)
+    if not any(v.stretcher_input == "beta" for v in out):
+        raise ValueError("no candidate variant on the device's beta applies to this dataset")
+    return out, inputs
+
+
 def calibrate(ds: MeasuredDataset, spectrum, *, variants=CL.VARIANTS, starts=6, maxiter=120, loo_starts=4,
               mcmc_steps=3000, seed=0, log=print, fit_m=FIT_M) -> dict:
     """The calibration of issue 36.3 on a dataset; returns a dict with the
@@ -121,12 +144,17 @@ def calibrate(ds: MeasuredDataset, spectrum, *, variants=CL.VARIANTS, starts=6, 
     data = CL.prepare(ds, fit_model)
     nominal = [pred.compare(T.TwinParams(), c) for c in ds.configs]
     loo = {}
+    variants, inputs = _candidates(variants, ds, data, fit_model, log)
     for v in variants:
-        rows = _loo(fit_model, pred, ds, data, v, dict(starts=loo_starts, maxiter=maxiter, seed=seed), log)
+        ds_v, data_v = inputs[v.stretcher_input]
+        rows = _loo(fit_model, pred, ds_v, data_v, v, dict(starts=loo_starts, maxiter=maxiter, seed=seed), log)
         loo[v.name] = {"variant": v.name, "describe": v.describe(), "n_free": len(v.free), "score": score(rows),
-                       "rows": rows}
+                       "rows": rows, "eligible": v.stretcher_input == "beta"}
         log(f"{v.name}: leave-one-out score {loo[v.name]['score']:.3f} ({v.describe()})")
-    best = min(variants, key=lambda v: (round(loo[v.name]["score"], 3), len(v.free)))
+    # a laser file's stretcher is the device's beta (predict --beta, optimum): a setpoint-input variant is
+    # scored, and said when it predicts better, but not chosen
+    eligible = [v for v in variants if v.stretcher_input == "beta"]
+    best = min(eligible, key=lambda v: (round(loo[v.name]["score"], 3), len(v.free)))
     log(f"chosen by leave-one-out: {best.name}")
     res = CL.fit(fit_model, data, best, range(len(ds.configs)), starts=starts, maxiter=maxiter, seed=seed)
     rows = range(len(ds.configs))
