@@ -205,32 +205,25 @@ def unit_action_env(env, env_params):
     return UnitActionEnv(env, low, high)
 
 
-class UnitActionEnv(environment.Environment):
-    """A gymnax env with actions a in [-1, 1]^n, stepping ``env`` with
-    low + (a + 1) (high - low) / 2. Everything else (reset, observations,
-    info, truncation, the other spaces and attributes) is ``env``'s."""
+class EnvWrapper(environment.Environment):
+    """A gymnax env that is ``env`` in everything it does not override
+    (reset, steps, observations, info, truncation, spaces, attributes)."""
 
-    def __init__(self, env, low, high):
+    def __init__(self, env):
         super().__init__()
         self._env = env
-        self._low = np.asarray(low, np.float32)
-        self._half = np.asarray((np.asarray(high) - np.asarray(low)) / 2.0, np.float32)
 
     def __getattr__(self, name):  # everything not defined here is the wrapped env's
         if name == "_env":
             raise AttributeError(name)
         return getattr(self._env, name)
 
-    def scale(self, action):
-        """[-1, 1]^n -> the wrapped env's Box."""
-        return self._low + (jnp.asarray(action, jnp.float32) + 1.0) * self._half
-
     @property
     def default_params(self):
         return self._env.default_params
 
     def step_env(self, key, state, action, params):
-        return self._env.step_env(key, state, self.scale(action), params)
+        return self._env.step_env(key, state, action, params)
 
     def reset_env(self, key, params):
         return self._env.reset_env(key, params)
@@ -245,8 +238,7 @@ class UnitActionEnv(environment.Environment):
         return self._env.get_obs(state, params=params, key=key)
 
     def action_space(self, params=None):
-        space = self._env.action_space(params)
-        return spaces.Box(-1.0, 1.0, space.shape, jnp.float32)
+        return self._env.action_space(params)
 
     def observation_space(self, params):
         return self._env.observation_space(params)
@@ -261,6 +253,93 @@ class UnitActionEnv(environment.Environment):
     @property
     def num_actions(self) -> int:
         return self._env.num_actions
+
+
+class UnitActionEnv(EnvWrapper):
+    """A gymnax env with actions a in [-1, 1]^n, stepping ``env`` with
+    low + (a + 1) (high - low) / 2. Everything else (reset, observations,
+    info, truncation, the other spaces and attributes) is ``env``'s."""
+
+    def __init__(self, env, low, high):
+        super().__init__(env)
+        self._low = np.asarray(low, np.float32)
+        self._half = np.asarray((np.asarray(high) - np.asarray(low)) / 2.0, np.float32)
+
+    def scale(self, action):
+        """[-1, 1]^n -> the wrapped env's Box."""
+        return self._low + (jnp.asarray(action, jnp.float32) + 1.0) * self._half
+
+    def step_env(self, key, state, action, params):
+        return self._env.step_env(key, state, self.scale(action), params)
+
+    def action_space(self, params=None):
+        space = self._env.action_space(params)
+        return spaces.Box(-1.0, 1.0, space.shape, jnp.float32)
+
+
+# ---------------------------------------------------------------- start mix
+# Issue 39: on the laser MDPs about 6 % (MDP-1) to 14 % (MDP-2) of rho_0's
+# starts already past the termination limit end the episode on their first
+# step unless that step saves them; rare in training, one such evaluation
+# episode costs a converged run its success. Training can start a chosen
+# fraction of its episodes from that part of rho_0; evaluation never does.
+
+BAD_START_DRAWS = 8192  # rho_0 draws the bank of bad starts is chosen from
+BAD_START_KEY = 39  # their PRNG seed: the bank is a function of the env alone
+
+
+def bad_start_bank(env, env_params, draws: int = BAD_START_DRAWS, seed: int = BAD_START_KEY) -> np.ndarray:
+    """The knobs (rows of ``state.state``) of the starts among ``draws`` of
+    ``env.reset_env`` that ``env.is_terminated`` already: rho_0's bad part,
+    drawn once on the host (at ``env_params``' laser)."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), draws)
+    states = jax.vmap(env.reset_env, in_axes=(0, None))(keys, env_params)[1]
+    if not hasattr(states, "state"):
+        raise ValueError(f"bad_start_fraction needs an env whose state carries its knobs (.state, the laser "
+                         f"MDPs); {env.name} has {type(states).__name__}")
+    bad = jax.jit(lambda st: jax.lax.map(lambda s: env.is_terminated(s, env_params), st, batch_size=256))(states)
+    bank = np.asarray(states.state)[np.asarray(bad)]
+    if len(bank) == 0:
+        raise ValueError(f"bad_start_fraction > 0 but none of {draws} starts of {env.name} terminates at once: "
+                         "there is no bad part of rho_0 to oversample")
+    return bank
+
+
+class StartMixEnv(EnvWrapper):
+    """``env`` whose resets draw, with probability ``fraction``, the knobs of
+    a start uniformly from ``bank`` (:func:`bad_start_bank`) instead of
+    rho_0's; the rest of the state (xi, time) is the reset's own. Actions,
+    steps and everything else are ``env``'s."""
+
+    def __init__(self, env, bank, fraction: float):
+        if getattr(env, "_measures_resets", False):
+            raise ValueError("bad_start_fraction is not supported with measure_at_reset (the first "
+                             "measurement would be of the replaced start)")
+        super().__init__(env)
+        self._bank = jnp.asarray(bank, jnp.float32)
+        self.fraction = float(fraction)
+
+    def reset_env(self, key, params):
+        k_env, k_pick, k_bank = jax.random.split(key, 3)
+        _, state = self._env.reset_env(k_env, params)
+        bad = self._bank[jax.random.randint(k_bank, (), 0, self._bank.shape[0])]
+        state = state.replace(state=jnp.where(jax.random.uniform(k_pick) < self.fraction, bad, state.state))
+        return self._env.get_obs(state, params), state
+
+
+def training_env(config, env, env_params):
+    """The env an agent trains on: ``env`` with ``config.bad_start_fraction``
+    of its resets from rho_0's bad part (:class:`StartMixEnv`; 0, the
+    default: ``env`` itself), actions in [-1, 1]^n (:func:`unit_action_env`)."""
+    fraction = getattr(config, "bad_start_fraction", 0.0)
+    if fraction:
+        env = StartMixEnv(env, bad_start_bank(env, env_params), fraction)
+    return unit_action_env(env, env_params)
+
+
+def check_start_mix(config):
+    """``bad_start_fraction`` is a number in [0, 1)."""
+    check_interval("bad_start_fraction", config.bad_start_fraction, "[0, 1)")
 
 
 # ---------------------------------------------------------------- densities

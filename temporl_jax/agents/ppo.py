@@ -82,6 +82,8 @@ class Config(common.AgentConfig):
                                   With an image, normalize_obs keeps one mean / variance over
                                   all pixels (``networks.pooled_statistics``)
       conv_channels     (16, 32)  output channels of the conv layers (``networks.CONV_LAYERS``)
+      bad_start_fraction 0.0      share of training episodes started from rho_0's bad part (starts
+                                  past the termination limit; ``common.training_env``); 0: rho_0
 
     Traced (``hparams()``, vmappable):
       learning_rate 3e-4 [learning_rate, constant]; anneal_lr False (True: SB3's linear
@@ -112,6 +114,7 @@ class Config(common.AgentConfig):
     normalize_reward: bool = static_field(False)
     encoder: str = static_field("auto")
     conv_channels: tuple = static_field((16, 32))
+    bad_start_fraction: float = static_field(0.0)
 
     learning_rate: float = 3e-4
     anneal_lr: bool = False
@@ -157,6 +160,7 @@ class Config(common.AgentConfig):
         )
         common.check_hidden(self.hidden)
         networks.check_encoder(self)
+        common.check_start_mix(self)
         if self.steps_per_iteration % self.batch_size:
             raise ValueError(
                 f"batch_size={self.batch_size} must divide the rollout size "
@@ -194,7 +198,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     eval_env = env if eval_env is None else eval_env
     # any gymnax env with a Box action space: the policy acts in [-1, 1]^n, mapped
     # onto other bounds (Pendulum-v1's [-2, 2]); the laser MDPs' pass as they are
-    env, eval_env = common.unit_action_env(env, env_params), common.unit_action_env(eval_env, env_params)
+    env, eval_env = common.training_env(config, env, env_params), common.unit_action_env(eval_env, env_params)
     _, act_dim = common.env_dims(env, env_params)
     shape = networks.obs_shape(env, env_params)
     encoder = networks.resolve_encoder(config.encoder, shape)

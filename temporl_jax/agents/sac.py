@@ -1,5 +1,5 @@
-"""Soft Actor-Critic (Haarnoja et al. 2018, with the learned temperature of
-"SAC: Algorithms and Applications"), written out by hand, on device.
+"""Soft Actor-Critic (Haarnoja et al. 2018, with the learned temperature of "SAC: Algorithms and Applications"),
+written out by hand, on device.
 
 One file, SB3-compatible defaults, the whole loop in ``lax.scan``:
 
@@ -19,21 +19,16 @@ density needs the change-of-variables correction
     log pi(a|s) = sum_j [log N(u_j; mu_j, sigma_j) - log(1 - tanh(u_j)^2)],
     log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))     (stable for large |u|)
 
-One gradient step follows SB3's ``SAC.train`` order exactly: a~ and log pi
-are computed once with the current actor, alpha is stepped from them, the
-critics are stepped, and the actor is stepped against the *updated* critics
-using the same a~ (``jax.vjp`` keeps the actor's forward pass so it is not
-recomputed). alpha in the critic target and actor loss is the value before
-its own step, as in SB3.
+One gradient step follows SB3's ``SAC.train`` order exactly: a~ and log pi are computed once with the current
+actor, alpha is stepped from them, the critics are stepped, and the actor is stepped against the *updated* critics
+using the same a~ (``jax.vjp`` keeps the actor's forward pass so it is not recomputed). alpha in the critic target
+and actor loss is the value before its own step, as in SB3.
 
-Cost: a gradient step is 16 MLP-sized matmul passes (actor on s and s',
-target twin on s', twin forward + backward on s, twin forward + input
-gradient on a~, actor backward); nothing is computed twice. An image adds
-three passes of the shared encoder (forward + backward on s, forward on s'
-with the current and the target params) on the pooled image; the actor
-reads the features of s the critic step computed (in its own step too, as
-DrQ-v2: the heads are the updated ones, the features those before). The
-replay buffer stays out of the gradient-step carry and out of the
+Cost: a gradient step is 16 MLP-sized matmul passes (actor on s and s', target twin on s', twin forward + backward
+on s, twin forward + input gradient on a~, actor backward); nothing is computed twice. An image adds three passes
+of the shared encoder (forward + backward on s, forward on s' with the current and the target params) on the pooled
+image; the actor reads the features of s the critic step computed (in its own step too, as DrQ-v2: the heads are
+the updated ones, the features those before). The replay buffer stays out of the gradient-step carry and out of the
 learning_starts ``cond`` (a select under vmap), so it is never copied.
 """
 
@@ -116,6 +111,8 @@ class Config(common.AgentConfig):
                                   beside the observation; the actor never sees them, so the
                                   policy still runs on a real laser. Needs an env whose state
                                   carries xi (the laser MDPs)
+      reward_scale      1.0       critic targets from reward_scale * r (issue 39: MDP-1's r moves ~1e-3 near L1*)
+      bad_start_fraction 0.0      training episodes started from rho_0's bad part (``common.training_env``)
 
     Traced (pytree leaves; vmap over them trains a grid in one jit):
       learning_rate     3e-4      Adam (betas 0.9/0.999, eps 1e-8) for actor,
@@ -156,6 +153,8 @@ class Config(common.AgentConfig):
     conv_kernels: tuple = static_field((4, 2, 2))
     image_pool: int = static_field(4)
     feature_dim: int = static_field(50)
+    reward_scale: float = static_field(1.0)
+    bad_start_fraction: float = static_field(0.0)
 
     learning_rate: float = 3e-4
     gamma: float = 0.99
@@ -195,7 +194,7 @@ class Config(common.AgentConfig):
             ints=("total_timesteps", "num_envs", "eval_every", "eval_episodes",
                   "buffer_size", "batch_size", "train_freq"),
             bools=("eval_ood", "autotune_alpha", "bootstrap_truncation", "asymmetric_critic"),
-            positive=("learning_rate",),
+            positive=("learning_rate", "reward_scale"),
             finite=("log_std_min", "log_std_max"),
             intervals={"gamma": "(0, 1]", "tau": "(0, 1]"},
         )
@@ -206,6 +205,7 @@ class Config(common.AgentConfig):
         common.check_hidden(self.hidden)
         networks.check_encoder(self)
         networks.check_image_fields(self)
+        common.check_start_mix(self)
         if not self.log_std_min < self.log_std_max:
             raise ValueError(
                 f"log_std_min must be < log_std_max, got {self.log_std_min!r}, {self.log_std_max!r}"
@@ -369,12 +369,12 @@ def make_gradient_step(config: Config, nets: SACNetworks, asym: bool):
 
         alpha_loss, log_alpha, alpha_opt = temperature_step(config, learner, logp_pi, hp)
 
-        # Critic target: bootstrap from s' = the true next observation unless
-        # the transition terminated; a time limit is not a terminal state.
+        # Critic target: bootstrap from s' = the true next obs unless terminated; a time limit is not terminal.
         a_next, logp_next = squashed_gaussian(
             *nets.actor.apply(learner.actor_params, actor_features(nets, learner.critic_params, next_obs)), k_next)
         q_next = jnp.min(nets.q(learner.target_params, next_obs, a_next, *xi), axis=0)
-        y = b.reward + hp["gamma"] * (1.0 - b.terminated) * (q_next - alpha * logp_next)
+        r = b.reward if config.reward_scale == 1.0 else b.reward * config.reward_scale
+        y = r + hp["gamma"] * (1.0 - b.terminated) * (q_next - alpha * logp_next)
         y = jax.lax.stop_gradient(y)
 
         def critic_loss_fn(head_params, f):
@@ -463,7 +463,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     eval_env = env if eval_env is None else eval_env
     # any gymnax env with a Box action space: the policy acts in [-1, 1]^n, mapped
     # onto other bounds (Pendulum-v1's [-2, 2]); the laser MDPs' pass as they are
-    env, eval_env = common.unit_action_env(env, env_params), common.unit_action_env(eval_env, env_params)
+    env, eval_env = common.training_env(config, env, env_params), common.unit_action_env(eval_env, env_params)
     if len(env.action_space(env_params).shape) != 1:
         raise ValueError("SAC expects a flat Box action space")
     _, act_dim = common.env_dims(env, env_params)

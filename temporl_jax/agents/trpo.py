@@ -97,6 +97,8 @@ class Config(common.AgentConfig):
     image observation (the SHG-FROG trace), "auto" conv for 2-D and 3-D
     observations; an image's ``normalize_obs`` statistics are pooled over
     its pixels (``networks.pooled_statistics``).
+    ``bad_start_fraction`` (0.0): the share of training episodes started
+    from rho_0's bad part (``common.training_env``); evaluation keeps rho_0.
     ``normalize_obs`` (False): SB3's ``VecNormalize(norm_obs=True)`` in front
     of both networks, running mean / variance in the train state (so in
     checkpoints), normalised values clipped to +-10. Centred inputs let a
@@ -132,6 +134,7 @@ class Config(common.AgentConfig):
     normalize_obs: bool = static_field(False)
     encoder: str = static_field("auto")
     conv_channels: tuple = static_field((16, 32))
+    bad_start_fraction: float = static_field(0.0)
     # traced: vmappable hyperparameters (read from TrainState.hparams)
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -160,6 +163,7 @@ class Config(common.AgentConfig):
         )
         common.check_hidden(self.hidden)
         networks.check_encoder(self)
+        common.check_start_mix(self)
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"activation must be 'tanh' or 'relu', got {self.activation!r}")
         if self.steps_per_iteration % self.batch_size:
@@ -301,7 +305,7 @@ def make_train(config: Config, env, env_params, *, eval_env=None) -> common.Trai
     eval_env = env if eval_env is None else eval_env
     # any gymnax env with a Box action space: the policy acts in [-1, 1]^n, mapped
     # onto other bounds (Pendulum-v1's [-2, 2]); the laser MDPs' pass as they are
-    env, eval_env = common.unit_action_env(env, env_params), common.unit_action_env(eval_env, env_params)
+    env, eval_env = common.training_env(config, env, env_params), common.unit_action_env(eval_env, env_params)
     obs_shape = networks.obs_shape(env, env_params)
     action_dim = env.action_space(env_params).shape[0]
     encoder = networks.resolve_encoder(config.encoder, obs_shape)
