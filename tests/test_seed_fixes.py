@@ -114,3 +114,31 @@ def test_bad_values_are_one_line_errors(module, field, value):
     with pytest.raises(ValueError, match=field) as e:
         module.Config(**{field: value}).validate()
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("argv,what", [(["--seeds", "3"], "--seeds"), (["--steps", "0"], "--steps"),
+                                       (["--units", "nope"], "--units")])
+def test_screen_refuses_bad_arguments(argv, what, capsys):
+    from experiments.studies import seed_screen
+
+    with pytest.raises(SystemExit) as e:
+        seed_screen.main(argv)
+    assert e.value.code == 2 and what in capsys.readouterr().err
+
+
+def test_screen_table_from_unit_files(tmp_path):
+    from experiments.studies import seed_screen
+    from temporl_jax.runtime.files import write_json
+
+    for name, ratios in (("ppo-g0.9-paper", [1.02, 9.5]), ("ppo-g0.9-mix0.2", [1.03, 1.2])):
+        write_json(str(tmp_path / "units" / f"{name}.json"), {
+            "unit": name, "settings": seed_screen.UNITS[name][3], "seeds": [100, 101], "env_steps": 36864,
+            "ratio": ratios, "verdict": ["succeeds", "fails"], "terminated_final": [0.0, 0.04],
+            "evals_with_termination": [0.5, 0.0], "held_out": {"first_step_saved": [0.4, 0.6],
+                                                              "episode_survived": [0.3, 0.5]}, "curve": [[1.0]]})
+    summary = seed_screen.write_table(str(tmp_path))
+    report = (tmp_path / "report.md").read_text()
+    assert "| ppo-g0.9-mix0.2 | {'bad_start_fraction': 0.2} | 2 | 36,864 | 1.115 (1.03, 1.20) | 1 | 1 | 1 | 25% | " \
+           "0.5 / 0.4 |" in report
+    assert [u["unit"] for u in summary["units"]] == ["ppo-g0.9-mix0.2", "ppo-g0.9-paper"]
+    assert all("curve" not in u for u in summary["units"])

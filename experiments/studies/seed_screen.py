@@ -131,6 +131,33 @@ def unit_figures(name: str, res, seeds, ref: float, rescue: dict | None) -> dict
             "curve": metric.tolist(), "held_out": rescue}
 
 
+# What the screen does not settle, and the commands that would (written under the table).
+NEXT = """
+## Not screened here, and the commands that would
+
+The failure modes show late: PPO reaches ~1.2 L1* at ~400k steps and its failing seeds' terminated evaluation
+episodes come after 450k (results/paper-mdp1 curves); SAC settles at 1.1-1.8 L1* after ~250k. A short screen
+can only say whether a candidate changes what it acts on (the rescue rate of bad starts; the level reached),
+not the issue's failure rates. The full screen on the development seeds (every unit, 700k steps):
+
+    nice -n 15 python -m experiments.studies.seed_screen --units {units} \\
+        --steps 700000 --runs runs/seed-screen-700k --out results/seed-screen-700k
+
+If a candidate holds there (no failing seed where the paper settings have some, no worse median), the seed 0-4
+reruns of the affected groups (the paper settings stay the default; these set the candidate):
+
+    python -m experiments.sweep --preset paper-mdp1 --algos ppo trpo --seeds 0,1,2,3,4 --group-by-gamma \\
+        --set ppo.bad_start_fraction=0.2 --set trpo.bad_start_fraction=0.2 \\
+        --only ppo_mdp1_c1-1_gamma0.7 ppo_mdp1_c1-1_gamma0.9 trpo_mdp1_c1-1_gamma0.8 --out runs/issue39-mix0.2-mdp1
+    python -m experiments.sweep --preset paper-mdp1 --algos sac --seeds 0,1,2,3,4 --group-by-gamma \\
+        --set sac.target_entropy=-6 --only sac_mdp1_c1-1_gamma0.9 --out runs/issue39-sac-te-6-mdp1
+    python -m experiments.sweep --preset paper-mdp2 --algos ppo trpo --seeds 0,1,2,3,4 --group-by-gamma \\
+        --set ppo.bad_start_fraction=0.2 --set trpo.bad_start_fraction=0.2 --out runs/issue39-mix0.2-mdp2
+    python -m experiments.studies.seed_failures --studies runs/issue39-mix0.2-mdp1 runs/issue39-mix0.2-mdp2 \\
+        --out runs/issue39-failures  # failure rates beside results/seed-failures (a folder's name ends in its MDP)
+"""
+
+
 def _median(xs) -> str:
     return "" if xs is None or not len(xs) else f"{float(np.median(xs)):.3g}"
 
@@ -154,6 +181,7 @@ def write_table(out: str) -> dict:
                      f"{np.median(u['ratio']):.3f} ({per_seed}) | {u['verdict'].count('fails')} | "
                      f"{u['verdict'].count('succeeds')} | {sum(t > 0 for t in u['terminated_final'])} | "
                      f"{np.mean(u['evals_with_termination']):.0%} | {saved} |")
+    lines.append(NEXT.format(units=" ".join(UNITS)))
     summary = {"units": [{k: v for k, v in u.items() if k != "curve"} for u in units]}
     os.makedirs(out, exist_ok=True)
     write_atomic(os.path.join(out, "report.md"), "\n".join(lines) + "\n")
