@@ -145,3 +145,30 @@ def test_a_policy_on_the_laser_loop_sets_exactly_the_batched_rollouts_knobs(tmp_
     assert pol.env.measure_at_reset and np.all(np.asarray(to_unit(sets[0]), np.float32) == start)  # shot 1 reads
     np.testing.assert_allclose(np.asarray([to_unit(s) for s in sets[1:]]), np.asarray(knobs)[:-1], atol=2e-6)
     np.testing.assert_allclose(out.xs[1:], np.asarray(x)[:-1], rtol=2e-5)
+
+
+def test_a_controller_registered_in_one_line_is_in_every_front_end(monkeypatch, tmp_path):
+    """One line in baselines' table (a throwaway: Nelder-Mead's module under another name) and the registry,
+    the drift study, the baselines study and the laser loop's command line all take it; gone, all refuse it."""
+    from experiments.studies import baselines as study_baselines
+    from experiments.studies import drift as study_drift
+    from temporl_jax.control.cli import make_controller
+    from temporl_jax.runtime.arguments import UsageError
+
+    drift_argv = ["--b-grid", "2", "--gdd-grid", "-267.422", "--b-out", "--drift", "none", "--seeds", "1",
+                  "--starts", "1", "--shots", "3", "--out", str(tmp_path / "d"), "--controllers"]
+    monkeypatch.setitem(BL._TABLE, "throwaway_nm", ("a throwaway", "nelder_mead", "make", False))
+    assert "throwaway_nm" in BL.METHODS and BL.LABELS["throwaway_nm"] == "a throwaway"
+    assert "throwaway_nm" not in BL.DEFAULT_METHODS
+    assert "baseline:throwaway_nm" in C.names() and C.resolve("baseline:throwaway_nm").on_laser
+    assert study_drift.parse_args(drift_argv + ["baseline:throwaway_nm"]).controllers == ["baseline:throwaway_nm"]
+    assert study_baselines.parse_args(["--methods", "baseline:throwaway_nm"]).methods == ["throwaway_nm"]
+    ctl = make_controller("baseline:throwaway_nm", 5, 0)
+    assert ctl.name == "throwaway_nm" and ctl.method is BL.make_method("throwaway_nm", 5, True)
+    monkeypatch.delitem(BL._TABLE, "throwaway_nm")
+    for parse in (lambda: study_drift.parse_args(drift_argv + ["baseline:throwaway_nm"]),
+                  lambda: study_baselines.parse_args(["--methods", "baseline:throwaway_nm"])):
+        with pytest.raises(SystemExit):
+            parse()
+    with pytest.raises(UsageError, match="--controller 'baseline:throwaway_nm': expected one of"):
+        make_controller("baseline:throwaway_nm", 5, 0)

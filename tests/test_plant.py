@@ -1,6 +1,7 @@
 """temporl_jax.laser.plant: one laser for the studies, the batched driver and the simulated laser (in-process, EPICS)."""
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -89,10 +90,10 @@ def test_the_cameras_faults_are_off_by_default_and_read_when_set(physics):
     np.testing.assert_array_equal(P.read(still, k, 1.0, 0.5, trace)[2], trace)
 
 
-def _batched(plant, name, starts, key, loaded=None, rows=None):
+def _batched(plant, name, starts, key, loaded=None, rows=None, setup=None, draws="unit"):
     from temporl_jax.controllers.batch import run_batch
 
-    return run_batch(name, {}, plant, starts, key, loaded=loaded, rows=rows)
+    return run_batch(name, setup or {}, plant, starts, key, loaded=loaded, rows=rows, draws=draws)
 
 
 def _loop(controller, laser, path, shots):
@@ -105,25 +106,63 @@ def _loop(controller, laser, path, shots):
     return np.asarray([to_unit(s) for s in sets]), np.asarray(out.xs)
 
 
-def test_a_baseline_on_the_laser_loop_and_the_batched_driver_run_the_same_plant(physics, tmp_path):
-    """One ramping plant (sim_plant of the simulator's settings): Nelder-Mead through run_control on the
-    in-process simulator and through run_batch on the plant go through the same knobs and read the same x
-    per shot (float32 rounding apart: the loop's laser computes from knobs in ps, the batch from the cube)."""
+NOISY_RAMP = dict(noise_rel=0.02, **RAMP)
+
+
+def _same_shots(name, make, plant_settings, physics, tmp_path, shots, setup=None):
+    """``make(seed)``'s controller through run_control on the in-process simulator of ``plant_settings`` and
+    ``name`` through run_batch(draws="plant") on its plant, the loop's controller seeded as the batch's run 0:
+    the same knobs (float32, as the batch holds them) and the same true x, shot for shot, bit for bit."""
+    from temporl_jax.control.simlaser import SimLaser
+
+    plant = P.sim_plant(physics.model, plant_settings)
+    key = jax.random.key(5)
+    sim = SimLaser(plant_settings, physics, plant=plant)
+    knobs, xs = _loop(make(jax.random.fold_in(key, 0)), sim, tmp_path / f"{name}.jsonl", shots)
+    res = _batched(plant, name, jnp.full((1, 3), 0.5, jnp.float32), key, setup=setup, draws="plant")
+    np.testing.assert_array_equal(knobs.astype(np.float32), res["points"][0, 0])
+    np.testing.assert_array_equal(np.asarray(sim.true_x, np.float32), res["x"][0, 0])
+    assert len({tuple(np.round(k, 5)) for k in knobs}) > 3  # it moved
+    return plant, xs, res
+
+
+def test_a_baseline_on_the_laser_loop_and_the_batched_driver_give_the_same_shots(physics, tmp_path):
+    """Nelder-Mead on a ramping plant read with 2 % noise: run_control on the in-process simulator and
+    run_batch on the same plant with the loop's draws go through the same knobs and the same x per shot,
+    bit for bit; the studies' own draw ("unit") and a still plant give other shots."""
     from temporl_jax.controllers.shot import MethodController
-    from temporl_jax.control.simlaser import SimLaser, SimSettings
+    from temporl_jax.control.simlaser import SimSettings
 
     shots = 8
-    settings = SimSettings(seed=11, max_shots=shots, **RAMP)
-    plant = P.sim_plant(physics.model, settings)
-    knobs, xs = _loop(MethodController("nelder_mead", shots, seed=2), SimLaser(settings, physics, plant=plant),
-                      tmp_path / "nm.jsonl", shots)
-    res = _batched(plant, "baseline:nelder_mead", jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(2))
-    np.testing.assert_allclose(knobs, res["points"][0, 0], atol=2e-6)
-    np.testing.assert_allclose(xs, res["x"][0, 0], rtol=2e-5)
-    assert len({tuple(np.round(k, 5)) for k in knobs}) > 3  # it moved
-    still = _batched(P.sim_plant(physics.model, SimSettings(seed=11, max_shots=shots)), "baseline:nelder_mead",
-                     jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(2))
+    plant, _, res = _same_shots("baseline:nelder_mead", lambda seed: MethodController("nelder_mead", shots, seed=seed),
+                                SimSettings(seed=11, max_shots=shots, **NOISY_RAMP), physics, tmp_path, shots)
+    start = jnp.full((1, 3), 0.5, jnp.float32)
+    unit = _batched(plant, "baseline:nelder_mead", start, jax.random.key(5))
+    assert not np.array_equal(unit["points"], res["points"])  # another draw of the readings' noise
+    still = _batched(P.sim_plant(physics.model, SimSettings(seed=11, max_shots=shots, noise_rel=0.02)),
+                     "baseline:nelder_mead", start, jax.random.key(5), draws="plant")
     assert not np.allclose(still["x"], res["x"])  # the ramp is the plant's, in both drivers
+    with pytest.raises(ValueError, match="draws must be one of \\('unit', 'plant'\\), got 'shot'"):
+        _batched(plant, "baseline:nelder_mead", start, jax.random.key(5), draws="shot")
+
+
+@pytest.mark.slow  # the model-based controller's programs compile twice (loop and batch): ~2 min on busy cores
+def test_the_model_based_controller_on_the_laser_loop_gives_the_batched_drivers_shots(physics, tmp_path):
+    """model:scalar on a ramping plant read with 2 % noise: the laser loop's adapter (its first / ask / tell
+    vmapped over one run) and run_batch's scan give the same knobs and x per shot, bit for bit (unbatched,
+    they parted at shot 7 by 8e-3 in the knobs)."""
+    from temporl_jax.baselines import model_based as MB
+    from temporl_jax.control.cli import _model_table
+    from temporl_jax.control.simlaser import SimSettings
+    from temporl_jax.controllers.shot_model import ModelBasedController
+
+    table = _model_table(physics.model, os.path.join(os.path.dirname(__file__), "..", "results", "optimum",
+                                                     "summary.json"), str(tmp_path / "log"))
+    shots = 8
+    make = lambda seed: ModelBasedController(physics.model, table, shots, seed=seed,
+                                             settings=MB.Settings(rel_noise=0.02))
+    _same_shots("model:scalar", make, SimSettings(seed=3, max_shots=shots, **NOISY_RAMP), physics, tmp_path, shots,
+                setup={"model": physics.model, "table": table})
 
 
 @pytest.mark.slow  # the FROG policy export, the FROG physics and two EPICS servers: ~2 min on 2 busy cores
@@ -134,7 +173,6 @@ def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_agree_on_
     the in-process SimLaser, and the batched driver: the same knobs and x per shot (equal between the two
     lasers; float32 rounding between the loop and the batch). The policy's plant is still: drift_rollout
     fires its reset reading and its first step on the same laser, the loop on shots 0 and 1."""
-    import os
 
     from test_control_server import Server
 

@@ -50,9 +50,18 @@ _TABLE = {
     "gradient": ("exact gradient", "gradient", "make_exact", True),
     "facility_nm": ("facility Nelder-Mead (GDD, TOD; mean of N)", "facility", "make", False),
 }
-METHODS = tuple(_TABLE)
-DEFAULT_METHODS = tuple(m for m, row in _TABLE.items() if row[3])  # what a study runs unless told
-LABELS = {m: row[0] for m, row in _TABLE.items()}
+
+
+def __getattr__(name):
+    # METHODS, DEFAULT_METHODS and LABELS are read from the table when asked for, never copied: a line added
+    # to it (a new baseline) is in every front-end that asks (the registry, the studies, the laser loop)
+    if name == "METHODS":
+        return tuple(_TABLE)
+    if name == "DEFAULT_METHODS":  # what a study runs unless told
+        return tuple(m for m, row in _TABLE.items() if row[3])
+    if name == "LABELS":
+        return {m: row[0] for m, row in _TABLE.items()}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _factory(name: str):
@@ -71,8 +80,8 @@ def make_method(name: str, budget: int, safe: bool = False, **options) -> Method
     """The Method ``name`` (one of METHODS) for ``budget`` shots; ``options``
     override its settings (see each module). The same arguments return the
     same object, so the jitted shot loop compiles once per combination."""
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
+    if name not in _TABLE:
+        raise ValueError(f"unknown method {name!r}; choose from {', '.join(_TABLE)}")
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
         raise ValueError(f"budget must be an integer >= 2 shots, got {budget!r}")
     return _make(name, int(budget), bool(safe), tuple(sorted(options.items())))

@@ -86,13 +86,17 @@ class DriftingProblem(NamedTuple):
     """A laser that moves from shot to shot, read with noise: shot t (0-based)
     fires at ``lasers`` row t (LaserParams with leaves (shots,)), and the method
     is told ``objective * (1 + noise_rel * eps)``, eps standard normal, drawn
-    afresh per shot and per run (from the run's key). The trace records the
-    noisy values the method saw; score the shots against the truth from their
-    points (``laser_x`` at each shot's laser)."""
+    afresh per shot and per run (from the run's key); or, given ``sensor`` (a
+    ``laser.plant.Plant`` of one run), the x its sensors read of the objective
+    from ``reading_key(sensor, t)``, as the simulated laser reads shot t (every
+    start of the run the same draw). The trace records the values the method
+    saw; score the shots against the truth from their points (``laser_x`` at
+    each shot's laser)."""
 
     base: LaserProblem  # the model and the knob bounds (its laser is not used)
     lasers: LaserParams  # leaves (shots,)
     noise_rel: jax.Array  # () relative standard deviation of a reading
+    sensor: Any = None  # a Plant of one run whose sensors read every shot (None: the run's own draw)
 
     def at(self, t) -> LaserProblem:
         return self.base._replace(laser=jax.tree.map(lambda a: a[t], self.lasers))
@@ -138,7 +142,11 @@ def _run_one(method: Method, objective, budget: int, safe: bool, problem, x0, ke
             v, g = jax.value_and_grad(objective, argnums=1)(p, s)
         else:
             v, g = objective(p, s), jnp.zeros_like(s)
-        if drifting:
+        if drifting and problem.sensor is not None:
+            from temporl_jax.laser.plant import read, reading_key
+
+            v = read(problem.sensor, reading_key(problem.sensor, t), jnp.zeros_like(v), v)[1]  # x alone is read
+        elif drifting:
             v = scalar_noise(jax.random.fold_in(k_noise, t), v, problem.noise_rel)
         return v, g
 

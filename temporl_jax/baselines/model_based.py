@@ -53,9 +53,9 @@ with its readings (chi^2 per reading above ``probe_chi2``), the probe has its
 largest size: the readings so far do not tell the truth from a wrong xi.
 Every move is clipped to ``SAFE_LIMIT`` per knob.
 
-Pure JAX: ``first`` / ``ask`` / ``tell`` over pytrees, driven by one ``lax.scan`` over shots vmapped over runs
-(``run``; the laser loop's ``control.twin`` jits the same three); the trace records per shot the knobs, the
-reading, the true x, xi-hat and whether it probed.
+Pure JAX: ``first`` / ``ask`` / ``tell`` over pytrees in one ``lax.scan`` over shots vmapped over runs (``drive``;
+``run`` fires on the twin, ``controllers.batch`` on a plant, the laser loop runs the three vmapped over one run:
+its shots are the batch's bit for bit); the trace: per shot the knobs, reading, true x, xi-hat, probe.
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ from temporl_jax.physics.optimum import LASER_FIELDS
 from temporl_jax.physics.pulse import LaserParams, PulseModel, denormalise, pulse_metrics
 from temporl_jax.baselines.core import SAFE_LIMIT
 
-__all__ = ["Settings", "Sensor", "ControlTrace", "run", "controller", "fit_window", "Fit", "Window", "Prior",
-           "predictor", "reading", "READINGS", "make_twin", "first", "ask", "tell", "Pending", "Chosen"]
+__all__ = ["Settings", "Sensor", "ControlTrace", "run", "controller", "fit_window", "Fit", "Window", "Prior", "drive",
+           "predictor", "reading", "READINGS", "make_twin", "first", "ask", "tell", "Pending", "Chosen", "shoot_twin"]
 
 READINGS = ("scalar", "frog")
 
@@ -103,9 +103,8 @@ class Settings(NamedTuple):
     trust: float = 1.0  # largest LM step per unknown, in prior standard deviations
     xi_low: tuple = (0.1, -300.0, -50.0, -1.0)  # the fit's bounds on xi
     xi_high: tuple = (6.0, -235.0, 50.0, 1.0)
-    # residuals beyond ``robust`` sigma grow as c asinh(r / c) (inf, the default: least squares; 3 was tried
-    # and lost 2 of 4 noiseless ramp runs: far from the truth the flattened loss stops pulling the fit back)
-    robust: float = float("inf")
+    # residuals beyond ``robust`` sigma grow as c asinh(r / c) (inf: least squares; 3 lost 2 of 4 noiseless
+    robust: float = float("inf")  # ramp runs: far from the truth the flattened loss stops pulling the fit back)
     probe_chi2: float = 4.0  # chi^2 per reading above which the controller probes (the fit is in doubt)
     consistency: float = 25.0  # chi^2 per reading above which a fit is out of line with its readings
 
@@ -121,7 +120,6 @@ class ControlTrace(NamedTuple):
     probed: jax.Array  # (S, B) bool: the shot's setting carried a probe
     target_sd: jax.Array  # (S, B, 2) predicted std of the target's normalised GDD, TOD when the shot was chosen
     fit_loss: jax.Array  # (S, B) the fit's loss per reading (chi^2 / readings; ~1 when twin and noise are right)
-
 
 
 def _check(settings: Settings):
@@ -166,7 +164,6 @@ def _sigma(settings: Settings, y_meas):
     if settings.readings == "frog":
         return jnp.sqrt(frog_variance(y_meas, settings.peak_counts, settings.background_counts))
     return jnp.full((2 if settings.use_fwhm else 1,), settings.rel_noise, y_meas.dtype)
-
 
 
 class Window(NamedTuple):
@@ -368,8 +365,7 @@ class _Twin(NamedTuple):
 
 
 def predictor(settings: Settings, model: PulseModel, low_ps, high_ps):
-    """The twin's reading as the fit sees it: ``predict(xi (4,), state (3,))`` ->
-    log x (and log FWHM) or the FROG trace, for ``fit_window``."""
+    """The twin's reading as the fit sees it: ``predict(xi (4,), state (3,))`` -> log x (and log FWHM) or the trace."""
     def predict(xi, state):
         y, _ = reading(model, vector_laser(xi), state, low_ps, high_ps, settings.readings, settings.use_fwhm)
         return _fitted(settings, y)
@@ -377,8 +373,8 @@ def predictor(settings: Settings, model: PulseModel, low_ps, high_ps):
     return predict
 
 
-def _shoot(settings: Settings, twin: _Twin, laser: LaserParams, state, key):
-    """One simulated shot: (the whole noisy reading, the true x)."""
+def shoot_twin(settings: Settings, twin: _Twin, laser: LaserParams, state, key, t=None):
+    """One shot on the twin itself (``run``'s laser), read by its ``Sensor``: (the whole noisy reading, the true x)."""
     y, x = reading(twin.model, laser, state, twin.table.low_ps, twin.table.high_ps, settings.readings)
     sen = twin.sensor
     if settings.readings == "frog":
@@ -519,17 +515,17 @@ def tell(settings: Settings, twin: _Twin, carry: _Carry, pending: Pending, point
     return _Carry(point, window, prior, pending.hyps @ f.T)
 
 
-def _run_one(settings: Settings, twin: _Twin, lasers: LaserParams, x0, key):
-    """The batched driver's run: shot 1 at the start, then ask, shoot, tell per shot."""
+def _run_one(settings: Settings, shoot, twin: _Twin, side, lasers: LaserParams, x0, key):
+    """One run of the batched driver: shot 1 at the start, then ask, ``shoot``, tell per shot."""
     k0, k_loop = jax.random.split(key)
-    raw0, v0 = _shoot(settings, twin, jax.tree.map(lambda a: a[0], lasers), x0, k0)
+    raw0, v0 = shoot(settings, side, jax.tree.map(lambda a: a[0], lasers), x0, k0, 0)
     carry0 = first(settings, twin, x0, raw0)
 
     def body(carry: _Carry, inp):
         t, laser, k = inp  # t: the shot about to be fired (0-based)
         k_shot, k_seed = jax.random.split(k)
         state, pending, chosen = ask(settings, twin, carry, t, k_seed)
-        raw, x = _shoot(settings, twin, laser, state, k_shot)
+        raw, x = shoot(settings, side, laser, state, k_shot, t)
         return tell(settings, twin, carry, pending, state, raw), (state, x, raw, chosen)
 
     budget = lasers.b_integral.shape[0]
@@ -548,17 +544,26 @@ def _program(backend: str):
     # single-threaded FFTs on the CPU: concurrent FFTs can deadlock XLA's pool (optimum module docstring)
     options = {"xla_cpu_multi_thread_eigen": False} if backend == "cpu" else None
 
-    def batch(settings, twin, lasers, starts, keys, laser_axis):
-        return jax.vmap(functools.partial(_run_one, settings), in_axes=(None, laser_axis, 0, 0))(twin, lasers, starts,
-                                                                                                  keys)
+    def batch(settings, shoot, twin, side, lasers, starts, keys, laser_axis):
+        one = functools.partial(_run_one, settings, shoot)
+        return jax.vmap(one, in_axes=(None, None, laser_axis, 0, 0))(twin, side, lasers, starts, keys)
 
-    return jax.jit(batch, static_argnums=(0, 5), compiler_options=options)
+    return jax.jit(batch, static_argnums=(0, 1, 7), compiler_options=options)
+
+
+def drive(settings: Settings, twin: _Twin, lasers: LaserParams, starts, keys, *, shoot=shoot_twin, side=None):
+    """The batched driver: run i (``starts[i]``, ``keys[i]``) one ``lax.scan`` of ``first`` / ``ask`` / ``tell`` on
+    ``lasers`` (leaves (B,) or (S, B)), vmapped; ``shoot(settings, side, laser, state, key, t)`` -> (whole
+    reading, true x) fires each shot (static), ``side`` its data (default: the twin, read by its Sensor)."""
+    side = twin if side is None else side
+    laser_axis = 0 if jnp.ndim(lasers.b_integral) == 2 else None
+    return _program(jax.default_backend())(settings, shoot, twin, side, lasers, starts, keys, laser_axis)
 
 
 def make_twin(settings: Settings, model: PulseModel, table: OptimumTable, *, sensor: Sensor = Sensor(),
               belief: LaserParams | None = None) -> _Twin:
-    """What every shot of a run shares: the twin's model and optimum table, the belief (prior mean;
-    default nominal) and its scale, the simulated sensor (``first`` / ``ask`` / ``tell`` take it)."""
+    """What every shot of a run shares: the twin's model and optimum table, the belief (prior mean; default
+    nominal) and its scale, the simulated sensor (``first`` / ``ask`` / ``tell`` take it)."""
     _check(settings)
     base = laser_vector(LaserParams() if belief is None else belief)
     scale = jnp.asarray(np.asarray(settings.prior_std, np.float64)[_fit_index(settings)], base.dtype)
@@ -567,13 +572,11 @@ def make_twin(settings: Settings, model: PulseModel, table: OptimumTable, *, sen
 
 def run(settings: Settings, model: PulseModel, table: OptimumTable, lasers: LaserParams, starts, key, *,
         sensor: Sensor = Sensor(), belief: LaserParams | None = None) -> ControlTrace:
-    """The controller from every row of ``starts`` (S, 3) on the laser ``lasers``
-    at each shot: leaves (B,) (one schedule for all runs, e.g. ``drift.linear_ramp``)
-    or (S, B) (a schedule per run, e.g. ``drift.drift_schedule`` vmapped); B
-    shots, shot 1 at the start. ``table``: the twin's optimum (its knob bounds
-    are the problem's); ``sensor``: the true noise; ``belief``: the laser the
-    controller expects (prior mean; default nominal). ``key``: one PRNG key
-    for the batch (run i gets the i-th of ``split(key, S)``)."""
+    """The controller from every row of ``starts`` (S, 3) on the laser ``lasers`` at each shot, fired on the
+    twin itself: leaves (B,) (one schedule for all runs, e.g. ``drift.linear_ramp``) or (S, B) (a schedule
+    per run); B shots, shot 1 at the start. ``table``: the twin's optimum (its knob bounds are the
+    problem's); ``sensor``: the true noise; ``belief``: the laser the controller expects (prior mean;
+    default nominal). ``key``: one PRNG key for the batch (run i gets the i-th of ``split(key, S)``)."""
     _check(settings)
     starts = jnp.asarray(starts, jnp.zeros(()).dtype)
     if starts.ndim != 2 or starts.shape[1] != 3:
@@ -583,9 +586,7 @@ def run(settings: Settings, model: PulseModel, table: OptimumTable, lasers: Lase
         raise ValueError(f"lasers must have leaves (B,) or (S, B) with B >= 2 and S = {starts.shape[0]} runs, "
                          f"got xi shaped {leaves.shape}")
     twin = make_twin(settings, model, table, sensor=sensor, belief=belief)
-    keys = jax.random.split(key, starts.shape[0])
-    return _program(jax.default_backend())(settings, twin, vector_laser(leaves), starts, keys,
-                                           0 if leaves.ndim == 3 else None)
+    return drive(settings, twin, vector_laser(leaves), starts, jax.random.split(key, starts.shape[0]))
 
 
 def controller(model: PulseModel, table: OptimumTable, lasers: LaserParams, starts, key, *, readings: str = "scalar",

@@ -20,13 +20,14 @@ are float64 as written.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
 import time
 
 import numpy as np
 
 from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS
-from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_knobs
+from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, DeviceError, LateReading, Reading, as_knobs, to_unit
 
 __all__ = ["SimSettings", "SimPhysics", "SimLaser"]
 
@@ -103,6 +104,15 @@ class SimSettings:
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
+
+
+@functools.lru_cache(maxsize=None)
+def _denormalise():
+    import jax
+
+    from temporl_jax.physics.pulse import denormalise
+
+    return jax.jit(denormalise)
 
 
 class SimPhysics:
@@ -191,9 +201,20 @@ class SimLaser:
         from temporl_jax.laser.drift import vector_laser
 
         p = self.plant
-        out = self._program(p.model, vector_laser(jnp.asarray(self._xi[0])), jnp.asarray(self._setpoint, jnp.float32),
-                            self._noise_key, p.noise_rel, p.peak_counts, p.background_counts)
+        out = self._program(p.model, vector_laser(jnp.asarray(self._xi[0])), self._knobs32(), self._noise_key,
+                            p.noise_rel, p.peak_counts, p.background_counts)
         jax.block_until_ready(out)
+
+    def _knobs32(self):
+        """The float32 knobs (ps) the physics sees at the setpoint: through the normalised cube, as every
+        batched driver computes them (``physics.denormalise`` of the float32 cube point, compiled as there),
+        so a setting a controller chose in the cube is the same laser, bit for bit, in both drivers (a
+        float32 cast of the float64 setpoint differs by an ulp in half the knobs, and so does an eager
+        denormalise: compiled, its multiply-add is fused)."""
+        import jax.numpy as jnp
+
+        unit = jnp.asarray(to_unit(self._setpoint), jnp.float32)
+        return _denormalise()(unit, self.plant.low_ps, self.plant.high_ps)
 
     def measure(self) -> Reading:
         """Fire one shot now and publish its reading (after the injected delay); the reading."""
@@ -207,8 +228,8 @@ class SimLaser:
             xi = self._xi[min(t, len(self._xi) - 1)]
             p = self.plant
             fwhm, x, peak, x_true, trace = self._program(
-                p.model, vector_laser(jnp.asarray(xi)), jnp.asarray(self._setpoint, jnp.float32),
-                reading_key(p, t), p.noise_rel, p.peak_counts, p.background_counts)
+                p.model, vector_laser(jnp.asarray(xi)), self._knobs32(), reading_key(p, t), p.noise_rel,
+                p.peak_counts, p.background_counts)
             values = [float(v) for v in (fwhm, x, peak)]
             if self._nan_shots > 0:
                 self._nan_shots -= 1

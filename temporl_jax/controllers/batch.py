@@ -1,20 +1,30 @@
 """The batched driver: a registered controller from many starts on a plant's runs, in one program.
 
-``run_batch(name, setup, plant, starts, key, loaded)`` runs the controller ``name``
+``run_batch(name, setup, plant, starts, key, loaded, draws=)`` runs the controller ``name``
 (``temporl_jax.controllers``) on every run of the ``plant`` (``temporl_jax.laser.plant``: a plant of n keys is
-n runs of one laser, each its own xi path, ``plant.schedule``) from every start (S, 3), each reading
-through the plant's sensors (relative noise ``plant.noise_rel`` on the scalar readings, a FROG trace
-with ``plant.peak_counts`` counts at its peak, 0: noiseless), and returns the knobs of every shot
-(runs, starts, shots, 3) and the true x there. Each kind's program is one ``jit(vmap(lax.scan))`` over
-the same pure init / ask / tell the laser loop runs one shot at a time: the baselines' ``core.run``, the
-twin's ``model_based.run``, a policy's ``policy.drift_rollout``; an oracle steps safely toward the optimum
-at the xi it is given. ``setup``: ``{"model", "table"}``, the controller's twin (its PulseModel and
-``drift.OptimumTable``, used by ``model:*`` and the oracles).
+n runs of one laser, each its own xi path, ``plant.schedule``) from every start (S, 3), each shot fired on
+the plant (its model and knob bounds) and read through its sensors (relative noise ``plant.noise_rel`` on
+the scalar readings, a FROG trace with ``plant.peak_counts`` counts at its peak, 0: noiseless), and
+returns the knobs of every shot (runs, starts, shots, 3) and the true x there. Each kind's program is one
+``jit(vmap(lax.scan))`` over the same pure init / ask / tell the laser loop runs one shot at a time: the
+baselines' ``core.run``, the model-based ``model_based.drive``, a policy's ``policy.drift_rollout``; an
+oracle steps safely toward the optimum at the xi it is given. ``setup``: ``{"model", "table"}``, the
+controller's twin (its PulseModel and ``drift.OptimumTable``, used by ``model:*`` and the oracles).
 
-What each run's reading noise is drawn from is the driver's own, from ``key`` (as the drift study has
-always drawn it), not ``plant.noise_key`` (the simulated laser's shot-by-shot draw); the model-based
-driver fires its shots on its twin's model, the others on ``plant.model``. A camera with faults
-(``plant.faults``) is not read here yet: refused by name.
+Where each reading's noise comes from (``draws``):
+
+- ``"plant"``: the laser loop's schedule: shot t of run r is read through ``plant.read`` from
+  ``plant.reading_key(plant_r, t)`` = ``fold_in(noise_key_r, t)``, exactly as the simulated laser reads
+  it (``control.simlaser``), so a laser-loop run with the controller seeded by ``fold_in(key, r)`` and
+  this run's plant gives this run's shots bit for bit. The starts of one run share the run's
+  readings' noise (one laser, one sensor: the starts differ only in where the stretcher begins).
+- ``"unit"`` (the default): the studies' committed draw, each driver's own from ``key`` (the
+  baselines' ``DriftingProblem`` noise, the model-based driver's shot keys, the rollout's keys), kept
+  so that the committed drift units stay bit-identical; moving the drift study to ``"plant"`` changes
+  every noisy unit by construction (a new draw of the same noise).
+
+A policy runs on ``"plant"`` draws only on a noiseless plant (``drift_rollout`` draws its own noise); a
+camera with faults (``plant.faults``) is not read here yet: both refused by name.
 """
 
 from __future__ import annotations
@@ -24,7 +34,7 @@ import functools
 import numpy as np
 
 
-__all__ = ["run_batch", "true_x", "plant_paths", "plant_problem", "policy_paths"]
+__all__ = ["run_batch", "DRAWS", "true_x", "plant_paths", "plant_problem", "policy_paths"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -69,7 +79,15 @@ def plant_paths(plant):
     return jax.tree.map(lambda a: a[None], path) if np.ndim(plant.key) == 0 else path
 
 
-def run_baseline(method: str, plant, starts, key) -> dict:
+def _run_plant(plant, r: int):
+    """Run ``r`` of the plant as a plant of one run (its schedule's and its readings' key)."""
+    if np.ndim(plant.key) == 0:
+        return plant
+    noise_key = plant.noise_key[r] if np.ndim(plant.noise_key) else plant.noise_key
+    return plant.replace(key=plant.key[r], noise_key=noise_key)
+
+
+def run_baseline(method: str, plant, starts, key, draws: str = "unit") -> dict:
     """A safe baseline on each run of the plant: knobs (runs, starts, shots, 3) and true x."""
     import jax
     import jax.numpy as jnp
@@ -80,26 +98,59 @@ def run_baseline(method: str, plant, starts, key) -> dict:
     shots = np.shape(lasers.b_integral)[1]
     points, xs = [], []
     for s, path in _per_seed(lasers):
-        problem = BL.DriftingProblem(base, path, jnp.asarray(plant.noise_rel, jnp.float32))
+        sensor = _run_plant(plant, s) if draws == "plant" else None
+        problem = BL.DriftingProblem(base, path, jnp.asarray(plant.noise_rel, jnp.float32), sensor)
         tr = BL.run_method(method, BL.laser_x, problem, starts, jax.random.fold_in(key, s), shots, safe=True)
         points.append(np.asarray(tr.points))
         xs.append(np.asarray(true_x(base, path, tr.points)))
     return {"points": np.stack(points), "x": np.stack(xs)}
 
 
-def run_model(readings: str, setup, plant, starts, key) -> dict:
-    """The model-based controller on each run of the plant (``readings``: "scalar" or "frog"); its twin
-    assumes the plant's scalar noise (at least 0.5 %)."""
+def _study_shot(settings, side, laser, state, key, t):
+    """A model-based shot fired on the plant (``side``: the twin with the plant's model and knob bounds), read
+    with the driver's own draw from ``key`` (``draws="unit"``)."""
+    from temporl_jax.baselines import model_based as MB
+
+    return MB.shoot_twin(settings, side, laser, state, key)
+
+
+def _plant_shot(settings, plant, laser, state, key, t):
+    """A model-based shot fired on the plant and read through its sensors from ``reading_key(plant, t)``, as
+    the simulated laser reads it (``draws="plant"``): (x, FWHM) or the trace, and the true x."""
+    import jax.numpy as jnp
+
+    from temporl_jax.baselines import model_based as MB
+    from temporl_jax.laser.plant import read, reading_key
+
+    y, x = MB.reading(plant.model, laser, state, plant.low_ps, plant.high_ps, settings.readings)
+    if settings.readings == "frog":
+        return read(plant, reading_key(plant, t), x, x, y)[2], x  # the trace's draw is the camera's alone
+    fwhm, x_read, _ = read(plant, reading_key(plant, t), y[1], y[0])
+    return jnp.stack([x_read, fwhm]), x
+
+
+def run_model(readings: str, setup, plant, starts, key, draws: str = "unit") -> dict:
+    """The model-based controller (twin: ``setup``'s) on each run of the plant (``readings``: "scalar" or
+    "frog"), every shot fired on the plant; its twin assumes the plant's scalar noise (at least 0.5 %)."""
     import jax
+    import jax.numpy as jnp
 
     from temporl_jax.baselines import model_based as MB
 
     settings = MB.Settings(readings=readings, rel_noise=max(plant.noise_rel, 0.005))
     sensor = MB.Sensor(rel_std=plant.noise_rel, peak_counts=plant.peak_counts,
                        background_counts=plant.background_counts)
+    twin = MB.make_twin(settings, setup["model"], setup["table"], sensor=sensor)
+    starts = jnp.asarray(starts, jnp.zeros(()).dtype)
     points, xs = [], []
     for s, path in _per_seed(plant_paths(plant)):
-        tr = MB.run(settings, setup["model"], setup["table"], path, starts, jax.random.fold_in(key, s), sensor=sensor)
+        keys = jax.random.split(jax.random.fold_in(key, s), starts.shape[0])
+        if draws == "plant":
+            tr = MB.drive(settings, twin, path, starts, keys, shoot=_plant_shot, side=_run_plant(plant, s))
+        else:
+            bounds = twin.table._replace(low_ps=plant.low_ps, high_ps=plant.high_ps)
+            tr = MB.drive(settings, twin, path, starts, keys, shoot=_study_shot,
+                          side=twin._replace(model=plant.model, table=bounds))
         points.append(np.asarray(tr.points))
         xs.append(np.asarray(tr.values))
     return {"points": np.stack(points), "x": np.stack(xs)}
@@ -181,23 +232,32 @@ def run_policy(loaded, rows, plant, starts, key) -> dict:
                                       knobs], axis=2), "x": x, "terminated": term, "starts_in_points": True}
 
 
-def run_batch(name: str, setup, plant, starts, key, loaded=None, rows=None) -> dict:
+DRAWS = ("unit", "plant")
+
+
+def run_batch(name: str, setup, plant, starts, key, loaded=None, rows=None, *, draws: str = "unit") -> dict:
     """The registered controller ``name`` (module docstring) on the ``plant``'s runs; an ``rl:`` one needs
-    ``loaded`` (its LoadedRun) and ``rows`` (its training seeds, one per run). ValueError for an unknown
-    name or a camera with faults."""
+    ``loaded`` (its LoadedRun) and ``rows`` (its training seeds, one per run); ``draws``: where the readings'
+    noise comes from (module docstring). ValueError for an unknown name or draws, a camera with faults, or a
+    policy on ``"plant"`` draws of a noisy plant."""
     from temporl_jax.laser.plant import has_faults
     from temporl_jax.controllers import ORACLES, resolve
 
     entry = resolve(name)
+    if draws not in DRAWS:
+        raise ValueError(f"draws must be one of {DRAWS}, got {draws!r}")
     if has_faults(plant):
         raise ValueError(f"{name}: the batched driver reads through a fault-free camera; the plant's faults "
                          f"{plant.faults} are for the laser loop")
     if entry.kind == "baseline":
-        return run_baseline(entry.id, plant, starts, key)
+        return run_baseline(entry.id, plant, starts, key, draws)
     if entry.kind == "model":
-        return run_model(entry.id, setup, plant, starts, key)
+        return run_model(entry.id, setup, plant, starts, key, draws)
     if entry.kind == "oracle":
         return run_oracle(ORACLES[entry.name], setup, plant, starts)
     if loaded is None or rows is None:
         raise ValueError(f"{name}: an RL policy runs from its loaded run and training seeds (loaded=, rows=)")
+    if draws == "plant" and (plant.noise_rel > 0 or plant.peak_counts > 0):
+        raise ValueError(f"{name}: a policy's rollout draws its own reading noise; draws='plant' needs a "
+                         f"noiseless plant (noise_rel 0, peak_counts 0), got {plant.noise_rel}, {plant.peak_counts}")
     return run_policy(loaded, rows, plant, starts, key)

@@ -32,10 +32,22 @@ import numpy as np
 
 from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, Reading, as_knobs, from_unit, to_unit, tree_digest
 
-__all__ = ["MethodController", "PolicyController", "SAFE_METHODS"]
+__all__ = ["MethodController", "PolicyController", "SAFE_METHODS", "run_key"]
 
 # the default baselines that need no model gradient (any such method of baselines.METHODS runs on a laser)
 SAFE_METHODS = ("bo", "nelder_mead", "cmaes", "random", "fd_gradient")
+
+
+def run_key(seed):
+    """The typed key of a laser-loop run: ``key(seed)`` for an integer seed, a typed key as it is (run r of
+    ``controllers.batch.run_batch(..., key=K)`` is seeded by ``fold_in(K, r)``)."""
+    import jax
+
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return jax.random.key(int(seed))
+    if not (hasattr(seed, "dtype") and jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key) and np.ndim(seed) == 0):
+        raise ValueError(f"seed must be an integer or one typed PRNG key, got {seed!r}")
+    return seed
 
 
 @functools.lru_cache(maxsize=None)
@@ -59,7 +71,7 @@ class MethodController:
 
     needs_frog = False
 
-    def __init__(self, method: str, budget: int, seed: int = 0, **options):
+    def __init__(self, method: str, budget: int, seed=0, **options):
         import jax
 
         from temporl_jax import baselines as BL
@@ -70,7 +82,7 @@ class MethodController:
         self.name = method
         self.method = BL.make_method(method, budget, True, **options)
         self._init, self._ask, self._tell = _jitted(self.method)
-        key = jax.random.split(jax.random.key(seed), 1)[0]  # core.run: start i gets split(key, S)[i]
+        key = jax.random.split(run_key(seed), 1)[0]  # core.run: start i gets split(key, S)[i]
         self._k_init, k_loop = jax.random.split(key)
         self._keys = jax.random.split(k_loop, budget - 1)
         self.budget = budget

@@ -1,12 +1,21 @@
 """The model-based controller (``baselines.model_based``) one shot at a time.
 
-The same pure pieces as the batched scan of ``model_based.run``, jitted one
-by one: the first reading (shot 1, at the start) builds the fit's window,
-prior and starts (``model_based.first``); ``ask`` fits the window, reseeds
-and moves safely towards the twin's optimum (``model_based.ask``); ``tell``
-puts the reading into the window at the point the shot was really fired at
-(the guard may have moved it) and folds the oldest shot into the prior
-(``model_based.tell``). Keys as ``run`` for a batch of one start.
+The same pure pieces as the batched driver (``model_based.drive``), each jitted
+as the batch runs it: vmapped over a run axis, here of one run. The first reading
+(shot 1, at the start) builds the fit's window, prior and starts
+(``model_based.first``); ``ask`` fits the window, reseeds and moves safely
+towards the twin's optimum (``model_based.ask``); ``tell`` puts the reading into
+the window at the point the shot was really fired at (the guard may have moved
+it) and folds the oldest shot into the prior (``model_based.tell``). Keys as the
+batch's for a run of one start: ``seed`` an integer (``key(seed)``) or the
+run's typed key itself.
+
+Why vmapped: XLA lowers the fit's small linear algebra (the prior's inverse, the
+Levenberg-Marquardt solve) differently with a batch axis than without, so the
+unbatched three drifted from the batch by float rounding from the shot the
+window first fills (5e-7 in the knobs), which its probe rule amplified to 8e-3
+two shots later. With a run axis the per-shot programs are the scan's body: the
+same knobs as the batch, bit for bit, for any number of starts there.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ import functools
 import numpy as np
 
 from temporl_jax.controllers.protocol import HIGH_PS, LOW_PS, Reading, from_unit, to_unit, tree_digest
+from temporl_jax.controllers.shot import run_key
 
 __all__ = ["ModelBasedController"]
 
@@ -29,12 +39,17 @@ def _programs(settings, backend: str):
     options = {"xla_cpu_multi_thread_eigen": False} if backend == "cpu" else None
 
     def ask(twin, carry, t, key):
-        _, k_seed = jax.random.split(key)  # run's body: (k_shot, k_seed); the shot's noise is the laser's
+        _, k_seed = jax.random.split(key)  # the driver's body: (k_shot, k_seed); the shot's noise is the laser's
         state, pending, _ = MB.ask(settings, twin, carry, t, k_seed)
         return state, pending
 
-    jit = functools.partial(jax.jit, compiler_options=options)
-    return (jit(functools.partial(MB.first, settings)), jit(ask), jit(functools.partial(MB.tell, settings)))
+    def one_run(f, n):  # f vmapped over a run axis of one (the twin shared), as the batch runs it
+        batched = jax.jit(jax.vmap(f, in_axes=(None,) + (0,) * n), compiler_options=options)
+        return lambda twin, *args: jax.tree.map(lambda a: a[0], batched(twin, *(jax.tree.map(
+            lambda a: a[None], x) for x in args)))
+
+    return (one_run(functools.partial(MB.first, settings), 2), one_run(ask, 3),
+            one_run(functools.partial(MB.tell, settings), 4))
 
 
 class ModelBasedController:
@@ -42,7 +57,7 @@ class ModelBasedController:
     ``model``: the twin's PulseModel; ``table``: its ``drift.OptimumTable``;
     ``budget``: shots of the run (its keys); ``belief``: the laser it expects."""
 
-    def __init__(self, model, table, budget: int, *, settings=None, seed: int = 0, belief=None):
+    def __init__(self, model, table, budget: int, *, settings=None, seed=0, belief=None):
         import jax
 
         from temporl_jax.baselines import model_based as MB
@@ -60,7 +75,7 @@ class ModelBasedController:
         # the stretcher's float64 bounds, not the table's float32 copies: the cube <-> ps maps stay exact inverses
         self.low, self.high = LOW_PS, HIGH_PS
         self._init, self._ask, self._tell = _programs(settings, jax.default_backend())
-        key = jax.random.split(jax.random.key(seed), 1)[0]
+        key = jax.random.split(run_key(seed), 1)[0]  # the driver: start i of a run gets split(key, S)[i]
         _, k_loop = jax.random.split(key)
         self._keys = jax.random.split(k_loop, budget - 1)
         self.budget = budget
