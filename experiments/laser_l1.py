@@ -349,7 +349,32 @@ def _loo_only(args, ds, variants) -> int:
         out[v.name] = {"seed": args.seed, "score": CA.score(rows), "rows": rows}
         print(f"{v.name}: leave-one-out score {out[v.name]['score']:.3f} at seed {args.seed}", flush=True)
     write_atomic(os.path.join(args.out, f"loo_seed{args.seed}.json"), json.dumps(out, indent=1) + "\n")
+    seed_note(args.out, args.seed)
     return 0
+
+
+def seed_note(out: str, seed: int) -> None:
+    """``OUT/loo_seedN.md``: the scores of ``loo_seedN.json`` beside the report's (summary.json, its seed),
+    where both exist: how much a leave-one-out score owes to the multi-starts' draws."""
+    try:
+        with open(os.path.join(out, f"loo_seed{seed}.json")) as fh:
+            other = json.load(fh)
+        with open(os.path.join(out, "summary.json")) as fh:
+            report = json.load(fh)["loo"]
+    except (OSError, ValueError, KeyError):
+        return
+    lines = [f"# Leave-one-out scores at another draw of the multi-starts (seed {seed})", "",
+             f"`python -m experiments.laser_l1 --data DIR --out OUT --loo-only --variants {','.join(other)} "
+             f"--seed {seed}` against the report's scores (report.md; the same 4 starts x 120 iterations per "
+             "fold, other start points). Lower is better; per fold the left-out configuration's FWHM error, x "
+             "error and L1.", "", "| variant | report's score | score at seed %d | folds at seed %d |" % (seed, seed),
+             "|---|---|---|---|"]
+    for name, v in other.items():
+        folds = "; ".join(f"{r['config']}: {100 * r['fwhm_rel_error']:+.0f} %, {r['x_error']:+.3f}, {r['l1']:.2f}"
+                          for r in v["rows"])
+        mine = report.get(name, {}).get("score")
+        lines.append(f"| `{name}` | {'%.3f' % mine if mine is not None else '-'} | {v['score']:.3f} | {folds} |")
+    write_atomic(os.path.join(out, f"loo_seed{seed}.md"), "\n".join(lines) + "\n")
 
 
 def _run(args) -> int:
