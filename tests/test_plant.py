@@ -146,6 +146,51 @@ def test_a_baseline_on_the_laser_loop_and_the_batched_driver_give_the_same_shots
         _batched(plant, "baseline:nelder_mead", start, jax.random.key(5), draws="shot")
 
 
+def _tiny_act(state, obs):  # a policy of one linear layer: module level, so its program is cached
+    return jnp.tanh(state["w"] @ obs + state["b"])
+
+
+class _TinyPolicy:
+    """What load_policy returns, for a policy of one linear layer on the env's own observation."""
+
+    def __init__(self, env, env_params, state):
+        self.env, self.env_params, self.state = env, env_params, state
+
+    def __call__(self, obs):
+        return _tiny_act(self.state, obs)
+
+
+def test_a_policy_on_the_laser_loop_and_the_batched_driver_give_the_same_shots(tmp_path):
+    """A tiny policy observing its readings (measured, history 2, measuring at reset) through run_control
+    on the simulator and through run_batch's drift_rollout on the same still plant: the same knobs and x per
+    shot, bit for bit (the rollout's points begin at the start, which the loop's shot 1 reads). Noiseless:
+    the rollout draws its own reading noise (draws='plant' refuses a noisy plant for a policy)."""
+    import types
+
+    from temporl_jax.control.simlaser import SimLaser, SimPhysics, SimSettings
+    from temporl_jax.controllers.shot import PolicyController
+    from temporl_jax.envs.registry import make
+
+    env, params = make("TempoRL-MDP2", observation="measured", history=2, measure_at_reset=True)
+    n = env.observation_space(params).shape[0]
+    state = {"w": jnp.asarray(np.random.default_rng(0).normal(0, 0.5, (3, n)), jnp.float32),
+             "b": jnp.asarray([0.3, -0.2, 0.1], jnp.float32)}
+    shots, settings, physics = 5, SimSettings(seed=2, max_shots=5), SimPhysics(params.model)
+    plant = P.sim_plant(physics.model, settings)
+    sim = SimLaser(settings, physics, plant=plant)
+    knobs, _ = _loop(PolicyController(_TinyPolicy(env, params, state)), sim, tmp_path / "tiny.jsonl", shots)
+    loaded = types.SimpleNamespace(env=env, env_params=params, trainer=types.SimpleNamespace(act=_tiny_act),
+                                   states=jax.tree.map(lambda a: a[None], state))
+    res = _batched(plant, "rl:tiny", jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(0), loaded, [0],
+                   draws="plant")
+    np.testing.assert_array_equal(knobs.astype(np.float32), res["points"][0, 0, :-1])
+    np.testing.assert_array_equal(np.asarray(sim.true_x[1:], np.float32), res["x"][0, 0, :-1])
+    assert len({tuple(np.round(k, 5)) for k in knobs}) == shots  # it moved every shot
+    with pytest.raises(ValueError, match="rl:tiny: a policy's rollout draws its own reading noise"):
+        _batched(plant.replace(noise_rel=0.02), "rl:tiny", jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(0),
+                 loaded, [0], draws="plant")
+
+
 @pytest.mark.slow  # the model-based controller's programs compile twice (loop and batch): ~2 min on busy cores
 def test_the_model_based_controller_on_the_laser_loop_gives_the_batched_drivers_shots(physics, tmp_path):
     """model:scalar on a ramping plant read with 2 % noise: the laser loop's adapter (its first / ask / tell
