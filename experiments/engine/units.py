@@ -6,12 +6,15 @@ where it stopped and a changed setting recomputes only the units it touches. Thi
 
 - ``unit_key(seed, name)``: a unit's PRNG key, a pure function of the study's seed and the unit's name
   (the crc32 of the name folded into ``key(seed)``), so a unit draws the same numbers whichever others run;
-- ``unit_path`` / ``stored_unit`` / ``write_unit``: where a unit lives (every name checked to stay inside the
-  study's folder), the stored unit of a spec (None where missing, cut short by a kill, of a format version
-  this code does not read, or of another spec), and its atomic write with the format version;
+- ``unit_path`` / ``stored_unit`` / ``write_unit`` / ``cached_unit``: where a unit lives (every name checked
+  to stay inside the study's folder), the stored unit of a spec (None where missing, cut short by a kill, of
+  a format version this code does not read, or of another spec), its atomic write with the format version,
+  and the two together (the stored unit, else computed and written);
 - ``clipped_starts`` / ``reset_starts``: starts in the knob cube, drawn from a unit key;
 - ``policy_specs`` (``DIR[:SEED]`` on a command line), ``policies_in`` (checkpoint folders and policy
-  exports) and ``load_run``: the RL policies a study runs.
+  exports) and ``load_run``: the RL policies a study runs;
+- ``write_study``, ``study_main``: a study's summary and report from its units, and its command once its
+  arguments are parsed.
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ import zlib
 from experiments.engine import folder
 from temporl_jax.runtime.files import inside, write_json
 
-__all__ = ["unit_key", "unit_path", "stored_unit", "write_unit", "clipped_starts", "reset_starts",
-           "policy_specs", "policies_in", "load_run"]
+__all__ = ["unit_key", "unit_path", "stored_unit", "write_unit", "cached_unit", "clipped_starts", "reset_starts",
+           "policy_specs", "policies_in", "load_run", "write_study", "study_main"]
 
 
 def unit_key(seed: int, name: str):
@@ -52,6 +55,16 @@ def stored_unit(path: str, spec: dict) -> dict | None:
 def write_unit(path: str, data: dict) -> None:
     """``data`` written atomically at ``path`` with the format version ``stored_unit`` reads."""
     write_json(path, dict(data, format_version=folder.FORMAT_VERSION))
+
+
+def cached_unit(path: str, spec: dict, compute) -> dict:
+    """The unit of ``spec`` at ``path``: the stored one (``stored_unit``), else ``compute()`` (the unit's
+    dict, its spec in it) written there (``write_unit``)."""
+    data = stored_unit(path, spec)
+    if data is None:
+        data = compute()
+        write_unit(path, data)
+    return data
 
 
 def clipped_starts(n: int, seed: int, name: str = "starts", std: float = 0.1):
@@ -111,3 +124,30 @@ def load_run(policy: folder.Policy):
     except (FileNotFoundError, ValueError) as e:  # CheckpointError / ExportError: ValueErrors
         raise (FileNotFoundError if isinstance(e, FileNotFoundError) else ValueError)(
             f"policy {policy.label} ({policy.ckpt}): {e}") from e
+
+
+def write_study(args, report, results: list[dict], ks, prog: str) -> list[dict]:
+    """A study's ``summary.json`` (``report.summary_rows`` of its units after each k of ``ks`` shots) and its
+    report (``report.write_report``, naming the command ``prog`` with ``args.argv``); returns the rows."""
+    rows = report.summary_rows(results, ks)
+    write_json(os.path.join(args.out, folder.SUMMARY), rows)
+    report.write_report(args.out, rows, results, command=" ".join([prog, *args.argv]))
+    return rows
+
+
+def study_main(args, run_study, name: str) -> int:
+    """A study's command after its arguments parsed: the CPU set up, ``run_study(args, log=...)`` (its rows),
+    a missing folder or a bad value from it argparse's one-line exit 2 (``args.parser``)."""
+    import sys
+
+    from temporl_jax.runtime.cpu import configure_cpu
+
+    configure_cpu()
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BO's LAPACK beside XLA on a small CPU
+    log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
+    try:
+        rows = run_study(args, log=log)
+    except (FileNotFoundError, ValueError) as e:
+        args.parser.error(str(e))
+    print(f"[{name}] {len(rows)} rows in {os.path.join(args.out, folder.SUMMARY)}")
+    return 0

@@ -18,8 +18,8 @@ import numpy as np
 from experiments.reports import figures
 from temporl_jax.runtime.files import write_atomic
 from temporl_jax.physics.ranges import TRAINING_B_RANGE_RAD, inside
+from temporl_jax.physics.xi import XI_NAMES
 
-LASER_KEYS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
 
 
 def _kind(controller: str) -> str:
@@ -29,24 +29,30 @@ def _kind(controller: str) -> str:
     return kind_of(controller)
 
 
-def summary_rows(results: list[dict], ks) -> list[dict]:
-    rows = []
+def unit_rows(results: list[dict], ks):
+    """(unit, k, the row's first columns) for every unit and every k of ``ks`` within its shots: the columns
+    a summary row of x / x* after k shots starts with (controller, kind)."""
     for u in results:
         sp = u["spec"]
         for k in ks:
-            if k > sp["shots"]:
-                continue
-            i = k - 1
-            row = {"controller": sp["controller"], "kind": _kind(sp["controller"]), "obs": u.get("obs"),
-                   **{f: sp["cell"][f] for f in LASER_KEYS}, "drift": sp["drift"], "noise": sp["noise"], "shots": k,
-                   "x_star": u["x_star"][i], "x_over_x_star_median": u["median"][i],
-                   "x_over_x_star_iqr": u["q75"][i] - u["q25"][i], "seeds": u["seeds"], "starts": u["starts"],
-                   "below_0.9_fraction": u["below_0.9"], "late_mean_median": u["late_mean"]["median"],
-                   "max_step": u["max_step"]}
-            if "terminated" in u:
-                row["terminated_fraction"] = u["terminated"][i]
-                row["x_over_x_star_median_terminating"] = u["median_terminating"][i]
-            rows.append(row)
+            if k <= sp["shots"]:
+                yield u, k, {"controller": sp["controller"], "kind": _kind(sp["controller"])}
+
+
+def summary_rows(results: list[dict], ks) -> list[dict]:
+    rows = []
+    for u, k, head in unit_rows(results, ks):
+        sp, i = u["spec"], k - 1
+        row = {**head, "obs": u.get("obs"),
+               **{f: sp["cell"][f] for f in XI_NAMES}, "drift": sp["drift"], "noise": sp["noise"], "shots": k,
+               "x_star": u["x_star"][i], "x_over_x_star_median": u["median"][i],
+               "x_over_x_star_iqr": u["q75"][i] - u["q25"][i], "seeds": u["seeds"], "starts": u["starts"],
+               "below_0.9_fraction": u["below_0.9"], "late_mean_median": u["late_mean"]["median"],
+               "max_step": u["max_step"]}
+        if "terminated" in u:
+            row["terminated_fraction"] = u["terminated"][i]
+            row["x_over_x_star_median_terminating"] = u["median_terminating"][i]
+        rows.append(row)
     return rows
 
 
@@ -85,7 +91,7 @@ def table_at(rows, k: int, noise: float, drift: str = "none") -> list[str]:
         {(r["b_integral"], r["compressor_gdd_ps2"], r["compressor_tod_ps3"], r["compressor_fod_ps4"])
          for r in rows if r["drift"] == drift and r["noise"] == noise})
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
-    head = "| controller | " + " | ".join(_cell_label(dict(zip(LASER_KEYS, c))) for c in cells) + " |"
+    head = "| controller | " + " | ".join(_cell_label(dict(zip(XI_NAMES, c))) for c in cells) + " |"
     lines = [head, "|---" * (len(cells) + 1) + "|"]
     for c in ctrls:
         vals = [_value(rows, c, cell, drift, noise, k) for cell in cells]

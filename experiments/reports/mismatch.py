@@ -14,32 +14,23 @@ import os
 import numpy as np
 
 from experiments.reports import figures
+from experiments.reports.drift import _kind, unit_rows  # the registry's kind; a unit's rows after k shots
 from temporl_jax.runtime.files import write_atomic
 
 MATCHED = "matched"
 INCUMBENT = "baseline:facility_nm"
 
 
-def _kind(controller: str) -> str:
-    from temporl_jax.controllers import kind_of
-
-    return kind_of(controller)
-
-
 def summary_rows(results: list[dict], ks) -> list[dict]:
     rows = []
-    for u in results:
-        sp = u["spec"]
-        for k in ks:
-            if k > sp["shots"]:
-                continue
-            i = k - 1
-            rows.append({"controller": sp["controller"], "kind": _kind(sp["controller"]), "plant": sp["plant"],
-                         "family": sp["family"], "severity": sp["severity"], "shots": k, "x_star": u["x_star"][i],
-                         "x_over_x_star_median": u["median"][i], "x_over_x_star_iqr": u["q75"][i] - u["q25"][i],
-                         "seeds": u["seeds"], "starts": u["starts"], "max_step": u["max_step"],
-                         "time_to_0.95_median_s": u["laser_time"]["median_s"],
-                         "reached_0.95_fraction": u["laser_time"]["reached"]})
+    for u, k, head in unit_rows(results, ks):
+        sp, i = u["spec"], k - 1
+        rows.append({**head, "plant": sp["plant"],
+                     "family": sp["family"], "severity": sp["severity"], "shots": k, "x_star": u["x_star"][i],
+                     "x_over_x_star_median": u["median"][i], "x_over_x_star_iqr": u["q75"][i] - u["q25"][i],
+                     "seeds": u["seeds"], "starts": u["starts"], "max_step": u["max_step"],
+                     "time_to_0.95_median_s": u["laser_time"]["median_s"],
+                     "reached_0.95_fraction": u["laser_time"]["reached"]})
     return rows
 
 

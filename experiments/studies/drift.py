@@ -53,12 +53,10 @@ import time
 
 import numpy as np
 
-from experiments.engine import folder
-from experiments.engine.overrides import positive_int
+from experiments.engine import folder, units
 from experiments.engine.limits import (B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2, INT32_MAX, bounded_int, check_memory,
                                       grid_value)
-from temporl_jax.runtime.arguments import ArgumentParser
-from temporl_jax.runtime.files import inside, read_json, write_json
+from temporl_jax.runtime.arguments import ArgumentParser, positive_int
 from temporl_jax.physics.ranges import (COMPRESSOR_FOD_RANGE_PS4, COMPRESSOR_TOD_RANGE_PS3, DRIFT_X_STAR_B_GRID_RAD,
                                 DRIFT_XI_HIGH, DRIFT_XI_LOW)
 
@@ -82,9 +80,9 @@ def laser_cells(b_grid, gdd_grid, tods, fods, b_out, compressor_ps=None) -> list
     """The lasers of the study (``grid`` True for the B x GDD grid's cells, which also drift); TOD and FOD
     offsets from ``compressor_ps`` (GDD ps^2, TOD ps^3, FOD ps^4; default the paper's compressor)."""
     from temporl_jax.physics import constants as K
+    from temporl_jax.physics.xi import XI_NAMES
 
-    nominal = dict(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"),
-                       K.COMPRESSOR_PS if compressor_ps is None else compressor_ps))
+    nominal = dict(zip(XI_NAMES[1:], K.COMPRESSOR_PS if compressor_ps is None else compressor_ps))
     cells = [{"b_integral": float(b), "compressor_gdd_ps2": float(g),
               "compressor_tod_ps3": nominal["compressor_tod_ps3"] + float(t),
               "compressor_fod_ps4": nominal["compressor_fod_ps4"] + float(f), "grid": True}
@@ -137,7 +135,7 @@ def plant_of(cell: dict, drift: str, seeds: int, shots: int, seed: int, noise: f
     from temporl_jax.laser.plant import study_plant
 
     params = _params() if setup is None else setup["params"]
-    keys = jax.random.split(_key(seed, f"drift/{cell_name(cell)}/{drift}"), seeds)
+    keys = jax.random.split(units.unit_key(seed, f"drift/{cell_name(cell)}/{drift}"), seeds)
     return study_plant(params.model, cell, drift, DRIFT_SCALE.get(drift, (0.0, 0.0, 0.0, 0.0)), keys, shots, noise,
                        low_ps=params.bounds_low_ps, high_ps=params.bounds_high_ps)
 
@@ -153,14 +151,6 @@ def _params(laser=None):
     from temporl_jax.envs.registry import make
 
     return make("TempoRL-MDP2", laser=laser)[1]
-
-
-def _key(seed: int, name: str):
-    import zlib
-
-    import jax
-
-    return jax.random.fold_in(jax.random.key(seed), zlib.crc32(name.encode()) & 0x7FFFFFFF)
 
 
 # ----------------------------------------------------------------------------- controllers
@@ -199,17 +189,7 @@ def _quartiles(v) -> dict:
 
 
 def unit_path(out: str, controller: str, name: str) -> str:
-    return inside(out, "units", controller.replace(":", "-"), f"{name}.json", what="unit")
-
-
-def stored_unit(path: str, spec: dict) -> dict | None:
-    if not os.path.exists(path):
-        return None
-    try:
-        data = folder.read_versioned(path, "drift unit")
-    except (folder.FormatError, OSError):  # cut short by a kill, or an older version: computed again
-        return None
-    return data if data.get("spec") == spec else None
+    return units.unit_path(out, "units", controller.replace(":", "-"), f"{name}.json")
 
 
 # ----------------------------------------------------------------------------- the study
@@ -227,11 +207,8 @@ def build_setup(out: str, log, laser=None) -> dict:
 
 
 def draw_starts(n: int, seed: int):
-    """Starts from rho_0 = N(0.5, 0.1 I) clipped to the cube (the agents' training starts)."""
-    import jax
-    import jax.numpy as jnp
-
-    return jnp.clip(0.5 + 0.1 * jax.random.normal(_key(seed, "starts"), (n, 3), jnp.float32), 0.0, 1.0)
+    """Starts 0.5 + 0.1 eps per knob clipped to the cube (``units.clipped_starts``)."""
+    return units.clipped_starts(n, seed, "starts")
 
 
 def units_of(args) -> list[tuple[dict, str, float]]:
@@ -244,7 +221,7 @@ def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=No
     from temporl_jax.laser.drift import table_x_star
 
     plant = plant_of(cell, drift, args.seeds, args.shots, args.seed, noise, setup)
-    key = _key(args.seed, f"{controller}/{cell_name(cell)}/{drift}/{noise:g}")
+    key = units.unit_key(args.seed, f"{controller}/{cell_name(cell)}/{drift}/{noise:g}")
     t0 = time.perf_counter()
     run, rows = None, None
     if loaded is not None:
@@ -259,17 +236,11 @@ def run_unit(controller: str, cell, drift, noise, setup, starts, args, loaded=No
 
 
 def controllers_of(args) -> list[tuple[str, object]]:
-    """(name, (Policy, LoadedRun) or None) of every controller asked for."""
+    """(name, (Policy, LoadedRun) or None) of every controller asked for; an RL policy's name is
+    ``rl:<label>`` (``units.policies_in``: an export's folder name, a checkpoint's group)."""
     found = [(c, None) for c in args.controllers]
-    if args.policies:
-        from temporl_jax.agents import export, runner
-
-        exports = [p for p in args.policies if export.is_export(p)]  # a committed policy (kB, no buffer)
-        for path in exports:
-            label = os.path.basename(os.path.normpath(path))
-            found.append((f"rl:{label}", (folder.Policy(label, path, group=label), export.load_export_run(path))))
-        for policy in folder.discover([p for p in args.policies if p not in exports]):
-            found.append((f"rl:{policy.label}", (policy, runner.load_run(policy.ckpt))))
+    for policy in units.policies_in(args.policies or []):
+        found.append((f"rl:{policy.label}", (policy, units.load_run(policy))))
     return found
 
 
@@ -294,26 +265,23 @@ def run_study(args, log=print) -> list[dict]:
     setup = build_setup(args.out, log, getattr(args, "laser", None))
     starts = draw_starts(args.starts, args.seed)
     ctrls = controllers_of(args)
-    units = units_of(args)
+    todo = units_of(args)
     results = []
-    bar = tqdm(total=len(ctrls) * len(units), unit="unit", desc="drift", disable=args.no_progress, dynamic_ncols=True)
+    bar = tqdm(total=len(ctrls) * len(todo), unit="unit", desc="drift", disable=args.no_progress, dynamic_ncols=True)
     for controller, loaded in ctrls:
-        for cell, drift, noise in units:
+        for cell, drift, noise in todo:
             spec = spec_of(controller, loaded, cell, drift, noise, args)
             path = unit_path(args.out, controller, f"{cell_name(cell)}_{drift}_noise{noise:g}")
-            data = stored_unit(path, spec)
-            if data is None:
+
+            def compute():
                 bar.set_postfix_str(f"{controller} {cell_name(cell)} {drift}")
-                data = dict(run_unit(controller, cell, drift, noise, setup, starts, args, loaded), spec=spec,
+                return dict(run_unit(controller, cell, drift, noise, setup, starts, args, loaded), spec=spec,
                             obs=_obs_of(loaded), training=_training_of(loaded), format_version=folder.FORMAT_VERSION)
-                write_json(path, data)
-            results.append(data)
+
+            results.append(units.cached_unit(path, spec, compute))
             bar.update()
     bar.close()
-    rows = report.summary_rows(results, KS)
-    write_json(os.path.join(args.out, folder.SUMMARY), rows)
-    report.write_report(args.out, rows, results, command=" ".join(["python -m experiments.drift", *args.argv]))
-    return rows
+    return units.write_study(args, report, results, KS, "python -m experiments.drift")
 
 
 def _training_of(loaded) -> dict | None:
@@ -367,7 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=bounded_int(1, 10_000, "--seeds"), default=5,
                    help="laser paths (and policy seeds) per unit (default 5)")
     p.add_argument("--starts", type=bounded_int(1, 100_000, "--starts"), default=16,
-                   help="starts per seed, from N(0.5, 0.1 I) (default 16)")
+                   help="starts per seed, 0.5 + 0.1 eps per knob clipped to the cube (default 16)")
     p.add_argument("--seed", type=bounded_int(-2**31, INT32_MAX, "--seed"), default=0, help="PRNG seed of starts, paths, noise (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -443,18 +411,7 @@ def _laser_defaults(args, parser) -> None:
 
 
 def main(argv=None) -> int:
-    args = parse_args(sys.argv[1:] if argv is None else list(argv))
-    import temporl_jax
-
-    temporl_jax.configure_cpu()
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BO's LAPACK beside XLA on a small CPU
-    log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
-    try:
-        rows = run_study(args, log=log)
-    except (FileNotFoundError, ValueError) as e:
-        args.parser.error(str(e))
-    print(f"[drift] {len(rows)} rows in {os.path.join(args.out, folder.SUMMARY)}")
-    return 0
+    return units.study_main(parse_args(sys.argv[1:] if argv is None else list(argv)), run_study, "drift")
 
 
 if __name__ == "__main__":

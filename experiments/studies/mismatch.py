@@ -38,7 +38,7 @@ import time
 
 import numpy as np
 
-from experiments.engine import folder, units
+from experiments.engine import units
 from experiments.engine.limits import INT32_MAX, bounded_int, check_memory
 from experiments.studies import drift
 from temporl_jax.runtime.arguments import ArgumentParser
@@ -195,19 +195,16 @@ def run_study(args, log=print) -> list[dict]:
         for controller, loaded in ctrls:
             uspec = spec_of(controller, loaded, spec, name, args)
             path = units.unit_path(args.out, "units", controller.replace(":", "-"), f"{name}.json")
-            data = units.stored_unit(path, uspec)
-            if data is None:
+
+            def compute():
                 bar.set_postfix_str(f"{controller} {name}")
-                data = dict(run_unit(controller, spec, setup, starts, args, loaded, log), spec=uspec,
+                return dict(run_unit(controller, spec, setup, starts, args, loaded, log), spec=uspec,
                             plant_name=spec.name)
-                units.write_unit(path, data)
-            results.append(data)
+
+            results.append(units.cached_unit(path, uspec, compute))
             bar.update()
     bar.close()
-    rows = report.summary_rows(results, KS)
-    write_json(os.path.join(args.out, folder.SUMMARY), rows)
-    report.write_report(args.out, rows, results, command=" ".join(["python -m experiments.mismatch", *args.argv]))
-    return rows
+    return units.write_study(args, report, results, KS, "python -m experiments.mismatch")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -283,18 +280,7 @@ def parse_args(argv) -> argparse.Namespace:
 
 
 def main(argv=None) -> int:
-    args = parse_args(sys.argv[1:] if argv is None else list(argv))
-    from temporl_jax.runtime.cpu import configure_cpu
-
-    configure_cpu()
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
-    try:
-        rows = run_study(args, log=log)
-    except (FileNotFoundError, ValueError) as e:
-        args.parser.error(str(e))
-    print(f"[mismatch] {len(rows)} rows in {os.path.join(args.out, folder.SUMMARY)}")
-    return 0
+    return units.study_main(parse_args(sys.argv[1:] if argv is None else list(argv)), run_study, "mismatch")
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ import time
 
 import numpy as np
 
-from experiments.engine import folder
+from experiments.engine import folder, units
 from experiments.engine.folder import Policy, discover
 from experiments.engine.summary import median_iqr
 from experiments.reports import robust as report
@@ -90,14 +90,9 @@ def evaluate_policy(policy: Policy, b_grid, gdd_grid, *, episodes: int = EPISODE
     import jax
 
     from temporl_jax import env_spec
-    from temporl_jax.agents import runner
     from temporl_jax.agents.evaluate import cell_params, evaluate_grid
 
-    try:
-        loaded = runner.load_run(policy.ckpt)
-    except (FileNotFoundError, ValueError) as e:  # CheckpointError: no intact step
-        raise (FileNotFoundError if isinstance(e, FileNotFoundError) else ValueError)(
-            f"policy {policy.label} ({policy.ckpt}): {e}") from e
+    loaded = units.load_run(policy)  # an error names the policy (CheckpointError: no intact step)
     states = loaded.states
     meta = loaded.meta
     idx = policy.rows if policy.rows is not None else list(range(int(meta["num_seeds"])))
