@@ -214,31 +214,10 @@ def _faulty_reading(env, state, key, plant, camera):
 
 def _faulty_rollout(env, params, act, agent_state, lasers, start, key, *, plant, camera):
     """``baselines.policy.drift_rollout`` with each reading through ``_faulty_reading`` (same keys)."""
-    import jax
-    import jax.numpy as jnp
+    from temporl_jax.baselines.policy import drift_rollout
 
-    from temporl_jax.envs.laser import LaserEnvState
-
-    base = params.replace(xi_low=None, xi_high=None)
-    first = jax.tree.map(lambda a: a[0], lasers)
-    state = env.complete_state(LaserEnvState(state=jnp.asarray(start, jnp.float32), time=jnp.int32(0)),
-                               base.replace(laser=first))
-    if getattr(env, "measure_at_reset", False) and env.observation != "knobs":
-        state = env._measure(state, env._reading(state.state, None, base.replace(laser=first)))
-        state = _faulty_reading(env, state, jax.random.fold_in(key, 1 << 20), plant, camera)
-
-    def step(state, inputs):
-        laser, k = inputs
-        p = base.replace(laser=laser)
-        k_step, k_noise = jax.random.split(k)
-        action = act(agent_state, env.get_obs(state, p))
-        _, state, _, terminated, info = env.step_env(k_step, state, action, p)
-        return _faulty_reading(env, state, k_noise, plant, camera), (state.state, info["x"], info["fwhm_ps"],
-                                                                      terminated)
-
-    n = jax.tree.leaves(lasers)[0].shape[0]
-    _, out = jax.lax.scan(step, state, (lasers, jax.random.split(key, n)))
-    return out
+    return drift_rollout(env, params, act, agent_state, lasers, start, key,
+                         read=lambda state, k: _faulty_reading(env, state, k, plant, camera))
 
 
 class _Readout(NamedTuple):

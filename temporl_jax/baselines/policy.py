@@ -53,7 +53,7 @@ def rollout(policy, problem, starts, budget: int, *, objective=laser_x, action_f
 
 
 def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_rel=0.0,
-                  peak_counts=FROG_PEAK_COUNTS, background_counts=FROG_BACKGROUND_COUNTS):
+                  peak_counts=FROG_PEAK_COUNTS, background_counts=FROG_BACKGROUND_COUNTS, read=None):
     """One run of a policy on a laser that moves from shot to shot.
 
     ``env``, ``params``: the policy's (evaluation) env and params, any
@@ -65,8 +65,13 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
     pulse, not the end). Returns per step (shots,): the knobs after the
     action (shots, 3), the true x there, its FWHM (ps) and whether the
     training env would have terminated. Each reading passes the sensors as the env reads them
-    (``envs.laser``'s ``read_with_noise``). Pure: vmap over runs or seeds."""
+    (``envs.laser``'s ``read_with_noise``), or ``read(state, key) -> state`` where given (another
+    laser's sensors, e.g. with faults). Pure: vmap over runs or seeds."""
     from temporl_jax.envs.laser import LaserEnvState
+
+    if read is None:
+        def read(state, key):
+            return env.read_with_noise(state, key, noise_rel, peak_counts, background_counts)
 
     base = params.replace(xi_low=None, xi_high=None)  # each step's laser comes from ``lasers``
     first = jax.tree.map(lambda a: a[0], lasers)
@@ -74,8 +79,7 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
                                base.replace(laser=first))
     if getattr(env, "measure_at_reset", False) and env.observation != "knobs":
         state = env._measure(state, env._reading(state.state, None, base.replace(laser=first)))
-        state = env.read_with_noise(state, jax.random.fold_in(key, 1 << 20), noise_rel, peak_counts,
-                                    background_counts)
+        state = read(state, jax.random.fold_in(key, 1 << 20))
 
     def step(state, inputs):
         laser, k = inputs
@@ -83,7 +87,7 @@ def drift_rollout(env, params, act, agent_state, lasers, start, key, *, noise_re
         k_step, k_noise = jax.random.split(k)
         action = act(agent_state, env.get_obs(state, p))
         _, state, _, terminated, info = env.step_env(k_step, state, action, p)
-        state = env.read_with_noise(state, k_noise, noise_rel, peak_counts, background_counts)
+        state = read(state, k_noise)
         return state, (state.state, info["x"], info["fwhm_ps"], terminated)
 
     n = jax.tree.leaves(lasers)[0].shape[0]
