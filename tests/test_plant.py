@@ -210,35 +210,45 @@ def test_the_model_based_controller_on_the_laser_loop_gives_the_batched_drivers_
                 setup={"model": physics.model, "table": table})
 
 
-@pytest.mark.slow  # the FROG policy export, the FROG physics and two EPICS servers: ~2 min on 2 busy cores
-def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_agree_on_one_plant(physics, tmp_path,
-                                                                                          monkeypatch):
-    """Nelder-Mead on a ramping plant and the committed FROG SAC export on a still FROG plant, three ways each:
-    run_control over the EPICS simulator (control.sim on 127.0.0.1, the plant from its command line), over
-    the in-process SimLaser, and the batched driver: the same knobs and x per shot (equal between the two
-    lasers; float32 rounding between the loop and the batch). The policy's plant is still: drift_rollout
-    fires its reset reading and its first step on the same laser, the loop on shots 0 and 1."""
-
+@pytest.mark.slow  # the FROG policy export, the FROG and model-based programs, three EPICS servers: ~5 min busy
+def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_give_the_same_shots(physics, tmp_path,
+                                                                                           monkeypatch):
+    """Nelder-Mead and model:scalar on a ramping plant read with 2 % noise, the committed FROG SAC export on a
+    still FROG plant, three ways each: run_control over the EPICS simulator (control.sim on 127.0.0.1, the
+    plant from its command line), over the in-process SimLaser, and run_batch with the loop's draws
+    (draws='plant', the loop's controller seeded as the batch's run 0): the same knobs and x per shot, bit
+    for bit. The policy's rollout begins at the start, which the loop's shot 1 reads (measure at reset)."""
     from test_control_server import Server
 
     from temporl_jax import controllers as C
     from temporl_jax.agents import export
-    from temporl_jax.controllers.shot import MethodController
+    from temporl_jax.baselines import model_based as MB
+    from temporl_jax.control.cli import _model_table
     from temporl_jax.control.epics import EpicsLaser
     from temporl_jax.control.simlaser import SimLaser, SimSettings
+    from temporl_jax.controllers.shot import MethodController
+    from temporl_jax.controllers.shot_model import ModelBasedController
 
     path = os.path.join(os.path.dirname(__file__), "..", "results", "drift", "policies", "sac_mdp2_c1-1_adaptive-frog")
-    shots, seed, start = 6, 13, jnp.full((1, 3), 0.5, jnp.float32)
-    ramp = SimSettings(seed=seed, max_shots=shots, **RAMP)
-    still = SimSettings(seed=seed, max_shots=shots, frog=True)
-    cases = {"nm": (ramp, lambda: MethodController("nelder_mead", shots, seed=1), ["--drift", "ramp", "--drift-scale",
-                    "0.5", "10", "0", "0"], lambda plant: _batched(plant, "baseline:nelder_mead", start,
-                                                                   jax.random.key(1))),
-             "rl": (still, lambda: C.shot_controller(f"rl:{path}:0", shots, 0), ["--frog"],
-                    lambda plant: _batched(plant, "rl:sac", start, jax.random.key(0), export.load_export_run(path), [0]))}
+    table = _model_table(physics.model, os.path.join(os.path.dirname(__file__), "..", "results", "optimum",
+                                                     "summary.json"), str(tmp_path / "log"))
+    shots, seed, start, key = 6, 13, jnp.full((1, 3), 0.5, jnp.float32), jax.random.key(1)
+    noisy = SimSettings(seed=seed, max_shots=shots, **NOISY_RAMP)
+    flags = ["--drift", "ramp", "--drift-scale", "0.5", "10", "0", "0", "--noise", "0.02"]
+    run0 = jax.random.fold_in(key, 0)
+    cases = {"nm": (noisy, lambda: MethodController("nelder_mead", shots, seed=run0), flags,
+                    lambda plant: _batched(plant, "baseline:nelder_mead", start, key, draws="plant")),
+             "mb": (noisy, lambda: ModelBasedController(physics.model, table, shots, seed=run0,
+                                                        settings=MB.Settings(rel_noise=0.02)), flags,
+                    lambda plant: _batched(plant, "model:scalar", start, key, draws="plant",
+                                           setup={"model": physics.model, "table": table})),
+             "rl": (SimSettings(seed=seed, max_shots=shots, frog=True), lambda: C.shot_controller(f"rl:{path}:0",
+                    shots, 0), ["--frog"], lambda plant: _batched(plant, "rl:sac", start, key,
+                                                                  export.load_export_run(path), [0], draws="plant"))}
     for name, (settings, make, flags, batched) in cases.items():
         plant = P.sim_plant(physics.model, settings)
-        here = _loop(make(), SimLaser(settings, physics, plant=plant), tmp_path / f"{name}-sim.jsonl", shots)
+        sim = SimLaser(settings, physics, plant=plant)
+        here = _loop(make(), sim, tmp_path / f"{name}-sim.jsonl", shots)
         prefix = f"PLANT{name.upper()}:"
         server = Server(tmp_path, prefix, "--seed", str(seed), "--max-shots", str(shots), *flags)
         try:
@@ -255,8 +265,8 @@ def test_the_loop_over_epics_the_in_process_sim_and_the_batched_driver_agree_on_
         np.testing.assert_array_equal(here[0], wire[0])
         np.testing.assert_array_equal(here[1], wire[1])
         res = batched(plant)
-        pts, x = res["points"][0, 0], res["x"][0, 0]
-        if name == "rl":  # the rollout's points begin at the start, which its loop's shot 1 reads (measure at reset)
-            pts, x = pts[:-1], np.concatenate([here[1][:1], x[:-1]])
-        np.testing.assert_allclose(here[0], pts, atol=2e-6)
-        np.testing.assert_allclose(here[1], x, rtol=2e-5)
+        pts, x, true_x = res["points"][0, 0], res["x"][0, 0], np.asarray(sim.true_x, np.float32)
+        if name == "rl":
+            pts, x, true_x = pts[:-1], x[:-1], true_x[1:]
+        np.testing.assert_array_equal(here[0].astype(np.float32), pts, err_msg=name)
+        np.testing.assert_array_equal(true_x, x, err_msg=name)
