@@ -257,7 +257,7 @@ def test_policy_specs_and_missing_policies(tmp_path, capsys):
     assert EB.choose_policies([]) == ([], "RL policies switched off (--policies given without folders).")
     with pytest.raises(SystemExit):
         EB.parse_args(["--starts", "0"])
-    assert "must be a positive integer" in capsys.readouterr().err
+    assert "argument --starts: expected a positive integer, got '0'" in capsys.readouterr().err
 
 
 def test_report_only_quotes_the_sweeps_x_T_over_x_star(tmp_path, monkeypatch):

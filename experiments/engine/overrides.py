@@ -72,19 +72,6 @@ def parse_setting(algo: str, field: str, text: str):
     return t
 
 
-def positive_int(text: str) -> int:
-    """An argparse type for counts (starts, episodes): a positive integer."""
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return v
-
-
 def parse_pair(text: str) -> tuple:
     """A --coefs pair "C1,C2"."""
     parts = text.split(",")

@@ -139,15 +139,14 @@ PRESETS["robust"] = dict(
     gammas=(0.7,),
     variants=robust_variants(frog_steps=200_000, frog_buffer=30_000),
 )
+# a preset's tiny-budget twin for tests and notebooks: 2 seeds x 3k steps (FROG 1.2k), 6 evaluation episodes
+QUICK = dict(seeds=(0, 1), steps=3_000, eval_every=600, eval_episodes=6)
 PRESETS["robust-quick"] = dict(
     PRESETS["robust"],
     doc="the robust preset at a tiny budget for tests and notebook 06: 2 seeds x 3k steps "
     "(FROG 1.2k), 6 evaluation episodes; default --out runs/robust-quick",
     out="runs/robust-quick",
-    seeds=(0, 1),
-    steps=3_000,
-    eval_every=600,
-    eval_episodes=6,
+    **QUICK,
     variants=robust_variants(frog_steps=1_200, frog_buffer=1_200),
 )
 
@@ -185,10 +184,7 @@ PRESETS["drift-quick"] = dict(
     PRESETS["drift"],
     doc="the drift preset at a tiny budget for tests: 2 seeds x 3k steps (FROG 1.2k); default --out runs/drift-quick",
     out="runs/drift-quick",
-    seeds=(0, 1),
-    steps=3_000,
-    eval_every=600,
-    eval_episodes=6,
+    **QUICK,
     variants=drift_variants(frog_steps=1_200, frog_buffer=1_200),
 )
 

@@ -45,10 +45,9 @@ import sys
 import time
 from typing import NamedTuple
 
-from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.arguments import ArgumentParser, positive_int
 
 from experiments.engine import folder, units
-from experiments.engine.overrides import positive_int
 from experiments.reports import baselines as report
 from experiments.reports.baselines import START_SET_LABELS, START_SETS, VARIANTS, policy_label
 from experiments.engine.limits import INT32_MAX, bounded_int, check_memory
@@ -193,8 +192,9 @@ def draw_starts(env, params, n: int, seed: int, start_set: str):
 
 
 def _laser_dict(laser):
-    return {k: float(getattr(laser, k)) for k in ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3",
-                                                  "compressor_fod_ps4")}
+    from temporl_jax.physics.xi import XI_NAMES
+
+    return {k: float(getattr(laser, k)) for k in XI_NAMES}
 
 
 

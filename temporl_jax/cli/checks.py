@@ -4,6 +4,7 @@ the laser values as the environments take them, and the warning when a pulse out
 from __future__ import annotations
 
 from temporl_jax.runtime.arguments import UsageError
+from temporl_jax.physics.xi import XI_NAMES
 
 __all__ = ["WINDOW_FRACTION", "window_warnings", "check_laser"]
 
@@ -43,7 +44,7 @@ def check_laser(b_integral=None, compressor=None, what="") -> None:
 
     values = {} if b_integral is None else {"b_integral": b_integral}
     if compressor is not None:
-        values.update(zip(("compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4"), compressor))
+        values.update(zip(XI_NAMES[1:], compressor))
     try:
         make_params(LaserEnvParams(), **values)
     except ValueError as e:

@@ -10,6 +10,7 @@ import sys
 from temporl_jax.runtime.arguments import ArgumentParser, UsageError, _protect_negative_numbers, finite_number, run
 
 from temporl_jax.cli.checks import check_laser, window_warnings
+from temporl_jax.physics.xi import XI_NAMES
 
 OPTIMUM_HELP = """\
 The model's optimum over the control cube for one or more laser settings
@@ -52,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_KEYS = ("b_integral", "compressor_gdd_ps2", "compressor_tod_ps3", "compressor_fod_ps4")
+_KEYS = XI_NAMES  # an --xi item's keys
 
 
 def _settings(args) -> list[dict]:
