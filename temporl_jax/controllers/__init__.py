@@ -28,7 +28,6 @@ read as their names here (``canonical``).
 from __future__ import annotations
 
 import os
-import re
 from typing import NamedTuple
 
 __all__ = ["KINDS", "Entry", "resolve", "names", "canonical", "kind_of", "shot_controller"]
@@ -103,14 +102,15 @@ def canonical(spec: str) -> str:
 
 
 def _policy_path(ident: str) -> tuple[str, int]:
-    """(folder, seed index) of ``DIR[:SEED]``; a suffix that is a whole number but negative is an error
-    naming it (``rl:DIR:-1`` was read as a folder named ``DIR:-1``)."""
-    path, sep, index = ident.rpartition(":")
-    if not sep or not re.fullmatch(r"[+-]?[0-9]+", index) or os.path.isdir(ident):
-        return ident, 0
-    if int(index) < 0:
-        raise ValueError(f"rl:{ident}: the seed index after ':' must be an integer >= 0, got {index}")
-    return path, int(index)
+    """(folder, seed index, default 0) of ``DIR[:SEED]`` (``agents.loading.split_seed_index``: a negative index
+    is an error naming it; ``rl:DIR:-1`` was read as a folder named ``DIR:-1``)."""
+    from temporl_jax.agents.loading import split_seed_index
+
+    try:
+        path, index = split_seed_index(ident)
+    except ValueError as e:
+        raise ValueError(f"rl:{e}") from None
+    return path, 0 if index is None else index
 
 
 def shot_controller(name: str, shots: int, seed: int, *, model=None, table=None):
