@@ -24,7 +24,7 @@ import argparse
 from temporl_jax.physics.ranges import B_RANGE_RAD, COMPRESSOR_GDD_RANGE_PS2
 
 __all__ = ["INT32_MAX", "B_RANGE_RAD", "COMPRESSOR_GDD_RANGE_PS2", "memory_limit", "grid_value", "bounded_int",
-           "memory_needed", "check_memory"]
+           "checked", "memory_needed", "check_memory"]
 
 INT32_MAX = 2**31 - 1
 PULSE_ROW_BYTES = 0.56e6  # XLA temporaries of one row's pulse evaluation (measured, see above)
@@ -66,6 +66,17 @@ def bounded_int(low: int, high: int, what: str = "a count"):
             raise argparse.ArgumentTypeError(f"{what} must be in [{low}, {high:,}], got {v:,}")
         return v
     return parse
+
+
+def checked(parse, ok, expected: str):
+    """An argparse type: ``parse(text)`` where ``ok`` holds of it, else the error "expected ``expected``, got
+    the text"."""
+    def check(text):
+        v = parse(text)
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text}")
+        return v
+    return check
 
 
 def memory_needed(rows: int, shots: int = 0) -> float:

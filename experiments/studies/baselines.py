@@ -50,7 +50,7 @@ from temporl_jax.runtime.arguments import ArgumentParser, positive_int
 from experiments.engine import folder, units
 from experiments.reports import baselines as report
 from experiments.reports.baselines import START_SET_LABELS, START_SETS, VARIANTS, policy_label
-from experiments.engine.limits import INT32_MAX, bounded_int, check_memory
+from experiments.engine.limits import INT32_MAX, bounded_int, check_memory, checked
 from temporl_jax.cli import UsageError
 
 BASELINES_VERSION = 1  # bump when a method's behaviour changes: stored units are recomputed
@@ -66,11 +66,7 @@ X_STAR_TABLE = os.path.join("results", "optimum", "summary.json")
 # ----------------------------------------------------------------------------- setup
 
 
-def _budget(text):
-    v = positive_int(text)
-    if v < 2:
-        raise argparse.ArgumentTypeError(f"a budget is at least 2 shots, got {text!r}")
-    return v
+_budget = checked(positive_int, lambda v: v >= 2, "a budget of at least 2 shots")
 
 
 def _method(text):

@@ -39,9 +39,9 @@ import time
 import numpy as np
 
 from experiments.engine import units
-from experiments.engine.limits import INT32_MAX, bounded_int, check_memory
+from experiments.engine.limits import INT32_MAX, bounded_int, check_memory, checked
 from experiments.studies import drift
-from temporl_jax.runtime.arguments import ArgumentParser
+from temporl_jax.runtime.arguments import ArgumentParser, finite_number
 from temporl_jax.runtime.files import write_json
 
 VERSION = 1  # of a unit's computation: a change here recomputes every unit
@@ -232,22 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _nonnegative(text):
-    from temporl_jax.runtime.arguments import finite_number
-
-    v = finite_number(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text}")
-    return v
-
-
-def _positive(text):
-    from temporl_jax.runtime.arguments import finite_number
-
-    v = finite_number(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
-    return v
+_nonnegative = checked(finite_number, lambda v: v >= 0, "a number of seconds >= 0")
+_positive = checked(finite_number, lambda v: v > 0, "a number > 0")
 
 
 def parse_args(argv) -> argparse.Namespace:
