@@ -241,8 +241,8 @@ def test_dry_run_writes_nothing_and_logs_what_would_be_set(physics, tmp_path):
 @pytest.mark.slow
 def test_model_based_shot_by_shot_follows_its_scan(physics, tmp_path):
     """The model-based adapter, told the readings baselines.model_based computes itself (noiseless, fixed laser),
-    fires run's first shots; later ones differ by float rounding amplified by its probe thresholds (the per-shot
-    programs and the scanned batch fuse differently), so those are only held to the same neighbourhood."""
+    fires run's shots bit for bit: its first / ask / tell run vmapped over one run, the scan's own programs
+    (unbatched, they parted from it once the window had filled)."""
     from temporl_jax.baselines import model_based as MB
     from temporl_jax.control.cli import _model_table
     from temporl_jax.controllers.protocol import to_unit
@@ -252,10 +252,12 @@ def test_model_based_shot_by_shot_follows_its_scan(physics, tmp_path):
 
     table = _model_table(physics.model, os.path.join(os.path.dirname(__file__), "..", "results", "optimum",
                                                      "summary.json"), str(tmp_path / "log"))
-    shots, start = 5, jnp.asarray([[0.45, 0.55, 0.5]], jnp.float32)
+    shots, start = 9, jnp.asarray([[0.45, 0.55, 0.5]], jnp.float32)
     tr = MB.run(MB.Settings(), physics.model, table, linear_ramp(LaserParams(), jnp.zeros(4), shots), start,
                 jax.random.key(7))
-    shoot = jax.jit(lambda s: MB.reading(physics.model, LaserParams(), s, table.low_ps, table.high_ps, "scalar")[0])
+    # the laser an argument, as in the batch (a laser folded into the program as a constant rounds otherwise)
+    reading = jax.jit(lambda laser, s: MB.reading(physics.model, laser, s, table.low_ps, table.high_ps, "scalar")[0])
+    shoot = lambda s: reading(LaserParams(), s)
     ctl, current, points, xs = ModelBasedController(physics.model, table, shots, seed=7), from_unit(
         np.asarray(start[0], np.float64)), [], []
     for k in range(shots):
@@ -266,9 +268,8 @@ def test_model_based_shot_by_shot_follows_its_scan(physics, tmp_path):
         points.append(np.asarray(s))
         xs.append(float(y[0]))
         current = knobs
-    np.testing.assert_array_equal(np.array(points[:2]), np.asarray(tr.points[0, :2]))
-    np.testing.assert_allclose(xs[:2], np.asarray(tr.values[0, :2]), rtol=1e-6)
-    np.testing.assert_allclose(np.array(points), np.asarray(tr.points[0]), atol=2e-3)
+    np.testing.assert_array_equal(np.array(points), np.asarray(tr.points[0]))
+    np.testing.assert_array_equal(np.asarray(xs, np.float32), np.asarray(tr.values[0]))
     assert min(xs[2:]) > 0.8 and np.max(np.abs(np.array(points[1:]) - np.array(points[:-1]))) <= 0.1
 
 
