@@ -38,6 +38,7 @@ from experiments.studies.seed_failures import FAIL, METRIC, SUCCEED, classify, o
 UNITS = {
     "ppo-g0.9-paper": ("ppo", 1, 0.9, {}),
     "ppo-g0.9-mix0.2": ("ppo", 1, 0.9, {"bad_start_fraction": 0.2}),
+    "ppo-g0.9-mix0.5": ("ppo", 1, 0.9, {"bad_start_fraction": 0.5}),
     "ppo-g0.7-paper": ("ppo", 1, 0.7, {}),
     "ppo-g0.7-mix0.2": ("ppo", 1, 0.7, {"bad_start_fraction": 0.2}),
     "trpo-g0.8-paper": ("trpo", 1, 0.8, {}),
