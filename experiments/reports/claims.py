@@ -89,10 +89,15 @@ def gamma_lines(rows: list[dict]) -> list[str]:
         else:
             verdict = f"**no**, best at γ {_fmt(best)}"
         # Five seeds scatter: the best gamma's lead over the runner-up counts
-        # only where it exceeds both rows' IQR (the written-reward rule).
+        # only where their IQM intervals are disjoint (rows without intervals:
+        # where it exceeds both rows' IQR, the written-reward rule).
         lead = abs(top[f"{metric}_median"] - runner[f"{metric}_median"])
         spread = max(top.get(f"{metric}_iqr") or 0.0, runner.get(f"{metric}_iqr") or 0.0)
-        if lead < spread:
+        apart = _apart(top, runner, metric)
+        if apart is not None:
+            verdict += f"; against γ {_fmt(runner['gamma'])}, IQM {_ci(top, metric)} vs {_ci(runner, metric)}: " + (
+                "intervals disjoint" if apart else "intervals overlap, **no clear difference**")
+        elif lead < spread:
             verdict += (f"; ahead of γ {_fmt(runner['gamma'])} by {lead:.2g}, within the seeds' IQR of {spread:.2g}: "
                         "**no clear difference**")
         elif spread > 0:
@@ -183,6 +188,29 @@ def wall_lines(rows: list[dict], cfg: dict) -> list[str]:
     return out
 
 
+def _ci(r: dict, metric: str) -> str:
+    return f"{r[f'{metric}_iqm']:.4g} [{r[f'{metric}_ci_low']:.4g}, {r[f'{metric}_ci_high']:.4g}]"
+
+
+def _apart(a: dict, b: dict, metric: str):
+    """Whether two rows' 95 % IQM intervals of ``metric`` are disjoint; None where a row has none."""
+    if any(r.get(f"{metric}_ci_low") is None or r.get(f"{metric}_ci_high") is None for r in (a, b)):
+        return None
+    return a[f"{metric}_ci_high"] < b[f"{metric}_ci_low"] or b[f"{metric}_ci_high"] < a[f"{metric}_ci_low"]
+
+
+def _beyond(r: dict, metric: str, value: float, lower: bool):
+    """' (IQM [..]: the interval below/above V | contains V)' for a goal's threshold; '' without intervals."""
+    if r.get(f"{metric}_ci_low") is None:
+        return ""
+    lo, hi = r[f"{metric}_ci_low"], r[f"{metric}_ci_high"]
+    clear = hi < value if lower else lo > value
+    worse = lo > value if lower else hi < value
+    side = ("below", "above") if lower else ("above", "below")
+    where = f"lies {side[0]}" if clear else (f"lies {side[1]}" if worse else "contains")
+    return f" (IQM {_ci(r, metric)}: the interval {where} {value:.4g})"
+
+
 def _finished(rows, metric):
     return [r for r in rows if r.get(f"{metric}_median") is not None and math.isfinite(r[f"{metric}_median"])]
 
@@ -215,7 +243,11 @@ def written_reward_lines(rows: list[dict]) -> list[str]:
             continue
         ratio = r["l1_T_median"] / base["l1_T_median"]
         spread = max(r.get("l1_T_iqr") or 0.0, base.get("l1_T_iqr") or 0.0)
-        if abs(r["l1_T_median"] - base["l1_T_median"]) < spread:  # a median shift inside the seeds' scatter
+        apart = _apart(r, base, "l1_T")
+        if apart is not None:  # IQM intervals where the rows have them, else the IQR rule
+            verdict = (("lower (better)" if ratio < 1 else "higher (worse)") if apart else "no clear difference") \
+                + f"; IQM {_ci(r, 'l1_T')} vs {_ci(base, 'l1_T')}, intervals {'disjoint' if apart else 'overlap'}"
+        elif abs(r["l1_T_median"] - base["l1_T_median"]) < spread:  # a median shift inside the seeds' scatter
             verdict = f"no clear difference (within the seeds' IQR of {spread:.2g})"
         else:
             verdict = "lower (better)" if ratio < 1 else "higher (worse)"
@@ -236,7 +268,8 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
         if sac:
             v = sac[0]["l1_T_median"]
             out.append(f"- MDP-1 SAC γ 0.7 L1_T <= {SAC_L1_GOAL:g} (model L1* = {paper.X_STAR_L1}, paper "
-                       f"{paper.MDP1[0.7]['sac']['l1_T'].median:.4g}): {v:.4g}, **{'met' if v <= SAC_L1_GOAL else 'not met'}**")
+                       f"{paper.MDP1[0.7]['sac']['l1_T'].median:.4g}): {v:.4g}, **{'met' if v <= SAC_L1_GOAL else 'not met'}** by the median"
+                       + _beyond(sac[0], "l1_T", SAC_L1_GOAL, True))
         else:
             out.append(f"- MDP-1 SAC γ 0.7 L1_T <= {SAC_L1_GOAL:g}: not checkable yet (the group has not finished)")
     grid = {float(g) for g in (cfg or {}).get("spec", {}).get("gammas") or ()}  # the folder's gammas, if known
@@ -256,7 +289,8 @@ def goal_lines(rows: list[dict], cfg: dict | None = None) -> list[str]:
             of_all = {r["gamma"] for r in ours} >= (grid or {g for g, _ in pub})
             out.append(f"- MDP-{mdp} {algo_label(algo)}: our best row {metric.replace('l1', 'L1')} {v:.4g} (γ {_fmt(best['gamma'])}, of "
                        f"γ {seen}{'' if of_all else ' finished so far'}) against the paper's best {pv:.4g} "
-                       f"(γ {_fmt(pg)}): **{'better' if beat else 'not better'}**")
+                       f"(γ {_fmt(pg)}): **{'better' if beat else 'not better'}** by the median"
+                       + _beyond(best, metric, pv, lower))
     return out or ["- goals beyond the paper: not checkable (no c = (1, 1) rows without a variant, beside a paper row)"]
 
 
@@ -264,7 +298,7 @@ def claims_markdown(rows: list[dict], cfg: dict, test_time: dict) -> list[str]:
     """The report's section on the paper's claims."""
     return ["## The paper's claims, checked", "",
             "Smaller γ does better (final medians over seeds, x_T on MDP-2 where higher is better, L1_T on "
-            "MDP-1 where lower is):", "", *gamma_lines(rows), "",
+            "MDP-1 where lower is; a lead counts where the 95 % IQM intervals are disjoint):", "", *gamma_lines(rows), "",
             # an MDP-1 claim: a folder whose grid has no MDP-1 (paper-mdp2) leaves it to that study's report
             *((["PPO's return looks fine while its terminal loss does not (MDP-1, c = (1, 1)):", "",
                 *ppo_discrepancy_lines(rows), ""]) if _mdp1_in_grid(cfg) else []),

@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from experiments.reports import claims, figures
+from experiments.reports import claims, figures, intervals
 from experiments.engine import paper
 from experiments.reports.claims import QUASI_TL
 from experiments.engine.summary import diverged_runs
@@ -122,10 +122,12 @@ def table_markdown(rows: list[dict], mdp: int) -> str:
     pbest = {m: _best([r.get("paper", {}).get(m, {}).get("median") for r in rows], METRICS[m][1]) for m in metrics}
     # a paper column only where the paper reports that metric for some row
     with_paper = {m: any(r.get("paper", {}).get(m) for r in rows) for m in metrics}
+    with_iqm = {m: any(f"{m}_iqm" in r for r in rows) for m in metrics}  # rows through intervals.attach
     head = ["Algorithm", "γ"]
     for m in metrics:
         name = {"fwhm_T": "FWHM_T (ps)", "l1_T": "L1_T", "x_T": "x_T", "return": "Return"}[m]
-        head += [f"{name} ours"] + ([f"{name} paper"] if with_paper[m] else [])
+        head += [f"{name} ours"] + ([f"{name} IQM [95 % CI]"] if with_iqm[m] else []) \
+            + ([f"{name} paper"] if with_paper[m] else [])
         if m == "x_T" and with_ratio:
             head.append("x_T / x*")
     if mdp == 2:
@@ -137,6 +139,7 @@ def table_markdown(rows: list[dict], mdp: int) -> str:
         for m in metrics:
             med = r.get(f"{m}_median")
             cells.append(_cell(med, r.get(f"{m}_iqr"), bold=med is not None and med == best[m]))
+            cells += [intervals.row_cell(r, m)] if with_iqm[m] else []
             p = r.get("paper", {}).get(m)
             if with_paper[m]:
                 cells.append(_cell(p["median"], p.get("iqr"), bold=p["median"] == pbest[m]) if p else "-")
@@ -512,7 +515,7 @@ def _stored_quasi(out: str, cfg: dict, rows: list[dict]) -> dict:
 
 def write_report(out: str, *, figures: bool = True, test_time: bool = True, episodes: int = 64, log=print) -> str:
     cfg = folder.read_config(out)
-    rows = folder.read_summary(out)
+    rows = intervals.attach(out, folder.read_summary(out))
     spec = cfg["spec"]
     env = cfg.get("environment", {})
     md = [
@@ -526,7 +529,7 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
         "",
         "Each cell: median (IQR) over seeds of the final evaluation's means over "
         f"{cfg['groups'][0]['config'].get('eval_episodes', '?')} deterministic episodes (terminal-state metrics); "
-        "best of each column in **bold**. Paper: Capuano et al. 2023 (25 episodes, 5 seeds, 700k steps); "
+        f"best of each column in **bold**; {intervals.PROFILE_NOTE}. Paper: Capuano et al. 2023 (25 episodes, 5 seeds, 700k steps); "
         # The two facts are stated, not cited: their source (the shared spec's
         # PHYSICS.md sections 10 and 12) is not part of this repository.
         "its MDP-1 runs used c = (1, 1) whatever its tables say (the reference training script passed the "
@@ -552,7 +555,8 @@ def write_report(out: str, *, figures: bool = True, test_time: bool = True, epis
     quasi = _stored_quasi(out, cfg, rows)
     if figures and rows:
         md += ["## Figures", ""]
-        for p in plot_curves(out, cfg, rows) + plot_gamma_curves(out, cfg, rows):
+        for p in plot_curves(out, cfg, rows) + plot_gamma_curves(out, cfg, rows) + intervals.sweep_profiles(
+                out, rows, lambda name: _figure_path(out, name)):
             md += [f"![{os.path.basename(p)}](figures/{os.path.basename(p)})", ""]
         if test_time:
             paths, tnotes, quasi = plot_test_time(out, cfg, rows, episodes=episodes, log=log)
