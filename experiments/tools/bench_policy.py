@@ -259,7 +259,14 @@ def _entry(task, args, running, names, t0, complete: bool) -> dict:
                     f"B = 5 rad >= 0.9, noise {DRIFT_NOISE}, {args.tp_starts} starts per seed and cell"),
         "interleaved": "chunk by chunk, one process", "total_wall_s": time.perf_counter() - t0, "complete": complete,
         "load_average_1min": [c.history[0]["load_before"] for c in running if c.history],
-        "nice": os.nice(0), "cases": out, **_encoder_entry(task, args)}}
+        "nice": os.nice(0), "machine": machine(), "cases": out, **_encoder_entry(task, args)}}
+
+
+def machine() -> dict:
+    import platform
+
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
 
 def _encoder_entry(task, args) -> dict:
