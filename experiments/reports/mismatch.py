@@ -140,7 +140,7 @@ def curves_figure(results, family):
         ax.axhline(0.95, color="k", lw=0.5, ls=":")
         ax.set(xscale="log", xlabel="shots", title=f"{plant} (severity {sev:g})", ylim=(0.0, 1.02))
     axes[0][0].set_ylabel("x / x*(plant), median over runs")
-    axes[0][-1].legend(fontsize=6, loc="lower right")
+    axes[0][-1].legend(fontsize=6, loc="center left", bbox_to_anchor=(1.02, 0.5))
     return fig
 
 
@@ -182,7 +182,9 @@ def write_report(out: str, rows: list[dict], results: list[dict], *, command: st
           f"(controller, plant), {first.get('shots')} shots. Every controller unchanged (its twin the nominal "
           "model), from the same starts on every plant; x / x*(plant): the current setting's x over the optimum "
           "searched on the plant itself; median (IQR) over runs x starts. "
-          f"Safety: the largest recorded move is {max((r['max_step'] for r in rows), default=0):.4f} (limit 0.1).",
+          f"Safety: the largest recorded move is {max((r['max_step'] for r in rows), default=0):.4f} (limit 0.1). "
+          "`baseline:gradient` follows the gradient of the plant itself (no laser offers one) and `oracle:now` "
+          "steps to the twin's optimum at the plant's xi: references, not controllers a laser can run.",
           "", "## Goals", "", *goal_lines(rows), ""]
     fig_dir = os.path.join(out, "figures")
     os.makedirs(fig_dir, exist_ok=True)
