@@ -35,10 +35,14 @@ def test_digest_is_the_bytes_not_the_name(tmp_path):
 def test_make_takes_a_laser_with_a_shifted_expansion_centre(tmp_path):
     """The centre the device expands its beta about belongs to the device's calibration, as its scales do:
     the environments' knobs are physical GDD/TOD/FOD, so the laser is the same with or without it."""
-    a = temporl_jax.make("TempoRL-MDP2", laser=_write(tmp_path / "a.json"))[1]
-    b = temporl_jax.make("TempoRL-MDP2", laser=_write(tmp_path / "b.json", stretcher_shift_thz=0.12))[1]
-    np.testing.assert_array_equal(np.asarray(a.model.amplitude), np.asarray(b.model.amplitude))
-    assert float(a.laser.compressor_tod_ps3) == float(b.laser.compressor_tod_ps3) == 3.0
+    kw = dict(spectrum=None, spectrum_path=None, gain_path=None, parity=True, params={})
+    spec_a, xi_a = LF.make_arguments(_write(tmp_path / "a.json"), **kw)
+    spec_b, xi_b = LF.make_arguments(_write(tmp_path / "b.json", stretcher_shift_thz=0.12), **kw)
+    np.testing.assert_array_equal(np.asarray(spec_a.amplitude), np.asarray(spec_b.amplitude))
+    assert xi_a == xi_b and xi_a["compressor_tod_ps3"] == 3.0
+    _write(tmp_path / "c.json", compressor_ps5=0.5)
+    with pytest.raises(ValueError, match="compressor_ps5 is 0.5"):
+        LF.make_arguments(str(tmp_path / "c.json"), **kw)
 
 
 def test_gymnasium_ids_take_a_laser_file(tmp_path):
