@@ -141,3 +141,32 @@ def test_the_study_writes_its_summary_report_and_figures(tmp_path):
     assert {r["plant"] for r in rows} == {"matched", "jitter-1"} and {r["shots"] for r in rows} == {1, 5}
     assert (out / "figures" / "heatmap.png").exists() and (out / "figures" / "curves_b_jitter.png").exists()
     assert "baseline:facility_nm" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow  # a policy export's rollout compiles twice here: about two minutes on 2 shared cores
+def test_the_drivers_own_policy_loop_is_drift_rollouts_where_the_sensors_are_the_studys(setup):
+    """The rollout that reads through a faulty camera, run with a fault-free one, is run_batch's policy unit
+    (the loop is a copy of drift_rollout's with the reading swapped: this keeps the copy true)."""
+    from experiments.engine import units
+    from experiments.studies import mismatch_drive as M
+    from temporl_jax.controllers.batch import policy_paths, run_policy
+    from temporl_jax.laser.plant_file import load_plant
+
+    (export,) = glob.glob(str(ROOT / "results" / "drift" / "policies" / "*"))
+    (policy,) = units.policies_in([export])
+    run = units.load_run(policy)
+    params = setup["params"]
+    keys = jax.random.split(jax.random.key(3), 2)
+    plant = load_plant(PLANTS / "matched.json").plant(params.model, keys, 6, low_ps=params.bounds_low_ps,
+                                                      high_ps=params.bounds_high_ps)
+    rows = [0, 1]
+    starts = np.asarray([[0.4, 0.5, 0.6], [0.55, 0.45, 0.5]], np.float32)
+    ref = run_policy(run, rows, plant, starts, jax.random.key(9))
+    readout = M._Readout(plant.noise_rel, plant.peak_counts, plant.background_counts, 0.0)
+    states = jax.tree.map(lambda x: x[np.asarray(rows)], run.states)
+    k = jax.vmap(lambda k: jax.random.split(k, 2))(jax.random.split(jax.random.key(9), 2))
+    lasers = policy_paths(plant, rows)
+    knobs, x, _, _ = M._policy_program(run.env, run.trainer.act, readout, None)(run.env_params, states, lasers,
+                                                                               starts, k)
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(ref["x"]))
+    np.testing.assert_array_equal(np.asarray(knobs), np.asarray(ref["points"])[:, :, 1:])
