@@ -115,6 +115,7 @@ def drift_verdicts(trainer, state, env, params, encode, setup, seeds: int, start
     """The drift study's RL goals at a reduced size: every still cell of its B x GDD grid and the
     B = 5 rad cell, ``starts`` starts (``draw_starts``) per trained seed, ``DRIFT_SHOTS`` shots,
     readings with ``DRIFT_NOISE``; the median over seeds x starts of x / x*(xi_t) at the last shot."""
+    from experiments.engine.units import unit_key
     from experiments.studies import drift
     from temporl_jax.baselines.policy import drift_rollout
     from temporl_jax.laser.drift import table_x_star
@@ -135,7 +136,7 @@ def drift_verdicts(trainer, state, env, params, encode, setup, seeds: int, start
     out = {}
     for cell in cells:
         lasers = drift.schedules(cell, "none", seeds, DRIFT_SHOTS, seed)
-        x = np.asarray(run_cell(lasers, drift._key(seed, f"bench/{drift.cell_name(cell)}")), np.float64)
+        x = np.asarray(run_cell(lasers, unit_key(seed, f"bench/{drift.cell_name(cell)}")), np.float64)
         x_star = np.asarray(table_x_star(setup["table"], lasers), np.float64)  # (seeds, shots)
         ratio = x / x_star[:, None, :]
         out[drift.cell_name(cell)] = {"grid": bool(cell["grid"]), "median_20": float(np.median(ratio[..., -1]))}
