@@ -45,7 +45,7 @@ import time
 import numpy as np
 
 import temporl_jax
-from experiments.engine import folder, interrupt, live_log, multiprocess, summary
+from experiments.engine import folder, interrupt, launcher, live_log, multiprocess, summary
 from experiments.engine.groups import Group, describe, group_name, make_groups  # noqa: F401 (group_name: the sweep's API)
 from experiments.engine.folder import FolderLock, FolderLocked, diverged_at, metrics_csv, run_csv_name
 from experiments.engine.limits import INT32_MAX, check_memory
@@ -287,20 +287,20 @@ def _train_all(groups, done, out, local, multi, progress, checkpoint_every, log,
     return results
 
 
-def _take_folder(out: str, multi, log) -> FolderLock | None:
-    """Create ``out`` and lock it (process 0 alone); every process raises
-    ValueError with one line if that fails."""
+def _take_folder(out: str, multi, log, group: str | None = None) -> FolderLock | None:
+    """Create ``out`` and lock it (process 0 alone; ``group``: only that group's
+    lock, a cluster job's); every process raises ValueError with one line if that fails."""
     lock, error = None, None
     if multi is None or multi.index == 0:
         try:
             if os.path.exists(out) and not os.path.isdir(out):
                 raise ValueError(f"--out {out} is not a folder")
             os.makedirs(out, exist_ok=True)
-            lock = FolderLock(out)
+            lock = FolderLock(out, *([f"sweep.{group}.lock"] if group else []))
             note = lock.acquire()
             if note:
                 log(f"[sweep] {note}")
-            if remove_temporaries(out):  # of writes a kill interrupted
+            if group is None and remove_temporaries(out):  # of writes a kill interrupted (not beside other jobs)
                 log("[sweep] removed temporary files of writes an earlier kill interrupted")
         except (FolderLocked, ValueError) as e:
             error = e
@@ -327,7 +327,7 @@ def check_only(only, groups: list[Group]) -> frozenset | None:
 
 def run_sweep(spec: Spec, out: str, *, devices: int | None = None, progress: bool = True, report: bool = True,
               checkpoint_every: int = 1, report_episodes: int = 64, log=print, live=("csv",),
-              only=None) -> list[dict]:
+              only=None, group_lock: bool = False) -> list[dict]:
     """Train every group of ``spec`` into ``out`` (skipping finished ones,
     resuming unfinished ones; ``out`` locked meanwhile), write summary.json
     and, unless report=False, the report. ``live``: log backends
@@ -347,7 +347,7 @@ def run_sweep(spec: Spec, out: str, *, devices: int | None = None, progress: boo
     groups = make_groups(spec)
     only = check_only(only, groups)
     live_log.check_backends(live)
-    lock = _take_folder(out, multi, log)
+    lock = _take_folder(out, multi, log, group=min(only) if group_lock and only else None)
     try:
         _check_or_write_config(spec, groups, out, is_main)
         done = _finished(groups, out, multi)
@@ -498,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--process-id", metavar="I", type=int, help="this process's index")
     m.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() with auto-detection (SLURM, ...)")
+    launcher.add_arguments(p)
     return p
 
 
@@ -527,7 +528,7 @@ def _run_from_cli(parser, args, spec: Spec, out: str, keep_handlers: bool = Fals
     try:
         return run_sweep(spec, out, devices=args.devices, progress=not args.no_progress, report=not args.no_report,
                          checkpoint_every=args.checkpoint_every, report_episodes=args.report_episodes, live=args.log,
-                         only=args.only), None
+                         only=args.only, group_lock=args.group_lock), None
     except KeyboardInterrupt as e:
         still = interrupt.wait_for_threads()
         how = f"stopped by {e}" if isinstance(e, interrupt.Stopped) else "interrupted"
@@ -573,6 +574,8 @@ def main(argv=None) -> int:
         parser.error(str(e))
     out = args.out or default_out(args.preset)
     t0 = time.perf_counter()
+    if args.launcher and launcher.launch_cli(parser, args, argv, spec, out, _take_folder, _check_or_write_config):
+        return 2  # else the jobs trained every group: the run below writes summary and report
     rows, status = _run_from_cli(parser, args, spec, out, keep_handlers=argv is None)
     if status is not None:
         return status
