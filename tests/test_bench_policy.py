@@ -2,8 +2,6 @@
 
 import argparse
 
-import jax
-import numpy as np
 import pytest
 
 from experiments.tools import bench_policy as B
@@ -38,15 +36,17 @@ def test_unknown_case_is_an_error_naming_it():
         B.run_task("frog", _args(tp_cases=["pretrained"]))
 
 
-@pytest.mark.slow  # reason: the FROG env, SAC and the drift rollout compile for minutes on 2 cores
-def test_drift_verdicts_of_an_untrained_policy_are_ratios_and_not_met(tmp_path):
+@pytest.mark.slow  # reason: the FROG env and the drift rollout compile for about a minute on 2 shared cores
+def test_drift_verdicts_of_a_policy_that_never_moves_are_ratios_and_not_met(tmp_path):
+    import types
+
+    import jax.numpy as jnp
+
     from temporl_jax.agents import encoder as E
 
-    cases = B.frog_cases(None)
-    cfg, env, params, _ = cases["conv"]
-    case = B.Case("conv", cfg, env, params, None, seeds=2, max_steps=120, chunk=120, episodes=1)
-    case.step()
-    v = B.drift_verdicts(case.trainer, case.state, env, params, None, B.drift_setup(str(tmp_path)), 2, 2)
-    assert not v["met"] and len(v["cells"]) == 10
+    env, params = E.training_env()
+    still = types.SimpleNamespace(act=lambda ts, obs: jnp.zeros(3) * ts)  # the knobs stay at the start
+    v = B.drift_verdicts(still, jnp.zeros((2,)), env, params, None, B.drift_setup(str(tmp_path)), 2, 1)
+    assert not v["met"] and len(v["cells"]) == 10 and sum(not c["grid"] for c in v["cells"].values()) == 1
     assert all(0.0 < c["median_20"] <= 1.05 for c in v["cells"].values())
-    assert E.TARGETS  # the module the pretrained cases use imports
+    assert v["worst_still_20"] == min(c["median_20"] for c in v["cells"].values() if c["grid"])

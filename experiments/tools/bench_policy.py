@@ -1,7 +1,8 @@
 """Time to a trained policy (issue 38): wall time, CPU time and env steps until a stated quality.
 
     python -m experiments.bench --no-env --time-to-policy mdp2 --json results/bench.json
-    python -m experiments.bench --no-env --time-to-policy frog --encoder results/encoders/frog-v1 --json results/bench.json
+    python -m experiments.bench --no-env --time-to-policy frog --encoder results/encoders/frog-v1 \
+        --json results/bench.json
 
 Each case trains 5 seeds at once (``jit(vmap(train_chunk))``, as the sweep) and the cases of one
 run are interleaved chunk by chunk, so the machine's load (shared, noisy) falls on all of them

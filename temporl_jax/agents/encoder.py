@@ -99,7 +99,8 @@ def sample_traces(key, env, params, n: int, spec: EncoderSpec = EncoderSpec(), n
 
     if list(_varying(params)) != [0, 1]:
         raise ValueError(f"sample_traces needs an env whose ranges vary B and compressor GDD (2 coordinates of xi), "
-                         f"got coordinates {list(_varying(params))} varying: make it with b_integral_range and compressor_gdd_range_ps2")
+                         f"got coordinates {list(_varying(params))} varying: make it with b_integral_range and "
+                         "compressor_gdd_range_ps2")
     n_noisy = int(round(noisy_fraction * n))
 
     def one(k, noisy):
@@ -174,7 +175,8 @@ def accuracy(params, spec: EncoderSpec, traces, targets, train_targets) -> dict:
     trivial = np.mean((np.asarray(train_targets, np.float64).mean(axis=0) - y) ** 2, axis=0)
     r2 = 1.0 - mse / np.maximum(trivial, 1e-12)
     return {"mse": dict(zip(TARGETS, mse.tolist())), "trivial_mse": dict(zip(TARGETS, trivial.tolist())),
-            "r2": dict(zip(TARGETS, r2.tolist())), "mse_all": float(mse.mean()), "trivial_mse_all": float(trivial.mean())}
+            "r2": dict(zip(TARGETS, r2.tolist())), "mse_all": float(mse.mean()),
+            "trivial_mse_all": float(trivial.mean())}
 
 
 def pretrain(key, env, params, samples: int, held_out: int, spec: EncoderSpec = EncoderSpec(),
