@@ -145,16 +145,17 @@ not the issue's failure rates. The full screen on the development seeds (every u
         --steps 700000 --runs runs/seed-screen-700k --out results/seed-screen-700k
 
 If a candidate holds there (no failing seed where the paper settings have some, no worse median), the seed 0-4
-reruns of the affected groups (the paper settings stay the default; these set the candidate):
+reruns of the affected groups (the paper settings stay the default; these set the candidate, written with the
+fraction 0.5, which moved the held-out rescue here: put in the one that held):
 
     python -m experiments.sweep --preset paper-mdp1 --algos ppo trpo --seeds 0,1,2,3,4 --group-by-gamma \\
-        --set ppo.bad_start_fraction=0.2 --set trpo.bad_start_fraction=0.2 \\
-        --only ppo_mdp1_c1-1_gamma0.7 ppo_mdp1_c1-1_gamma0.9 trpo_mdp1_c1-1_gamma0.8 --out runs/issue39-mix0.2-mdp1
+        --set ppo.bad_start_fraction=0.5 --set trpo.bad_start_fraction=0.5 \\
+        --only ppo_mdp1_c1-1_gamma0.7 ppo_mdp1_c1-1_gamma0.9 trpo_mdp1_c1-1_gamma0.8 --out runs/issue39-mix0.5-mdp1
     python -m experiments.sweep --preset paper-mdp1 --algos sac --seeds 0,1,2,3,4 --group-by-gamma \\
         --set sac.target_entropy=-6 --only sac_mdp1_c1-1_gamma0.9 --out runs/issue39-sac-te-6-mdp1
     python -m experiments.sweep --preset paper-mdp2 --algos ppo trpo --seeds 0,1,2,3,4 --group-by-gamma \\
-        --set ppo.bad_start_fraction=0.2 --set trpo.bad_start_fraction=0.2 --out runs/issue39-mix0.2-mdp2
-    python -m experiments.studies.seed_failures --studies runs/issue39-mix0.2-mdp1 runs/issue39-mix0.2-mdp2 \\
+        --set ppo.bad_start_fraction=0.5 --set trpo.bad_start_fraction=0.5 --out runs/issue39-mix0.5-mdp2
+    python -m experiments.studies.seed_failures --studies runs/issue39-mix0.5-mdp1 runs/issue39-mix0.5-mdp2 \\
         --out runs/issue39-failures  # failure rates beside results/seed-failures (a folder's name ends in its MDP)
 """
 
