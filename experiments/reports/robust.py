@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from experiments.reports import figures
+from experiments.reports import figures, intervals
 from temporl_jax import OBSERVATION_SUFFIX as OBS_SUFFIX
 from temporl_jax.physics import constants as K
 from temporl_jax.physics.optimum import LASER_FIELDS, table_row
@@ -143,6 +143,16 @@ def write_figures(out: str, rows: list[dict], results: list[dict], optimum: dict
     if any(r.get("training") for r in results):
         save(training_figure(results, plt), "training.png")
     save(x_star_figure(optimum, plt), "x_star.png")
+    curves = {}  # per policy: a task per cell, its seeds' x_T / x*(xi) the runs
+    for p in _policy_order(rows):
+        cells = [np.asarray(r["x_T_seeds"], float) / r["x_star"] for r in rows
+                 if r["policy"] == p["policy"] and r.get("x_T_seeds") and r.get("x_star")]
+        if cells:
+            curves[p["policy"]] = cells
+    if curves:
+        paths.append(intervals.profile_figure(os.path.join(out, "figures", "profile.png"), curves,
+                                              label="x_T / x*(xi)", lower=False,
+                                              title="performance profile over seeds and laser cells"))
     return paths
 
 
@@ -168,7 +178,10 @@ def policy_stats(rows: list[dict], b_grid, gdd_grid) -> list[dict]:
         nom = [r["x_T_over_x_star"] for r in mine if _is_nominal(r)]
         off = [r["x_T_over_x_star"] for r in mine if r["x_T_over_x_star"] is not None and not _is_nominal(r)]
         i, j = np.unravel_index(np.nanargmin(grid), grid.shape) if finite.size else (0, 0)
+        at_nominal = [np.asarray(r["x_T_seeds"], float) / r["x_star"] for r in mine
+                      if _is_nominal(r) and r.get("x_T_seeds") and r.get("x_star")]
         stats.append({"policy": p["policy"], "obs": p["obs"], "train_xi": p["train_xi"], "algo": p["algo"],
+                      "nominal_iqm": intervals.summary(at_nominal[0]) if at_nominal else None,
                       "seeds": p["seeds"], "steps": p["steps"], "complete": p["complete"],
                       "nominal": nom[0] if nom else None, "off_nominal_mean": float(np.mean(off)) if off else None,
                       "mean": float(finite.mean()) if finite.size else None,
@@ -181,12 +194,13 @@ def policy_stats(rows: list[dict], b_grid, gdd_grid) -> list[dict]:
 def policy_table(rows: list[dict], b_grid, gdd_grid) -> tuple[str, list[dict]]:
     """The comparison table (one line per policy) and its numbers (``policy_stats``)."""
     stats = policy_stats(rows, b_grid, gdd_grid)
-    lines = ["| policy | obs | trained | seeds x steps | x_T/x* at nominal (B 2, GDD -267.422) | mean off-nominal "
-             "| mean | min (cell) | cells >= 0.98 x* |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| policy | obs | trained | seeds x steps | x_T/x* at nominal (B 2, GDD -267.422) | at nominal: IQM "
+             "[95 % CI] over seeds | mean off-nominal | mean | min (cell) | cells >= 0.98 x* |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for s in stats:
         cell = "" if s["min_cell"] is None else f" (B {s['min_cell'][0]:g}, GDD {s['min_cell'][1]:g})"
         budget = f"{s['seeds']} x {s['steps']:,}" + ("" if s["complete"] else " (unfinished)")
-        lines.append(f"| {s['policy']} | {s['obs']} | {s['train_xi']} | {budget} | {_fmt(s['nominal'])} | "
+        lines.append(f"| {s['policy']} | {s['obs']} | {s['train_xi']} | {budget} | {_fmt(s['nominal'])} | {intervals.cell(s['nominal_iqm'], 3)} | "
                      f"{_fmt(s['off_nominal_mean'])} | {_fmt(s['mean'])} | {_fmt(s['min'])}{cell} | "
                      f"{s['cells_met']} / {s['cells']} |")
     return "\n".join(lines), stats
