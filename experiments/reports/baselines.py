@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-from experiments.reports import figures
+from experiments.reports import figures, intervals
 
 START_SETS = ("rho0", "ood")
 START_SET_LABELS = {"rho0": "rho_0 = N(0.5, 0.1 I)", "ood": "Sigma_test = 50 Sigma"}
@@ -147,12 +147,17 @@ def _rl_policies(summary: dict, b50: int) -> list[str]:
     if not rl_rows:
         L.append(summary.get("rl_note") or "No RL policies were evaluated.")
     else:
-        L += ["x after k shots (one shot per step, no optimisation shots), median (IQR) over seeds x starts:", "",
-              "| policy | start set | best x after 50 | current x after 50 | x / x* | shots to 0.98 x* | steps > 10% |",
-              "|---|---|---|---|---|---|---|"]
+        L += ["x after k shots (one shot per step, no optimisation shots), median (IQR) over seeds x starts; "
+              "per seed its median over starts after 50 shots, and their IQM over seeds (the mean of the middle "
+              "3 of 5) with its 95 % stratified-bootstrap interval (2000 resamples, seed 0; Agarwal et al. 2021):",
+              "",
+              "| policy | start set | best x after 50 | current x after 50 | x after 50: IQM [95 % CI] over seeds | "
+              "x / x* | shots to 0.98 x* | steps > 10% |", "|---|---|---|---|---|---|---|---|"]
         for r in _find(rl_rows, budget=b50):
+            per_seed = intervals.summary(r["per_seed_x_after_50"]) if r.get("per_seed_x_after_50") else None
             L.append(f"| {r['label']} | {r['start_set']} | {_q(r['best_x'][str(b50)])} | "
-                     f"{_q(r['current_x'][str(b50)])} | {100 * r['current_x'][str(b50)]['median'] / xs:.1f}% | "
+                     f"{_q(r['current_x'][str(b50)])} | {intervals.cell(per_seed)} | "
+                     f"{100 * r['current_x'][str(b50)]['median'] / xs:.1f}% | "
                      f"{_shots(r['shots_to']['0.98'])} | {_pct(r['steps']['over_10pct']['any'])} |")
         L += ["", "Against the best safe baseline after the same 50 shots:", ""]
         for s in sets:
