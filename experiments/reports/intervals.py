@@ -14,6 +14,7 @@ reports call ``summary(values)`` on the per-run values they already hold.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -49,8 +50,13 @@ def row_cell(row: dict, metric: str, digits: int = 4) -> str:
 
 
 def seed_finals(out: str, row: dict) -> dict:
-    """{metric: per-seed finals} of a summary row's gamma, finite seeds only, from its group's done.json."""
-    done = folder.read_done(folder.group_dir(out, row["group"]))
+    """{metric: per-seed finals} of a summary row's gamma, finite seeds only, from its group's done.json;
+    none where the group has no done.json (a summary row of a group not in this folder: no interval, the
+    median still reported)."""
+    path = folder.group_dir(out, row["group"])
+    if not os.path.isfile(os.path.join(path, folder.DONE)):
+        return {}
+    done = folder.read_done(path)
     keep = [i for i, ((g, _), bad) in enumerate(zip(done["rows"], done["diverged_at"]))
             if bad is None and math.isclose(g, row["gamma"])]
     return {m: [done["final"][m][i] for i in keep] for m in METRICS if m in done["final"]}
