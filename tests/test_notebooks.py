@@ -117,8 +117,8 @@ def test_panel_degrades_without_ipywidgets(tmp_path, kernel_env):
     setup = (
         "import sys\n"
         "sys.modules['ipywidgets'] = None  # import ipywidgets now raises ImportError\n"
-        "from temporl_jax import constants as K, physics, spectra\n"
-        "model = physics.build_pulse_model(spectra.default_spectrum())\n"
+        "from temporl_jax.physics import constants as K, pulse, spectra\n"
+        "model = pulse.build_pulse_model(spectra.default_spectrum())\n"
         "t, tl = np.asarray(model.time_ps), np.asarray(model.target)\n"
         "LOW, HIGH = np.array(K.BOUNDS_LOW_PS), np.array(K.BOUNDS_HIGH_PS)\n"
         "c_best = (LOW + HIGH) / 2\n"

@@ -56,7 +56,7 @@ def test_import_has_no_side_effects_and_configure_cpu_applies_them():
     code = (
         "import os, json\n"
         "import temporl_jax\n"
-        "from temporl_jax import _malloc\n"
+        "from temporl_jax.runtime import _malloc\n"
         "import jax\n"
         "before = dict(flags=os.environ['XLA_FLAGS'], malloc=dict(_malloc.applied))\n"
         "import gymnax\n"  # the lazy registration hook still registers our ids
