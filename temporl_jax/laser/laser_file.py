@@ -20,7 +20,6 @@ problem raises :class:`LaserFileError` naming the file and the key.
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass
 
@@ -28,6 +27,7 @@ import numpy as np
 
 from temporl_jax.physics import constants as K
 from temporl_jax.laser import twin as T
+from temporl_jax.runtime.json_fields import FieldChecker
 
 __all__ = ["LaserFileError", "Laser", "load_laser", "save_laser", "laser_document", "laser_digest", "FORMAT",
            "VERSION"]
@@ -93,29 +93,8 @@ class Laser:
         return {k: float(getattr(self.twin, k)) for k in XI}
 
 
-def _err(path, key, msg):
-    return LaserFileError(f"{path}: {key}: {msg}")
-
-
-def _num(path, key, v, lo=-math.inf, hi=math.inf):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise _err(path, key, f"expected a finite number, got {v!r}")
-    if not lo <= v <= hi:
-        raise _err(path, key, f"expected a value in [{lo:g}, {hi:g}], got {v!r}")
-    return float(v)
-
-
-def _nums(path, key, v, n):
-    if not isinstance(v, list) or len(v) != n:
-        raise _err(path, key, f"expected a list of {n} numbers, got {v!r}")
-    return [_num(path, f"{key}[{i}]", x) for i, x in enumerate(v)]
-
-
-def _relative_name(path, key, name):
-    parts = name.replace("\\", "/").split("/") if isinstance(name, str) else []
-    if not parts or os.path.isabs(name) or any(p in ("", ".", "..") for p in parts):
-        raise _err(path, key, f"expected a relative file name inside the laser file's folder, got {name!r}")
-    return name
+_FIELDS = FieldChecker(LaserFileError, "the laser file's folder")
+_err, _num, _nums, _relative_name = _FIELDS.err, _FIELDS.num, _FIELDS.nums, _FIELDS.relative_name
 
 
 def _spectrum_source(path, doc):
@@ -197,13 +176,7 @@ def _covariance(path, doc):
 def load_laser(path) -> Laser:
     """Read and validate a laser file."""
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except OSError as e:
-        raise LaserFileError(f"{path}: cannot read the laser file ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise LaserFileError(f"{path}:{e.lineno}: column {e.colno}: not valid JSON ({e.msg})") from None
+    doc = _FIELDS.read_json(path, "the laser file")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise _err(path, "format", f"expected {FORMAT!r} (a laser file of temporl-jax), got "
                                    f"{doc.get('format') if isinstance(doc, dict) else doc!r}")

@@ -35,6 +35,7 @@ import numpy as np
 
 from temporl_jax.laser.sensors import FROG_BACKGROUND_COUNTS, FROG_PEAK_COUNTS, Camera
 from temporl_jax.physics import constants as K
+from temporl_jax.runtime.json_fields import FieldChecker
 
 __all__ = ["FORMAT", "VERSION", "PlantFileError", "PlantSpec", "load_plant", "plant_document"]
 
@@ -55,37 +56,17 @@ class PlantFileError(ValueError):
     """A plant file that cannot be used, and why (one line naming the file and the field)."""
 
 
-def _err(path, key, msg):
-    return PlantFileError(f"{path}: {key}: {msg}")
-
-
-def _num(path, key, v, lo=-math.inf, hi=math.inf):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise _err(path, key, f"expected a finite number, got {v!r}")
-    if not lo <= v <= hi:
-        raise _err(path, key, f"expected a value in [{lo:g}, {hi:g}], got {v!r}")
-    return float(v)
+_FIELDS = FieldChecker(PlantFileError, "the plant file's folder")
+_err, _num, _obj = _FIELDS.err, _FIELDS.num, _FIELDS.obj
 
 
 def _nums(path, key, v, n, lo=-math.inf, hi=math.inf):
-    if not isinstance(v, list) or len(v) != n:
-        raise _err(path, key, f"expected a list of {n} numbers, got {v!r}")
-    return tuple(_num(path, f"{key}[{i}]", x, lo, hi) for i, x in enumerate(v))
-
-
-def _obj(path, key, v, allowed):
-    if not isinstance(v, dict):
-        raise _err(path, key, f"expected an object, got {v!r}")
-    unknown = sorted(set(v) - set(allowed))
-    if unknown:
-        raise _err(path, key, f"unknown keys {unknown}; expected some of {list(allowed)}")
-    return v
+    return tuple(_FIELDS.nums(path, key, v, n, lo, hi))
 
 
 def _name(path, key, v):
-    parts = v.replace("\\", "/").split("/") if isinstance(v, str) else []
-    if not parts or os.path.isabs(v) or any(p in ("", ".", "..") for p in parts):
-        raise _err(path, key, f"expected a relative file name inside the plant file's folder, got {v!r}")
+    """``v`` as a path inside the plant file's folder (a planted link out of it refused)."""
+    _FIELDS.relative_name(path, key, v)
     folder = os.path.realpath(os.path.dirname(os.path.abspath(path)))
     full = os.path.join(os.path.dirname(os.path.abspath(path)), v)
     if os.path.commonpath([folder, os.path.realpath(full)]) != folder:  # a planted link would open any file
@@ -329,11 +310,5 @@ def plant_document(path, doc: dict) -> PlantSpec:
 def load_plant(path) -> PlantSpec:
     """Read and check a plant file (module docstring); PlantFileError naming the file and the field."""
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except OSError as e:
-        raise PlantFileError(f"{path}: cannot read the plant file ({e.strerror})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise PlantFileError(f"{path}: not valid JSON ({e})") from None
+    doc = _FIELDS.read_json(path, "the plant file")
     return plant_document(path, doc)
